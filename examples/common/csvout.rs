@@ -1,0 +1,127 @@
+//! The results table: `results.csv` and the same rows as an aligned terminal
+//! table.
+
+use std::io;
+use std::path::Path;
+
+/// CSV header (column order of [`ResultRow`]).
+pub const HEADER: [&str; 9] = [
+    "map",
+    "method",
+    "point_set",
+    "n1",
+    "n2",
+    "rmse_oversampled",
+    "rmse_all",
+    "oversampled_fraction",
+    "seconds",
+];
+
+/// One (map, method, point set, n1, n2) measurement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResultRow {
+    /// Environment map name.
+    pub map: String,
+    /// Method, e.g. `ABMC` or `AQMC`.
+    pub method: String,
+    /// Point set, e.g. `sobol`, `fibonacci`, `optimized`.
+    pub point_set: String,
+    /// First-level samples.
+    pub n1: usize,
+    /// Second-level samples (in oversampled pixels).
+    pub n2: usize,
+    /// RMSE over the oversampled pixels.
+    pub rmse_oversampled: f64,
+    /// RMSE over all surface pixels.
+    pub rmse_all: f64,
+    /// Fraction of surface pixels oversampled.
+    pub oversampled_fraction: f64,
+    /// Wall-clock seconds of the render.
+    pub seconds: f64,
+}
+
+impl ResultRow {
+    /// The row's fields as strings, in [`HEADER`] order.
+    pub fn fields(&self) -> [String; 9] {
+        [
+            self.map.clone(),
+            self.method.clone(),
+            self.point_set.clone(),
+            self.n1.to_string(),
+            self.n2.to_string(),
+            format!("{:.6e}", self.rmse_oversampled),
+            format!("{:.6e}", self.rmse_all),
+            format!("{:.4}", self.oversampled_fraction),
+            format!("{:.3}", self.seconds),
+        ]
+    }
+}
+
+/// Quotes a CSV field if it contains a comma, quote or line break.
+pub fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_owned()
+    }
+}
+
+/// The CSV text (header + rows, `\n` line ends).
+pub fn to_csv(rows: &[ResultRow]) -> String {
+    let mut out = HEADER.join(",");
+    out.push('\n');
+    for r in rows {
+        let f: Vec<String> = r.fields().iter().map(|s| csv_field(s)).collect();
+        out.push_str(&f.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// Writes `rows` as CSV to `path`.
+pub fn write_csv(path: impl AsRef<Path>, rows: &[ResultRow]) -> io::Result<()> {
+    std::fs::write(path, to_csv(rows))
+}
+
+/// The rows as an aligned plain-text table (text columns left-aligned,
+/// numbers right-aligned).
+pub fn format_table(rows: &[ResultRow]) -> String {
+    let cells: Vec<[String; 9]> = rows.iter().map(ResultRow::fields).collect();
+    let mut widths: Vec<usize> = HEADER.iter().map(|h| h.len()).collect();
+    for row in &cells {
+        for (w, c) in widths.iter_mut().zip(row) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    let line = |fields: &[String]| -> String {
+        let parts: Vec<String> = fields
+            .iter()
+            .zip(&widths)
+            .enumerate()
+            .map(|(k, (f, &w))| {
+                if k < 3 {
+                    format!("{f:<w$}")
+                } else {
+                    format!("{f:>w$}")
+                }
+            })
+            .collect();
+        parts.join("  ").trim_end().to_owned()
+    };
+    let header: Vec<String> = HEADER.iter().map(|h| h.to_string()).collect();
+    let mut out = line(&header);
+    out.push('\n');
+    let total: usize = widths.iter().sum::<usize>() + 2 * (widths.len() - 1);
+    out.push_str(&"-".repeat(total));
+    out.push('\n');
+    for row in &cells {
+        out.push_str(&line(row));
+        out.push('\n');
+    }
+    out
+}
+
+/// Prints [`format_table`] to stdout.
+pub fn print_table(rows: &[ResultRow]) {
+    print!("{}", format_table(rows));
+}

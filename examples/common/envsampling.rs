@@ -1,0 +1,223 @@
+//! Importance sampling of an environment map's luminance.
+//!
+//! The map part of the density is piecewise constant **per pixel with respect
+//! to solid angle**: pixel (i, j) is chosen with probability
+//! P_ij ∝ Ȳ_ij · Ω_i, where Ω_i = (2π/W)(cos θ_i − cos θ_{i+1}) is the pixel's
+//! exact solid angle (the integrated form of the usual "Y · sin θ" weight) and
+//! Ȳ_ij is the mean over the pixel of the *bilinearly interpolated* luminance
+//! (the texel luminance blurred with the separable kernel [1/8, 3/4, 1/8],
+//! wrapping in φ and clamping in θ exactly like [`EnvMap::lookup`]). Using Ȳ
+//! rather than the texel's own Y keeps f/pdf bounded next to tiny bright
+//! texels (sun, downlights): the bilinear radiance there is large although the
+//! texel itself may be dark. Rows are chosen by a marginal CDF, columns by the
+//! row's conditional CDF (binary search). Inside the chosen pixel the
+//! direction is uniform in solid angle (φ uniform, cos θ uniform within the
+//! row's band), so samples cover every pixel continuously and the density
+//! there is P_ij / Ω_i — no 1/sin θ pole.
+//!
+//! A uniform-sphere component with weight `uniform_fraction` (default 10%) is
+//! mixed in so that the pdf never vanishes wherever the (bilinear) radiance
+//! or the material might be non-zero.
+
+use super::envmap::{dir_to_uv, luminance, EnvMap};
+use glam::DVec3;
+use std::f64::consts::{PI, TAU};
+
+/// Default weight of the uniform-sphere mixture component.
+pub const DEFAULT_UNIFORM_FRACTION: f64 = 0.1;
+
+/// Piecewise-constant luminance sampler of an [`EnvMap`] (plus a uniform floor).
+#[derive(Clone, Debug)]
+pub struct EnvSampler {
+    width: usize,
+    height: usize,
+    uniform_fraction: f64,
+    /// H + 1 entries, 0 … 1.
+    marginal_cdf: Vec<f64>,
+    /// H rows of W + 1 entries, each 0 … 1.
+    conditional_cdf: Vec<f64>,
+    /// Map-part density w.r.t. solid angle, per pixel (P_ij / Ω_i).
+    pixel_pdf: Vec<f64>,
+    /// cos θ at the H + 1 row edges (1 … −1).
+    cos_edges: Vec<f64>,
+}
+
+impl EnvSampler {
+    /// Builds the sampler with the default 10% uniform mixture.
+    pub fn new(map: &EnvMap) -> Self {
+        Self::with_uniform_fraction(map, DEFAULT_UNIFORM_FRACTION)
+    }
+
+    /// Builds the sampler; `uniform_fraction` ∈ [0, 1] is the weight of the
+    /// uniform-sphere component. A map with zero total luminance is sampled
+    /// uniformly.
+    pub fn with_uniform_fraction(map: &EnvMap, uniform_fraction: f64) -> Self {
+        assert!(
+            (0.0..=1.0).contains(&uniform_fraction),
+            "uniform_fraction must be in [0, 1]"
+        );
+        let (w, h) = (map.width, map.height);
+        let cos_edges: Vec<f64> = (0..=h).map(|i| (i as f64 * PI / h as f64).cos()).collect();
+        let weight = pixel_mean_luminance(map);
+        let mut conditional_cdf = vec![0.0; h * (w + 1)];
+        let mut row_weight = vec![0.0; h];
+        for i in 0..h {
+            let cdf = &mut conditional_cdf[i * (w + 1)..(i + 1) * (w + 1)];
+            let mut acc = 0.0;
+            for j in 0..w {
+                acc += weight[i * w + j];
+                cdf[j + 1] = acc;
+            }
+            finish_cdf(cdf);
+            row_weight[i] = acc * map.pixel_solid_angle(i);
+        }
+        let mut marginal_cdf = vec![0.0; h + 1];
+        let mut acc = 0.0;
+        for i in 0..h {
+            acc += row_weight[i];
+            marginal_cdf[i + 1] = acc;
+        }
+        let total = acc;
+        finish_cdf(&mut marginal_cdf);
+        let mut pixel_pdf = vec![0.0; w * h];
+        let uniform_fraction = if total > 0.0 && total.is_finite() {
+            for i in 0..h {
+                for j in 0..w {
+                    // P_ij / Ω_i = (Ȳ_ij Ω_i / total) / Ω_i
+                    pixel_pdf[i * w + j] = weight[i * w + j] / total;
+                }
+            }
+            uniform_fraction
+        } else {
+            1.0
+        };
+        Self {
+            width: w,
+            height: h,
+            uniform_fraction,
+            marginal_cdf,
+            conditional_cdf,
+            pixel_pdf,
+            cos_edges,
+        }
+    }
+
+    /// Weight of the uniform-sphere component actually used.
+    pub fn uniform_fraction(&self) -> f64 {
+        self.uniform_fraction
+    }
+
+    /// Draws a direction from two uniforms in [0, 1); returns it with its pdf
+    /// w.r.t. solid angle (the same value [`Self::pdf`] gives).
+    pub fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
+        let a = self.uniform_fraction;
+        let [u0, u1] = u;
+        if u0 < a {
+            let z = 1.0 - 2.0 * (u0 / a);
+            let dir = dir_from_cos_phi(z, TAU * u1);
+            return (dir, self.pdf(dir));
+        }
+        let u0 = ((u0 - a) / (1.0 - a)).min(ONE_MINUS_EPS);
+        let (i, du) = sample_cdf(&self.marginal_cdf, u0);
+        let w = self.width;
+        let (j, dv) = sample_cdf(&self.conditional_cdf[i * (w + 1)..(i + 1) * (w + 1)], u1);
+        let (c0, c1) = (self.cos_edges[i], self.cos_edges[i + 1]);
+        let z = c0 + (c1 - c0) * du;
+        let phi = (j as f64 + dv) * TAU / w as f64;
+        let dir = dir_from_cos_phi(z, phi);
+        let pdf = (1.0 - a) * self.pixel_pdf[i * w + j] + a / (4.0 * PI);
+        (dir, pdf)
+    }
+
+    /// Density w.r.t. solid angle of [`Self::sample`] at direction `dir`.
+    pub fn pdf(&self, dir: DVec3) -> f64 {
+        let (u, v) = dir_to_uv(dir);
+        self.pdf_uv(u, v)
+    }
+
+    /// Density w.r.t. solid angle at texture coordinates (u, v).
+    pub fn pdf_uv(&self, u: f64, v: f64) -> f64 {
+        let a = self.uniform_fraction;
+        let i = ((v * self.height as f64) as usize).min(self.height - 1);
+        let j = ((u * self.width as f64) as usize).min(self.width - 1);
+        (1.0 - a) * self.pixel_pdf[i * self.width + j] + a / (4.0 * PI)
+    }
+
+    /// Probability that a sample lands in pixel (row `i`, column `j`).
+    pub fn pixel_probability(&self, i: usize, j: usize, pixel_solid_angle: f64) -> f64 {
+        let a = self.uniform_fraction;
+        ((1.0 - a) * self.pixel_pdf[i * self.width + j] + a / (4.0 * PI)) * pixel_solid_angle
+    }
+}
+
+/// Per-pixel mean of the bilinearly interpolated luminance, Ȳ_ij (row-major):
+/// the texel luminance convolved with [1/8, 3/4, 1/8] in both directions
+/// (φ wraps, θ clamps to the first/last row as the bilinear lookup does).
+pub fn pixel_mean_luminance(map: &EnvMap) -> Vec<f64> {
+    const K: [f64; 3] = [0.125, 0.75, 0.125];
+    let (w, h) = (map.width, map.height);
+    let y: Vec<f64> = (0..h)
+        .flat_map(|i| (0..w).map(move |j| (i, j)))
+        .map(|(i, j)| luminance(map.texel(i, j)).max(0.0))
+        .collect();
+    // horizontal pass (wrap)
+    let mut tmp = vec![0.0; w * h];
+    for i in 0..h {
+        for j in 0..w {
+            let l = (j + w - 1) % w;
+            let r = (j + 1) % w;
+            tmp[i * w + j] = K[0] * y[i * w + l] + K[1] * y[i * w + j] + K[2] * y[i * w + r];
+        }
+    }
+    // vertical pass (clamp)
+    let mut out = vec![0.0; w * h];
+    for i in 0..h {
+        let up = i.saturating_sub(1);
+        let down = (i + 1).min(h - 1);
+        for j in 0..w {
+            out[i * w + j] =
+                K[0] * tmp[up * w + j] + K[1] * tmp[i * w + j] + K[2] * tmp[down * w + j];
+        }
+    }
+    out
+}
+
+const ONE_MINUS_EPS: f64 = 1.0 - f64::EPSILON / 2.0;
+
+fn dir_from_cos_phi(z: f64, phi: f64) -> DVec3 {
+    let z = z.clamp(-1.0, 1.0);
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    let (s, c) = phi.sin_cos();
+    DVec3::new(r * c, r * s, z)
+}
+
+/// Normalises a running-sum array `[0, s1, …, sN]` into a CDF ending at
+/// exactly 1 (uniform if the sum is 0).
+fn finish_cdf(cdf: &mut [f64]) {
+    let n = cdf.len() - 1;
+    let total = cdf[n];
+    if total > 0.0 && total.is_finite() {
+        for c in cdf.iter_mut() {
+            *c /= total;
+        }
+    } else {
+        for (k, c) in cdf.iter_mut().enumerate() {
+            *c = k as f64 / n as f64;
+        }
+    }
+    cdf[n] = 1.0;
+}
+
+/// Finds bin k with cdf[k] ≤ u < cdf[k+1] (never a zero-width bin) and the
+/// position of u inside it, in [0, 1).
+fn sample_cdf(cdf: &[f64], u: f64) -> (usize, f64) {
+    let n = cdf.len() - 1;
+    let k = cdf[1..].partition_point(|&c| c <= u).min(n - 1);
+    let width = cdf[k + 1] - cdf[k];
+    let t = if width > 0.0 {
+        ((u - cdf[k]) / width).clamp(0.0, ONE_MINUS_EPS)
+    } else {
+        0.5
+    };
+    (k, t)
+}

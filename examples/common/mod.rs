@@ -1,0 +1,27 @@
+//! Renderer building blocks for the paper-reproduction example (§4 of the
+//! adaptive-BMC paper): environment map loading and importance sampling, a
+//! small sphere scene, a multiple-importance-sampled reference render, image
+//! output, error metrics, plots and CSV tables.
+//!
+//! Nothing here depends on the `adaptive_bmc` library; only `glam` types are
+//! shared. Each example that does `mod common;` compiles all of this, hence the
+//! `dead_code` allowance.
+//!
+//! World frame: right-handed, **z up**. A direction's polar angle θ is measured
+//! from +z and its azimuth is φ = atan2(y, x) ∈ [0, 2π), so φ = 0 is +x and
+//! φ = π/2 is +y. Map pixel (row i, column j) has its centre at
+//! θ = (i + ½)π/H, φ = (j + ½)2π/W (row 0 = zenith).
+#![allow(dead_code)]
+
+pub mod csvout;
+pub mod envmap;
+pub mod envsampling;
+pub mod font5x7;
+pub mod hdrimage;
+pub mod image_out;
+pub mod metrics;
+pub mod plot;
+pub mod reference;
+pub mod render;
+pub mod rng;
+pub mod scene;

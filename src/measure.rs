@@ -1,0 +1,325 @@
+//! Integration measures: the known factor `p` of the integrand (BRDF × clamped cosine), and the
+//! kernel embeddings of a kernel against a measure.
+//!
+//! Measures live on the upper hemisphere `H = {ω : ω·n ≥ 0}` of the local frame, `n = +z`
+//! ([`Frame`](crate::frame::Frame) converts from world space). [`SgMeasure`] is a sum of terms
+//! `μ · exp(λ(ω·a − 1)) · (n·ω)^c` with `c ∈ {0, 1}` (a spherical Gaussian, optionally times the
+//! clamped cosine), which covers the uniform measure (`p = 1`), the Lambertian measure
+//! (`p = ρ cos/π`), SG glossy lobes and their sums. Every quantity the quadrature needs is a
+//! closed-form SG integral (THEORY §1–3):
+//!
+//! * the kernel embedding `z(x) = ∫_H k(x, ω) p(ω) dω` (kernel SG × lobe SG = one SG, then the
+//!   hemisphere integral `H` or `Hcos`);
+//! * the mass `∫_H p`;
+//! * the initial variance `V0 = ∫_H ∫_H k(ω, ω') p(ω) p(ω') dω dω' = ∫_H z(ω) p(ω) dω`, computed by
+//!   a fixed high-order rule over the closed-form inner integral `z` (see
+//!   [`KernelEmbedding::kernel_variance`]).
+
+use glam::DVec3;
+
+use crate::error::{Error, Result};
+use crate::hemisphere::{hemisphere_cosine_integral, hemisphere_integral, Route};
+use crate::kernel::{Kernel, SeKernel};
+use crate::sg::SphericalGaussian;
+use crate::special::{integrate_panels, peak_breaks};
+
+/// A measure (a non-negative weight function) on the upper hemisphere of the local frame.
+pub trait Measure: std::fmt::Debug + Send + Sync {
+    /// The density `p(ω)` at a unit direction in the local frame; `0` below the horizon.
+    fn density(&self, w: DVec3) -> f64;
+    /// The total mass `∫_H p(ω) dω`.
+    fn mass(&self) -> f64;
+}
+
+/// The integrals of a kernel against a measure (a "kernel embedding"), implemented per
+/// (kernel, measure) pair: an unsupported pair does not compile.
+pub trait KernelEmbedding<M: Measure + ?Sized>: Kernel {
+    /// The kernel mean `z(x) = ∫_H k(x, ω) p(ω) dω` (emukit's `qK`).
+    #[doc(alias = "qK")]
+    fn kernel_mean(&self, measure: &M, x: DVec3) -> f64;
+    /// The initial variance `V0 = ∫_H ∫_H k(ω, ω') p(ω) p(ω') dω dω'` (emukit's `qKq`).
+    #[doc(alias = "qKq")]
+    fn kernel_variance(&self, measure: &M) -> f64;
+}
+
+/// One term `lobe(ω) · (n·ω)^c` of an [`SgMeasure`], `c = 1` when `cosine` is set.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct MeasureTerm {
+    /// The spherical Gaussian factor (sharpness 0 makes it the constant `amplitude`).
+    pub lobe: SphericalGaussian,
+    /// Whether the term is multiplied by the clamped cosine `max(0, n·ω)`.
+    pub cosine: bool,
+}
+
+/// A sum of spherical-Gaussian terms, optionally times the clamped cosine, on the hemisphere
+/// around `n = +z`.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::measure::{Measure, SgMeasure};
+/// let p = SgMeasure::diffuse(0.8)?;
+/// assert!((p.mass() - 0.8).abs() < 1e-12); // ∫ ρ cos/π = ρ
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct SgMeasure {
+    terms: Vec<MeasureTerm>,
+    route: Route,
+}
+
+impl SgMeasure {
+    /// The uniform measure `p = 1` on the hemisphere (mass `2π`).
+    #[must_use]
+    pub fn uniform() -> Self {
+        Self::from_terms_unchecked(vec![MeasureTerm {
+            lobe: SphericalGaussian::from_normalized(DVec3::Z, 0.0, 1.0),
+            cosine: false,
+        }])
+    }
+
+    /// The Lambertian measure `p = ρ (n·ω)/π` (mass `ρ`).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] if `albedo` is negative or not finite.
+    pub fn diffuse(albedo: f64) -> Result<Self> {
+        if !(albedo.is_finite() && albedo >= 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "albedo",
+                value: albedo,
+                reason: "must be finite and >= 0",
+            });
+        }
+        Ok(Self::from_terms_unchecked(vec![MeasureTerm {
+            lobe: SphericalGaussian::from_normalized(DVec3::Z, 0.0, albedo / std::f64::consts::PI),
+            cosine: true,
+        }]))
+    }
+
+    /// A glossy lobe times the clamped cosine, `p = G(ω) max(0, n·ω)` (the exact cosine is kept,
+    /// THEORY §1.7 option (c)).
+    #[must_use]
+    pub fn glossy(lobe: SphericalGaussian) -> Self {
+        Self::from_terms_unchecked(vec![MeasureTerm { lobe, cosine: true }])
+    }
+
+    /// A bare SG lobe on the hemisphere, without the cosine, `p = G(ω)`.
+    #[must_use]
+    pub fn lobe(lobe: SphericalGaussian) -> Self {
+        Self::from_terms_unchecked(vec![MeasureTerm {
+            lobe,
+            cosine: false,
+        }])
+    }
+
+    /// A measure from explicit terms.
+    ///
+    /// # Errors
+    /// [`Error::Empty`] if `terms` is empty; [`Error::InvalidParameter`] if an amplitude is
+    /// negative (the measure must be non-negative).
+    pub fn from_terms(terms: Vec<MeasureTerm>) -> Result<Self> {
+        if terms.is_empty() {
+            return Err(Error::Empty {
+                what: "measure terms",
+            });
+        }
+        if let Some(t) = terms.iter().find(|t| !(t.lobe.amplitude() >= 0.0)) {
+            return Err(Error::InvalidParameter {
+                name: "amplitude",
+                value: t.lobe.amplitude(),
+                reason: "measure terms must have non-negative amplitudes",
+            });
+        }
+        Ok(Self::from_terms_unchecked(terms))
+    }
+
+    fn from_terms_unchecked(terms: Vec<MeasureTerm>) -> Self {
+        Self {
+            terms,
+            route: Route::Exact,
+        }
+    }
+
+    /// The sum of two measures (e.g. a diffuse plus a glossy layer).
+    #[must_use]
+    pub fn plus(&self, other: &SgMeasure) -> SgMeasure {
+        let mut terms = self.terms.clone();
+        terms.extend_from_slice(&other.terms);
+        SgMeasure {
+            terms,
+            route: self.route,
+        }
+    }
+
+    /// The same measure, evaluating its SG integrals by `route` (the default is
+    /// [`Route::Exact`]; [`Route::Fast`] is the render-time table).
+    #[must_use]
+    pub fn with_route(mut self, route: Route) -> Self {
+        self.route = route;
+        self
+    }
+
+    /// The route used for SG integrals.
+    #[must_use]
+    pub fn route(&self) -> Route {
+        self.route
+    }
+
+    /// The terms of the sum.
+    #[must_use]
+    pub fn terms(&self) -> &[MeasureTerm] {
+        &self.terms
+    }
+
+    /// Whether the measure is rotationally symmetric about the normal (every lobe is constant or
+    /// centred on `n`). Then `z(x)` depends only on `x·n`: the quadrature weights are unchanged
+    /// when the sample set is rotated about the normal.
+    #[must_use]
+    pub fn is_axially_symmetric(&self) -> bool {
+        self.terms
+            .iter()
+            .all(|t| t.lobe.sharpness() == 0.0 || t.lobe.axis().z >= 1.0 - 1e-15)
+    }
+
+    /// `∫_H g(ω) p(ω) dω` for a spherical Gaussian `g`, in closed form through the SG product.
+    #[must_use]
+    pub fn sg_integral(&self, g: &SphericalGaussian) -> f64 {
+        self.terms
+            .iter()
+            .map(|t| {
+                let m = g.product(&t.lobe);
+                let c = m.axis().z;
+                let h = if t.cosine {
+                    hemisphere_cosine_integral(m.sharpness(), c, self.route)
+                } else {
+                    hemisphere_integral(m.sharpness(), c, self.route)
+                };
+                m.amplitude() * h
+            })
+            .sum()
+    }
+
+    /// The breakpoints in polar angle θ ∈ [0, π/2] and the sharpest lobe scale, used by the 2D rule.
+    fn theta_breaks(&self, kernel_sharpness: f64) -> Vec<f64> {
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let mut breaks = Vec::new();
+        // The inner integral z(ω) changes fastest near the horizon, on the kernel's scale.
+        let hk = 1.0 / kernel_sharpness.max(1e-12).sqrt();
+        breaks.extend(peak_breaks(half_pi, hk, 0.0, half_pi));
+        for t in &self.terms {
+            let lam = t.lobe.sharpness();
+            if lam > 0.0 {
+                let th = t.lobe.axis().z.clamp(-1.0, 1.0).acos().min(half_pi);
+                breaks.extend(peak_breaks(th, 1.0 / lam.sqrt(), 0.0, half_pi));
+            }
+        }
+        breaks.sort_by(f64::total_cmp);
+        breaks.dedup_by(|a, b| (*a - *b).abs() < 1e-14);
+        breaks
+    }
+}
+
+impl Measure for SgMeasure {
+    fn density(&self, w: DVec3) -> f64 {
+        if w.z < 0.0 {
+            return 0.0;
+        }
+        self.terms
+            .iter()
+            .map(|t| {
+                let g = t.lobe.eval(w);
+                if t.cosine {
+                    g * w.z
+                } else {
+                    g
+                }
+            })
+            .sum()
+    }
+
+    fn mass(&self) -> f64 {
+        self.sg_integral(&SphericalGaussian::from_normalized(DVec3::Z, 0.0, 1.0))
+    }
+}
+
+impl KernelEmbedding<SgMeasure> for SeKernel {
+    fn kernel_mean(&self, measure: &SgMeasure, x: DVec3) -> f64 {
+        measure.sg_integral(&self.section(x))
+    }
+
+    /// `V0 = ∫_H z(ω) p(ω) dω` with the closed-form `z`, by a product Gauss–Legendre rule in the
+    /// normal frame: in θ ∈ [0, π/2] with 16-point panels refined geometrically around every lobe
+    /// elevation and around the horizon (on the kernel's scale), and — unless the measure is
+    /// axially symmetric, when the φ integral is exactly `2π` times one evaluation — in φ with
+    /// panels refined around every lobe azimuth. The rule matches an independent fully
+    /// discretised double sum to better than 1e-10 relative in the test suite
+    /// (`tests/embeddings.rs`).
+    fn kernel_variance(&self, measure: &SgMeasure) -> f64 {
+        let two_pi = 2.0 * std::f64::consts::PI;
+        let theta_breaks = measure.theta_breaks(self.sharpness());
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let dir = |theta: f64, phi: f64| {
+            let (st, ct) = theta.sin_cos();
+            let (sp, cp) = phi.sin_cos();
+            DVec3::new(st * cp, st * sp, ct)
+        };
+        let integrand = |w: DVec3| {
+            let p = measure.density(w);
+            if p == 0.0 {
+                0.0
+            } else {
+                p * self.kernel_mean(measure, w)
+            }
+        };
+        if measure.is_axially_symmetric() {
+            return two_pi
+                * integrate_panels(
+                    |theta| integrand(dir(theta, 0.0)) * theta.sin(),
+                    0.0,
+                    half_pi,
+                    &theta_breaks,
+                );
+        }
+        // φ breakpoints around each lobe's azimuth (period 2π, integrate over [φ0 − π, φ0 + π]
+        // centred on the sharpest lobe so its peak is never split by the wrap-around).
+        let sharpest = measure
+            .terms
+            .iter()
+            .filter(|t| t.lobe.sharpness() > 0.0)
+            .max_by(|a, b| a.lobe.sharpness().total_cmp(&b.lobe.sharpness()));
+        let phi0 = sharpest.map_or(0.0, |t| t.lobe.axis().y.atan2(t.lobe.axis().x));
+        integrate_panels(
+            |theta| {
+                let st = theta.sin();
+                let mut phi_breaks = Vec::new();
+                for t in &measure.terms {
+                    let lam = t.lobe.sharpness();
+                    if lam > 0.0 {
+                        let a = t.lobe.axis();
+                        let mut az = a.y.atan2(a.x) - phi0;
+                        az = (az + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
+                        let h = 1.0 / (lam.sqrt() * st.max(1e-3));
+                        phi_breaks.extend(peak_breaks(
+                            az,
+                            h,
+                            -std::f64::consts::PI,
+                            std::f64::consts::PI,
+                        ));
+                    }
+                }
+                phi_breaks.sort_by(f64::total_cmp);
+                let inner = integrate_panels(
+                    |phi| integrand(dir(theta, phi + phi0)),
+                    -std::f64::consts::PI,
+                    std::f64::consts::PI,
+                    &phi_breaks,
+                );
+                inner * st
+            },
+            0.0,
+            half_pi,
+            &theta_breaks,
+        )
+    }
+}

@@ -1,0 +1,356 @@
+//! One- and multi-level Bayesian Monte Carlo quadrature ([`BmcQuadrature`]).
+//!
+//! # The estimator (THEORY §3–4)
+//!
+//! With levels `X_1, …, X_L` fixed in advance, the builder factors the joint noisy kernel matrix
+//! `Q = K + σn² I = L Lᵀ` once. The leading `N_l × N_l` block of `L` is the factor of the matrix of
+//! levels `1..=l`, so level `l` is one-level BMC on the union `X_1 ∪ … ∪ X_l` and also the paper's
+//! level-`l` update with the previous posterior as prior:
+//!
+//! ```text
+//! Î_l = Î_{l−1} + z_lᵀ Q_l⁻¹ (Y_l − F̄_l),   z_l = SGI(X_l) − K_{l,<l} Q_{<l}⁻¹ z_{<l}
+//! V_l = V_{l−1} − z_lᵀ Q_l⁻¹ z_l,           Q_l = Schur complement of Q_{<l} = L_ll L_llᵀ
+//! ```
+//!
+//! In whitened form `ẑ = L⁻¹ z` (block forward substitution), the paper's `z_l` is
+//! `z_l = L_ll ẑ_l = SGI(X_l) − L_{l,<l} ẑ_{<l}` and `L_{l,<l} ẑ_{<l} = K_{l,<l} w_{<l}` is the
+//! reuse of the level-1 weights. For a measure that is the same at every shading point (e.g.
+//! diffuse) the plan stores the final weights `w_l = L_{≤l}⁻ᵀ ẑ_{≤l}` of every level, so a
+//! level-`l` estimate is one dot product of length `N_l` (plus a constant offset that absorbs the
+//! prior mean). For view-dependent measures see [`ViewState`], which applies the reuse at run time.
+
+mod builder;
+mod view;
+
+pub use builder::BmcQuadratureBuilder;
+pub use view::ViewState;
+
+use glam::DVec3;
+
+use crate::error::{Error, Result};
+use crate::estimate::{find_non_finite, level_for_len, Estimate, Quadrature};
+use crate::kernel::{Kernel, SeKernel};
+use crate::linalg::{condition_number, LowerFactor};
+use crate::measure::{KernelEmbedding, Measure, SgMeasure};
+use crate::prior::{ConstantMean, GpPrior, PriorMean};
+
+/// Precomputed per-level weights and variance.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct LevelWeights {
+    /// `w_l = Q_{≤l}⁻¹ z_{≤l}`, length `N_l`.
+    pub(crate) weights: Vec<f64>,
+    /// `w_l` in f32 for the render-time path.
+    pub(crate) weights_f32: Vec<f32>,
+    /// `V_l`, if variances were requested.
+    pub(crate) variance: Option<f64>,
+}
+
+impl LevelWeights {
+    /// Weights and variances of every level from the joint factor and the raw embeddings `z`.
+    pub(crate) fn compute(
+        factor: &LowerFactor,
+        level_ends: &[usize],
+        z: &[f64],
+        prior_variance: Option<f64>,
+    ) -> Vec<LevelWeights> {
+        let mut zhat = z.to_vec();
+        factor.forward_from(&mut zhat, 0);
+        let mut out = Vec::with_capacity(level_ends.len());
+        let mut v = prior_variance;
+        let mut start = 0;
+        for &end in level_ends {
+            let mut w = zhat[..end].to_vec();
+            factor.backward(&mut w);
+            let dv: f64 = zhat[start..end].iter().map(|x| x * x).sum();
+            v = v.map(|v| (v - dv).max(0.0));
+            out.push(LevelWeights {
+                weights_f32: w.iter().map(|&x| x as f32).collect(),
+                weights: w,
+                variance: v,
+            });
+            start = end;
+        }
+        out
+    }
+}
+
+/// A precomputed BMC quadrature plan: sample directions of one or more levels, the Cholesky factor
+/// of their kernel matrix, and the weights for the measure it was built with.
+///
+/// Built by [`BmcQuadrature::builder`]; immutable, `Send + Sync`, share it with `Arc`.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// let env = SgMixture::random(1, 6, (1.0, 10.0)); // a smooth environment with exact integrals
+/// let measure = SgMeasure::diffuse(1.0)?;
+/// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+/// let plan = BmcQuadrature::builder(prior, measure.clone())
+///     .level(Sobol::new(HemisphereMap::Uniform).generate(64)?)
+///     .build()?;
+/// let est = plan.integrate(&Frame::default(), |w| env.value(w))?;
+/// let exact = env.integral(&measure);
+/// assert!(((est.mean - exact) / exact).abs().max_element() < 1e-2);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+pub struct BmcQuadrature<K = SeKernel, M = SgMeasure, F = ConstantMean> {
+    prior: GpPrior<K, F>,
+    measure: M,
+    directions: Vec<DVec3>,
+    level_ends: Vec<usize>,
+    factor: LowerFactor,
+    jitter: f64,
+    z: Vec<f64>,
+    mean_at_points: Vec<DVec3>,
+    mean_integral: DVec3,
+    prior_variance: Option<f64>,
+    weights: Vec<LevelWeights>,
+    /// Per level: `Ī − w_l · F̄`, so an estimate is `offset + w_l · Y`.
+    offsets: Vec<DVec3>,
+}
+
+impl<K, M, F> BmcQuadrature<K, M, F>
+where
+    K: KernelEmbedding<M> + Clone,
+    M: Measure + Clone,
+    F: PriorMean<M> + Clone,
+{
+    /// Starts a builder for the given prior and measure; add levels with
+    /// [`level`](BmcQuadratureBuilder::level) or [`levels`](BmcQuadratureBuilder::levels).
+    pub fn builder(prior: GpPrior<K, F>, measure: M) -> BmcQuadratureBuilder<K, M, F> {
+        BmcQuadratureBuilder::new(prior, measure)
+    }
+}
+
+impl<K, M, F> BmcQuadrature<K, M, F> {
+    /// The prior the plan was built with.
+    pub fn prior(&self) -> &GpPrior<K, F> {
+        &self.prior
+    }
+
+    /// The measure the precomputed weights are for.
+    pub fn measure(&self) -> &M {
+        &self.measure
+    }
+
+    /// The extra diagonal jitter (relative to σf²) the jitter policy added to `Q`; 0 if none.
+    pub fn jitter(&self) -> f64 {
+        self.jitter
+    }
+
+    fn check_level(&self, level: usize) -> Result<usize> {
+        if level == 0 || level > self.level_ends.len() {
+            Err(Error::LevelOutOfRange {
+                level,
+                levels: self.level_ends.len(),
+            })
+        } else {
+            Ok(level - 1)
+        }
+    }
+
+    /// The quadrature weights `w_l = Q_{≤l}⁻¹ z_{≤l}` of level `l` (length `N_l`).
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`].
+    pub fn weights(&self, level: usize) -> Result<&[f64]> {
+        Ok(&self.weights[self.check_level(level)?].weights)
+    }
+
+    /// The f32 copy of [`weights`](Self::weights) for the render-time path.
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`].
+    pub fn weights_f32(&self, level: usize) -> Result<&[f32]> {
+        Ok(&self.weights[self.check_level(level)?].weights_f32)
+    }
+
+    /// The kernel embeddings `z_i = ∫ k(x_i, ω) p(ω) dω` of all directions (raw, not whitened).
+    pub fn embeddings(&self) -> &[f64] {
+        &self.z
+    }
+
+    /// The prior mean's integral `Ī = ∫ f̄ p`.
+    pub fn mean_integral(&self) -> DVec3 {
+        self.mean_integral
+    }
+
+    /// The initial (prior) variance of the integral, `V0 = ∫∫ k p p`.
+    ///
+    /// # Errors
+    /// [`Error::Missing`] if the plan was built `with_variance(false)`.
+    pub fn prior_variance(&self) -> Result<f64> {
+        self.prior_variance.ok_or(Error::Missing {
+            what: "variances (the plan was built with_variance(false))",
+        })
+    }
+
+    /// The posterior variance of the integral after level `l`, `V_l = V0 − z_{≤l}ᵀ Q_{≤l}⁻¹ z_{≤l}`
+    /// (clamped at 0). It does not depend on the sample values.
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`]; [`Error::Missing`] if built `with_variance(false)`.
+    pub fn variance(&self, level: usize) -> Result<f64> {
+        self.weights[self.check_level(level)?]
+            .variance
+            .ok_or(Error::Missing {
+                what: "variances (the plan was built with_variance(false))",
+            })
+    }
+
+    /// The 2-norm condition number of `Q` restricted to levels `1..=level` (computed on demand by
+    /// an eigen-decomposition, O(N³)).
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`].
+    pub fn condition_number(&self, level: usize) -> Result<f64>
+    where
+        K: Kernel,
+    {
+        let n = self.level_ends[self.check_level(level)?];
+        let kernel = self.prior.kernel();
+        let diag = self.prior.noise_variance() + self.jitter * kernel.variance();
+        let mut gram = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                gram[i * n + j] = kernel.eval(self.directions[i], self.directions[j])
+                    + if i == j { diag } else { 0.0 };
+            }
+        }
+        Ok(condition_number(&gram, n))
+    }
+
+    /// Bytes of numeric data held by the plan (factor, weights, embeddings, directions).
+    pub fn bytes(&self) -> usize {
+        let w: usize = self
+            .weights
+            .iter()
+            .map(|w| w.weights.len() * 12 + std::mem::size_of::<LevelWeights>())
+            .sum();
+        self.factor.bytes()
+            + w
+            + self.z.len() * 8
+            + (self.directions.len() + self.mean_at_points.len()) * 24
+    }
+
+    /// The level-`l` estimate from f32 RGB samples with the f32 weights: the render-time path
+    /// (one pass over the samples, one multiply-add per sample and channel).
+    ///
+    /// # Errors
+    /// As [`Quadrature::estimate_rgb`].
+    pub fn estimate_rgb_f32(&self, values: &[glam::Vec3]) -> Result<Estimate<glam::Vec3>> {
+        let l = level_for_len(&self.level_ends, values.len())? - 1;
+        let w = &self.weights[l];
+        let mut acc = glam::Vec3::ZERO;
+        for (&wi, &y) in w.weights_f32.iter().zip(values) {
+            acc += wi * y;
+        }
+        let mean = self.offsets[l].as_vec3() + acc;
+        if !mean.is_finite() {
+            return Err(find_non_finite(values.iter().map(|v| v.as_dvec3())));
+        }
+        let v = w.variance.unwrap_or(0.0) as f32;
+        Ok(Estimate {
+            mean,
+            variance: glam::Vec3::splat(v),
+        })
+    }
+
+    pub(crate) fn factor(&self) -> &LowerFactor {
+        &self.factor
+    }
+
+    pub(crate) fn mean_at_points(&self) -> &[DVec3] {
+        &self.mean_at_points
+    }
+
+    pub(crate) fn level_ends(&self) -> &[usize] {
+        &self.level_ends
+    }
+
+    /// Maximum-likelihood rescaling of the posterior standard deviation from the samples:
+    /// `σ̂f²_c = σf² |L⁻¹ r_c|² / N` (THEORY §5.2), `std_c = √(V_l σ̂f²_c / σf²)`.
+    fn ml_std(&self, values: &[DVec3]) -> Option<DVec3> {
+        let l = level_for_len(&self.level_ends, values.len()).ok()? - 1;
+        let v = self.weights[l].variance?;
+        let n = values.len();
+        let mut out = DVec3::ZERO;
+        let mut r = vec![0.0; n];
+        for c in 0..3 {
+            for i in 0..n {
+                r[i] = values[i][c] - self.mean_at_points[i][c];
+            }
+            self.factor.forward_from(&mut r, 0);
+            let q: f64 = r.iter().map(|x| x * x).sum();
+            // V_l scales with σf²; σ̂f²/σf² = (rᵀ Q⁻¹ r)/N with Q at the prior σf².
+            out[c] = (v * q / n as f64).max(0.0).sqrt();
+        }
+        out.is_finite().then_some(out)
+    }
+}
+
+impl<K, M, F> Quadrature for BmcQuadrature<K, M, F>
+where
+    K: Send + Sync,
+    M: Send + Sync,
+    F: Send + Sync,
+{
+    fn directions(&self) -> &[DVec3] {
+        &self.directions
+    }
+
+    fn num_levels(&self) -> usize {
+        self.level_ends.len()
+    }
+
+    fn level_end(&self, level: usize) -> usize {
+        if level == 0 {
+            0
+        } else {
+            self.level_ends[level - 1]
+        }
+    }
+
+    fn estimate_rgb(&self, values: &[DVec3]) -> Result<Estimate<DVec3>> {
+        let l = level_for_len(&self.level_ends, values.len())? - 1;
+        let w = &self.weights[l];
+        let mut acc = DVec3::ZERO;
+        for (&wi, &y) in w.weights.iter().zip(values) {
+            acc += wi * y;
+        }
+        let mean = self.offsets[l] + acc;
+        if !mean.is_finite() {
+            return Err(find_non_finite(values.iter().copied()));
+        }
+        Ok(Estimate {
+            mean,
+            variance: DVec3::splat(w.variance.unwrap_or(0.0)),
+        })
+    }
+
+    fn estimate(&self, values: &[f64]) -> Result<Estimate<f64>> {
+        let l = level_for_len(&self.level_ends, values.len())? - 1;
+        let w = &self.weights[l];
+        let acc: f64 = w.weights.iter().zip(values).map(|(a, b)| a * b).sum();
+        let mean = self.offsets[l].x + acc;
+        if !mean.is_finite() {
+            return Err(find_non_finite(values.iter().map(|&v| DVec3::splat(v))));
+        }
+        Ok(Estimate {
+            mean,
+            variance: w.variance.unwrap_or(0.0),
+        })
+    }
+
+    fn scaled_std_dev(&self, values: &[DVec3]) -> Option<DVec3> {
+        self.ml_std(values)
+    }
+}
+
+// Keep the trait bounds used by the view path in one place.
+#[allow(dead_code)]
+fn _assert_send_sync() {
+    fn is<T: Send + Sync>() {}
+    is::<BmcQuadrature<SeKernel, SgMeasure, ConstantMean>>();
+}

@@ -1,0 +1,184 @@
+//! The run-time path for view-dependent measures: per shading point, the embeddings of each level
+//! are computed as they are needed and whitened against the precomputed joint factor, which is the
+//! paper's level-2 reuse `z2 = SGI − K21 (Q1⁻¹ z1)` in triangular form.
+
+use glam::DVec3;
+
+use super::BmcQuadrature;
+use crate::error::{Error, Result};
+use crate::estimate::{find_non_finite, level_for_len, Estimate, Quadrature};
+use crate::measure::{KernelEmbedding, Measure};
+use crate::prior::PriorMean;
+
+/// Per-shading-point state of a view-dependent BMC estimate (e.g. a glossy lobe whose axis
+/// follows the view).
+///
+/// It holds the raw and whitened embeddings of the levels computed so far (`N_l` values each), the
+/// prior mean's integral for this measure, and scratch for the weights: the state carried between
+/// levels is `ẑ_{≤l}` (THEORY §4.4) — no positions, no matrix. Reuse one `ViewState` per thread
+/// across shading points: after the first use nothing is allocated.
+///
+/// Cost per shading point: level 1, `n1` SG integrals + `n1²/2` (forward) + `n1²/2` (weights);
+/// level `l`, `n_l` SG integrals + `n_l·N_{l−1} + n_l²/2` (the reuse: only the new rows of the
+/// forward substitution) + `N_l²/2` for the final weights; then one dot product per channel.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use glam::DVec3;
+/// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.1));
+/// let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+///     .levels(Sobol::new(HemisphereMap::Uniform).levels(&[16, 16])?)
+///     .build()?;
+/// // A glossy lobe for this shading point (axis = mirror direction of the view).
+/// let lobe = SphericalGaussian::new(DVec3::new(0.6, 0.0, 0.8), 30.0, 1.0)?;
+/// let mut state = ViewState::new(false);
+/// plan.begin_view(&SgMeasure::glossy(lobe), &mut state)?;
+/// let y1 = vec![DVec3::ONE; plan.level_end(1)];
+/// let e1 = plan.estimate_view(&mut state, &y1)?;
+/// plan.refine_view(&mut state)?; // level 2 reuses level 1's whitened embeddings
+/// let y2 = vec![DVec3::ONE; plan.level_end(2)];
+/// let e2 = plan.estimate_view(&mut state, &y2)?;
+/// assert!((e1.mean - e2.mean).abs().max_element() < 1e-6); // a constant is integrated exactly
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Debug, Default)]
+pub struct ViewState<M = crate::measure::SgMeasure> {
+    measure: Option<M>,
+    z: Vec<f64>,
+    zhat: Vec<f64>,
+    w: Vec<f64>,
+    level: usize,
+    mean_integral: DVec3,
+    with_variance: bool,
+    prior_variance: Option<f64>,
+}
+
+impl<M> ViewState<M> {
+    /// An empty state; `with_variance` makes estimates carry the posterior variance, which costs
+    /// one double integral `V0` per shading point (skip it unless the variance is used).
+    #[must_use]
+    pub fn new(with_variance: bool) -> Self {
+        Self {
+            measure: None,
+            z: Vec::new(),
+            zhat: Vec::new(),
+            w: Vec::new(),
+            level: 0,
+            mean_integral: DVec3::ZERO,
+            with_variance,
+            prior_variance: None,
+        }
+    }
+
+    /// The number of levels whose embeddings are computed.
+    #[must_use]
+    pub fn level(&self) -> usize {
+        self.level
+    }
+
+    /// The raw embeddings `z_i` computed so far.
+    #[must_use]
+    pub fn embeddings(&self) -> &[f64] {
+        &self.z
+    }
+}
+
+impl<K, M, F> BmcQuadrature<K, M, F>
+where
+    K: KernelEmbedding<M> + Clone,
+    M: Measure + Clone,
+    F: PriorMean<M> + Clone,
+{
+    /// Starts a shading point with its own measure: computes level 1's embeddings for `measure`
+    /// and whitens them. The plan's precomputed factor is reused; its build measure is ignored.
+    ///
+    /// # Errors
+    /// None today; the `Result` leaves room for validating the measure.
+    pub fn begin_view(&self, measure: &M, state: &mut ViewState<M>) -> Result<()> {
+        state.z.clear();
+        state.zhat.clear();
+        state.level = 0;
+        state.mean_integral = self.prior().mean().integral(measure);
+        state.prior_variance = if state.with_variance {
+            Some(self.prior().kernel().kernel_variance(measure))
+        } else {
+            None
+        };
+        state.measure = Some(measure.clone());
+        self.refine_view(state)
+    }
+
+    /// Extends the state by the next level: `n_l` new embeddings, and only the new rows of the
+    /// forward substitution, `ẑ_l = L_ll⁻¹ (z_l − L_{l,<l} ẑ_{<l})`.
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`] if every level is already computed; [`Error::Missing`] if
+    /// [`begin_view`](Self::begin_view) was not called.
+    pub fn refine_view(&self, state: &mut ViewState<M>) -> Result<()> {
+        let measure = state.measure.as_ref().ok_or(Error::Missing {
+            what: "a view measure (call begin_view first)",
+        })?;
+        let levels = self.level_ends().len();
+        if state.level >= levels {
+            return Err(Error::LevelOutOfRange {
+                level: state.level + 1,
+                levels,
+            });
+        }
+        let start = self.level_end(state.level);
+        let end = self.level_end(state.level + 1);
+        let kernel = self.prior().kernel();
+        for &x in &self.directions()[start..end] {
+            let zi = kernel.kernel_mean(measure, x);
+            state.z.push(zi);
+            state.zhat.push(zi);
+        }
+        self.factor().forward_from(&mut state.zhat, start);
+        state.level += 1;
+        Ok(())
+    }
+
+    /// The estimate at the state's current level from `values.len() == level_end(level)` samples.
+    ///
+    /// # Errors
+    /// [`Error::LengthMismatch`] if the values do not match the state's level;
+    /// [`Error::NonFiniteSample`] for NaN/inf values; [`Error::Missing`] without `begin_view`.
+    pub fn estimate_view(
+        &self,
+        state: &mut ViewState<M>,
+        values: &[DVec3],
+    ) -> Result<Estimate<DVec3>> {
+        if state.measure.is_none() {
+            return Err(Error::Missing {
+                what: "a view measure (call begin_view first)",
+            });
+        }
+        let n = self.level_end(state.level);
+        if values.len() != n {
+            return Err(Error::LengthMismatch {
+                what: "sample values for the view state's level",
+                expected: n,
+                found: values.len(),
+            });
+        }
+        debug_assert_eq!(level_for_len(self.level_ends(), n).ok(), Some(state.level));
+        state.w.clear();
+        state.w.extend_from_slice(&state.zhat[..n]);
+        self.factor().backward(&mut state.w);
+        let mut acc = state.mean_integral;
+        for ((&wi, &y), &m) in state.w.iter().zip(values).zip(self.mean_at_points()) {
+            acc += wi * (y - m);
+        }
+        if !acc.is_finite() {
+            return Err(find_non_finite(values.iter().copied()));
+        }
+        let variance = state.prior_variance.map_or(0.0, |v0| {
+            (v0 - state.zhat[..n].iter().map(|x| x * x).sum::<f64>()).max(0.0)
+        });
+        Ok(Estimate {
+            mean: acc,
+            variance: DVec3::splat(variance),
+        })
+    }
+}

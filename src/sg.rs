@@ -1,0 +1,387 @@
+//! Spherical Gaussians (THEORY §1.1–1.4).
+//!
+//! A spherical Gaussian (SG) is `G(v) = μ exp(λ(v·ξ − 1))` with unit axis `ξ`, sharpness `λ ≥ 0`
+//! and amplitude `μ`. Products of SGs are SGs, and their integrals over the sphere and over a
+//! hemisphere have closed forms or cheap exact 1D reductions ([`crate::hemisphere`]).
+//!
+//! # Example
+//!
+//! ```
+//! use adaptive_bmc::hemisphere::Route;
+//! use adaptive_bmc::sg::SphericalGaussian;
+//! use glam::DVec3;
+//!
+//! # fn main() -> adaptive_bmc::Result<()> {
+//! let light = SphericalGaussian::new(DVec3::new(0.0, 0.6, 0.8), 40.0, 2.0)?;
+//! let lobe = SphericalGaussian::new(DVec3::Z, 10.0, 1.0)?;
+//! let prod = light.product(&lobe);
+//! let v = DVec3::new(0.0, 0.28, 0.96);
+//! assert!((prod.eval(v) - light.eval(v) * lobe.eval(v)).abs() < 1e-14);
+//! // Inner product over the sphere = sphere integral of the product.
+//! assert!((light.inner_product(&lobe) - prod.sphere_integral()).abs() < 1e-15);
+//! // Integral over the upper hemisphere around +z (a lobe well above the horizon keeps
+//! // nearly all of its mass).
+//! let h = light.hemisphere_integral(DVec3::Z, Route::Exact);
+//! assert!(h < light.sphere_integral() && h > 0.999 * light.sphere_integral());
+//! # Ok(())
+//! # }
+//! ```
+
+use glam::DVec3;
+
+use crate::hemisphere::{self, Route};
+use crate::{Error, Result};
+
+/// A spherical Gaussian `G(v) = μ exp(λ(v·ξ − 1))`: unit axis `ξ`, sharpness `λ ≥ 0`, amplitude
+/// `μ` (any finite real; negative amplitudes are allowed for signed sums).
+///
+/// The peak value `μ` is reached at `v = ξ`; the angular standard deviation is ≈ `1/√λ`. With
+/// `λ = 0` the SG is the constant `μ` (its axis is then irrelevant).
+///
+/// # Example
+///
+/// ```
+/// use adaptive_bmc::sg::SphericalGaussian;
+/// use glam::DVec3;
+/// # fn main() -> adaptive_bmc::Result<()> {
+/// let g = SphericalGaussian::new(DVec3::X, 100.0, 3.0)?;
+/// assert_eq!(g.eval(DVec3::X), 3.0);
+/// assert!((g.eval(DVec3::Y) - 3.0 * (-100.0f64).exp()).abs() < 1e-50);
+/// # Ok(())
+/// # }
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct SphericalGaussian {
+    axis: DVec3,
+    sharpness: f64,
+    amplitude: f64,
+}
+
+impl SphericalGaussian {
+    /// Accepted deviation of the axis length from 1 in [`SphericalGaussian::new`].
+    pub const UNIT_TOLERANCE: f64 = 1e-6;
+
+    /// Creates an SG, validating its parameters; the axis is renormalised.
+    ///
+    /// # Errors
+    ///
+    /// * [`Error::NonFiniteDirection`] (index 0) if an axis component is NaN or infinite;
+    /// * [`Error::NonUnitDirection`] (index 0) if `| |axis| − 1 | > 1e-6`;
+    /// * [`Error::InvalidParameter`] if `sharpness` is negative or not finite (name
+    ///   `"sharpness"`), or `amplitude` is not finite (name `"amplitude"`).
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let g = SphericalGaussian::new(DVec3::new(0.0, 0.0, 1.0 + 1e-9), 5.0, 1.0)?;
+    /// assert_eq!(g.axis(), DVec3::Z);
+    /// assert!(SphericalGaussian::new(DVec3::new(0.0, 0.0, 2.0), 5.0, 1.0).is_err());
+    /// assert!(SphericalGaussian::new(DVec3::Z, -1.0, 1.0).is_err());
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn new(axis: DVec3, sharpness: f64, amplitude: f64) -> Result<Self> {
+        if !axis.is_finite() {
+            return Err(Error::NonFiniteDirection {
+                index: 0,
+                value: axis.to_array(),
+            });
+        }
+        let length = axis.length();
+        if !((length - 1.0).abs() <= Self::UNIT_TOLERANCE) {
+            return Err(Error::NonUnitDirection {
+                index: 0,
+                length,
+                tolerance: Self::UNIT_TOLERANCE,
+            });
+        }
+        if !(sharpness.is_finite() && sharpness >= 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "sharpness",
+                value: sharpness,
+                reason: "must be finite and >= 0",
+            });
+        }
+        if !amplitude.is_finite() {
+            return Err(Error::InvalidParameter {
+                name: "amplitude",
+                value: amplitude,
+                reason: "must be finite",
+            });
+        }
+        Ok(Self {
+            axis: axis / length,
+            sharpness,
+            amplitude,
+        })
+    }
+
+    /// Creates an SG without validation, for hot paths.
+    ///
+    /// The caller guarantees a unit `axis`, a finite `sharpness ≥ 0` and a finite `amplitude`.
+    ///
+    /// # Panics
+    ///
+    /// In debug builds only, if these preconditions are violated (axis length off by more than
+    /// 1e-6).
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let g = SphericalGaussian::from_normalized(DVec3::Y, 2.0, 0.5);
+    /// assert_eq!(g.sharpness(), 2.0);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn from_normalized(axis: DVec3, sharpness: f64, amplitude: f64) -> Self {
+        debug_assert!(
+            axis.is_finite() && (axis.length() - 1.0).abs() <= Self::UNIT_TOLERANCE,
+            "axis must be a finite unit vector, got {axis:?}"
+        );
+        debug_assert!(
+            sharpness.is_finite() && sharpness >= 0.0,
+            "sharpness must be finite and >= 0, got {sharpness}"
+        );
+        debug_assert!(
+            amplitude.is_finite(),
+            "amplitude must be finite, got {amplitude}"
+        );
+        Self {
+            axis,
+            sharpness,
+            amplitude,
+        }
+    }
+
+    /// The unit axis `ξ` (direction of the peak).
+    #[inline]
+    #[must_use]
+    pub fn axis(&self) -> DVec3 {
+        self.axis
+    }
+
+    /// The sharpness `λ ≥ 0`.
+    #[inline]
+    #[must_use]
+    pub fn sharpness(&self) -> f64 {
+        self.sharpness
+    }
+
+    /// The amplitude `μ` (the peak value).
+    #[inline]
+    #[must_use]
+    pub fn amplitude(&self) -> f64 {
+        self.amplitude
+    }
+
+    /// The same lobe with another amplitude.
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let g = SphericalGaussian::from_normalized(DVec3::Z, 2.0, 1.0).with_amplitude(4.0);
+    /// assert_eq!(g.eval(DVec3::Z), 4.0);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn with_amplitude(self, amplitude: f64) -> Self {
+        Self { amplitude, ..self }
+    }
+
+    /// `G(v) = μ exp(−½ λ |v − ξ|²)`, which equals `μ exp(λ(v·ξ − 1))` for unit `v` but has no
+    /// cancellation near the peak (THEORY §1.1). Never overflows for `|v| ≤ 1`-ish inputs.
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let g = SphericalGaussian::from_normalized(DVec3::Z, 3.0, 2.0);
+    /// let v = DVec3::new(0.6, 0.0, 0.8);
+    /// assert!((g.eval(v) - 2.0 * (3.0 * (0.8 - 1.0f64)).exp()).abs() < 1e-15);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn eval(&self, v: DVec3) -> f64 {
+        self.amplitude * (-0.5 * self.sharpness * (v - self.axis).length_squared()).exp()
+    }
+
+    /// The product `G1 · G2`, itself an SG (THEORY §1.2):
+    /// `λm = |λ1 ξ1 + λ2 ξ2|`, `ξm = (λ1 ξ1 + λ2 ξ2)/λm`,
+    /// `μm = μ1 μ2 exp(−λ1 λ2 |ξ1 − ξ2|² / (λm + λ1 + λ2))`.
+    ///
+    /// `λm` is computed as `hypot(λ1 − λ2, √(λ1 λ2) |ξ1 + ξ2|)` and the exponent from `|ξ1 − ξ2|²`,
+    /// so neither cancels. In the degenerate case `λm = 0` (equal sharpness, opposite axes, or
+    /// both constant) the product is the constant `μ1 μ2 e^{−2λ1}`, returned with sharpness 0 and
+    /// `other`'s axis.
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let a = SphericalGaussian::from_normalized(DVec3::Z, 2.0, 1.0);
+    /// let b = SphericalGaussian::from_normalized(-DVec3::Z, 2.0, 3.0);
+    /// let p = a.product(&b);
+    /// assert_eq!(p.sharpness(), 0.0);
+    /// assert!((p.amplitude() - 3.0 * (-4.0f64).exp()).abs() < 1e-15);
+    /// ```
+    #[must_use]
+    pub fn product(&self, other: &Self) -> Self {
+        let (l1, l2) = (self.sharpness, other.sharpness);
+        let (a1, a2) = (self.axis, other.axis);
+        let mu = self.amplitude * other.amplitude;
+        let g = l1.sqrt() * l2.sqrt();
+        let lm = (l1 - l2).hypot(g * (a1 + a2).length());
+        let denom = lm + l1 + l2;
+        if denom == 0.0 {
+            // Both constant.
+            return Self::from_normalized(a2, 0.0, mu);
+        }
+        let q = g * (a1 - a2).length();
+        let amplitude = mu * (-(q * q) / denom).exp();
+        let s = l1 * a1 + l2 * a2;
+        let len = s.length();
+        if lm == 0.0 || !(len > 0.0) {
+            return Self::from_normalized(a2, 0.0, amplitude);
+        }
+        Self::from_normalized(s / len, lm, amplitude)
+    }
+
+    /// `∫_{S²} G = μ S(λ) = 2π μ (1 − e^{−2λ})/λ` (`4π μ` at `λ = 0`).
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// use std::f64::consts::PI;
+    /// let g = SphericalGaussian::from_normalized(DVec3::Z, 0.0, 2.0);
+    /// assert_eq!(g.sphere_integral(), 8.0 * PI);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn sphere_integral(&self) -> f64 {
+        self.amplitude * hemisphere::sphere_integral(self.sharpness)
+    }
+
+    /// The inner product `∫_{S²} G1 G2 = μm S(λm)` of two SGs (THEORY §1.3).
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// use std::f64::consts::PI;
+    /// let a = SphericalGaussian::from_normalized(DVec3::Z, 1e4, 1.0);
+    /// // Large-λ limit: 2π e^{λ1λ2/(λ1+λ2)(ξ1·ξ2 − 1)} / (λ1 + λ2) for equal axes = 2π/(2λ).
+    /// assert!((a.inner_product(&a) - 2.0 * PI / 2e4).abs() < 1e-12 * 2.0 * PI / 2e4);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn inner_product(&self, other: &Self) -> f64 {
+        self.product(other).sphere_integral()
+    }
+
+    /// `∫_{ω·n ≥ 0} G = μ H(λ, ξ·n)` over the hemisphere around the unit `normal`.
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::hemisphere::Route;
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let g = SphericalGaussian::from_normalized(DVec3::X, 8.0, 1.5);
+    /// // Axis on the horizon: half the sphere integral.
+    /// let h = g.hemisphere_integral(DVec3::Z, Route::Exact);
+    /// assert!((h - 0.5 * g.sphere_integral()).abs() < 1e-14);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn hemisphere_integral(&self, normal: DVec3, route: Route) -> f64 {
+        self.amplitude
+            * hemisphere::hemisphere_integral(self.sharpness, self.axis.dot(normal), route)
+    }
+
+    /// `∫_{ω·n ≥ 0} G (n·ω) = μ Hcos(λ, ξ·n)` over the hemisphere around the unit `normal`.
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::hemisphere::Route;
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// use std::f64::consts::PI;
+    /// let g = SphericalGaussian::from_normalized(DVec3::Z, 0.0, 1.0);
+    /// // Constant lobe: ∫_H cos = π.
+    /// assert!((g.hemisphere_cosine_integral(DVec3::Z, Route::Fast) - PI).abs() < 1e-15);
+    /// ```
+    #[inline]
+    #[must_use]
+    pub fn hemisphere_cosine_integral(&self, normal: DVec3, route: Route) -> f64 {
+        self.amplitude
+            * hemisphere::hemisphere_cosine_integral(self.sharpness, self.axis.dot(normal), route)
+    }
+
+    /// Derivative of `μ H(λ, ξ·n)` with respect to the axis `ξ`, treating `H` as a function of
+    /// `c = ξ·n`: `μ ∂H/∂c · n`, with the closed form
+    /// `∂H/∂c = 2π λ e^{−λ(1 − s)} I1e(λ s)/(λ s)`, `s = √(1 − c²)` (exact route).
+    ///
+    /// Since `ξ` is a unit vector, an optimiser should project this onto the tangent plane at
+    /// `ξ` (`g − (g·ξ) ξ`).
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::hemisphere::Route;
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let g = SphericalGaussian::from_normalized(DVec3::new(0.6, 0.0, 0.8), 5.0, 1.0);
+    /// let grad = g.hemisphere_integral_axis_gradient(DVec3::Z);
+    /// // Central difference in c = ξ·n.
+    /// let f = |c: f64| adaptive_bmc::hemisphere::hemisphere_integral(5.0, c, Route::Exact);
+    /// let h = 1e-6;
+    /// let fd = (f(0.8 + h) - f(0.8 - h)) / (2.0 * h);
+    /// assert!((grad.z - fd).abs() < 1e-7 * fd.abs());
+    /// assert_eq!(grad.x, 0.0);
+    /// ```
+    #[must_use]
+    pub fn hemisphere_integral_axis_gradient(&self, normal: DVec3) -> DVec3 {
+        let c = self.axis.dot(normal);
+        normal * (self.amplitude * hemisphere::hemisphere_integral_dc(self.sharpness, c))
+    }
+
+    /// Derivative of `μ Hcos(λ, ξ·n)` with respect to the axis `ξ`, treating `Hcos` as a function
+    /// of `c = ξ·n`: `μ ∂Hcos/∂c · n`, with
+    /// `∂Hcos/∂c = 2π λ ∫_0^{π/2} exp(−2λ sin²((e−β)/2)) (I1e(x)/x) cos³e de`,
+    /// `x = λ cosβ cos e`, `β = asin c` (exact route; positive integrand, no cancellation).
+    ///
+    /// Project onto the tangent plane at `ξ` for constrained optimisation.
+    ///
+    /// # Example
+    ///
+    /// ```
+    /// use adaptive_bmc::hemisphere::{hemisphere_cosine_integral, Route};
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// let g = SphericalGaussian::from_normalized(DVec3::new(0.8, 0.0, -0.6), 20.0, 2.0);
+    /// let grad = g.hemisphere_cosine_integral_axis_gradient(DVec3::Z);
+    /// let f = |c: f64| 2.0 * hemisphere_cosine_integral(20.0, c, Route::Exact);
+    /// let h = 1e-6;
+    /// let fd = (f(-0.6 + h) - f(-0.6 - h)) / (2.0 * h);
+    /// assert!((grad.z - fd).abs() < 1e-7 * fd.abs());
+    /// ```
+    #[must_use]
+    pub fn hemisphere_cosine_integral_axis_gradient(&self, normal: DVec3) -> DVec3 {
+        let c = self.axis.dot(normal);
+        normal * (self.amplitude * hemisphere::hemisphere_cosine_integral_dc(self.sharpness, c))
+    }
+}
