@@ -32,9 +32,9 @@
 //!
 //! | m | rel. L2 of the lobe (sphere, lobe frame) | lobe integral SG/Phong − 1 | `∫p` error, view 0° | 30° | 60° |
 //! |---|---|---|---|---|---|
-//! | 10 | 6.09e-2 | +1.00e-1 | +6.9e-2 | +6.2e-2 | +2.6e-2 |
-//! | 100 | 6.18e-3 | +1.00e-2 | +9.9e-3 | +9.9e-3 | +9.7e-3 |
-//! | 1000 | 6.19e-4 | +1.00e-3 | +1.0e-3 | +1.0e-3 | +1.0e-3 |
+//! | 10 | 6.14e-2 | +1.00e-1 | +8.0e-2 | +8.0e-2 | +8.9e-2 |
+//! | 100 | 6.13e-3 | +1.00e-2 | +9.8e-3 | +9.8e-3 | +9.8e-3 |
+//! | 1000 | 6.12e-4 | +1.00e-3 | +1.0e-3 | +1.0e-3 | +1.0e-3 |
 //!
 //! The lobe-frame numbers are view independent (`∫ SG / ∫ cos^m = (m+1)(1−e^{−2m})/m`); the
 //! `∫p` errors are relative errors of the hemispherical integral of `p = f · cos` (the measure's
@@ -87,8 +87,8 @@
 //! | α | ∫p 0° | ∫p 30° | ∫p 60° | L2 0° | L2 30° | L2 60° |
 //! |---|---|---|---|---|---|---|
 //! | 0.05 | −0.0000 | +0.0004 | −0.008 | 0.002 | 0.076 | 0.368 |
-//! | 0.1 | −0.0004 | +0.0014 | −0.029 | 0.007 | 0.089 | 0.445 |
-//! | 0.2 | −0.0076 | −0.0011 | +0.005 | 0.029 | 0.135 | 0.609 |
+//! | 0.1 | −0.0004 | +0.0014 | −0.029 | 0.007 | 0.089 | 0.444 |
+//! | 0.2 | −0.0076 | −0.0011 | +0.005 | 0.028 | 0.134 | 0.609 |
 //! | 0.3 | −0.045 | −0.016 | +0.210 | 0.065 | 0.203 | 0.683 |
 //! | 0.5 | −0.221 | −0.060 | +0.974 | 0.211 | 0.293 | 0.985 |
 //!
@@ -129,6 +129,9 @@
 //! # Ok(())
 //! # }
 //! ```
+
+// `!(x > 0.0)` is used on purpose: it rejects NaN together with the out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use std::sync::OnceLock;
@@ -539,12 +542,7 @@ impl Brdf {
                     *roughness >= MIN_ROUGHNESS && *roughness <= 1.0,
                     "must be in [1e-3, 1]",
                 )?;
-                check(
-                    "f0",
-                    *f0,
-                    *f0 >= 0.0 && *f0 <= 1.0,
-                    "must be in [0, 1]",
-                )
+                check("f0", *f0, *f0 >= 0.0 && *f0 <= 1.0, "must be in [0, 1]")
             }
             Brdf::SgSum(lobes) => lobes.validate(),
             Brdf::Sum(parts) => {
@@ -653,11 +651,13 @@ impl Brdf {
             Brdf::Lambert { albedo } => {
                 SgMeasure::diffuse(*albedo).unwrap_or_else(|_| unreachable_measure())
             }
-            Brdf::Phong { exponent, specular } => SgMeasure::glossy(SphericalGaussian::from_normalized(
-                reflect(wo),
-                *exponent,
-                specular * (exponent + 2.0) / TAU,
-            )),
+            Brdf::Phong { exponent, specular } => {
+                SgMeasure::glossy(SphericalGaussian::from_normalized(
+                    reflect(wo),
+                    *exponent,
+                    specular * (exponent + 2.0) / TAU,
+                ))
+            }
             Brdf::Microfacet {
                 distribution,
                 roughness,
@@ -1026,10 +1026,19 @@ impl SgFit {
 /// The fit is done at the given `wo` and stored in the canonical frame ([`SgLobes`]): reuse it
 /// for every azimuth of an isotropic BRDF.
 ///
-/// Measured (`tests/brdf.rs`): a known 2-lobe SG sum is recovered to 1e-13 relative L2; the
-/// GGX slice α = 0.3, f0 = 0.04, view 30° is fitted to relative L2 (uniform weight)
-/// 0.145 / 0.044 / 0.014 / 0.005 with K = 1 / 2 / 3 / 4 (the single warped lobe of
-/// [`Brdf::to_measure`] has 0.27 on the same slice).
+/// Measured (`tests/brdf.rs`, `fit_recovers_known_two_lobe_sum`, `fit_ggx_slice`): a known
+/// 2-lobe SG sum is recovered to ≈ 1e-15 relative L2 (parameters to better than 1e-6). The GGX slice
+/// α = 0.3, f0 = 0.04, view 30° (errors checked on an independent rule):
+///
+/// | K | 1 | 2 | 3 | 4 |
+/// |---|---|---|---|---|
+/// | [`FitWeight::Uniform`]: rel. L2 of `f` | 0.285 | 0.135 | 0.058 | 0.036 |
+/// | [`FitWeight::Cosine`]: rel. L2 of `p = f cos` | 0.146 | 0.083 | 0.035 | 0.017 |
+///
+/// For comparison, the single warped lobe of [`Brdf::to_measure`] has 0.437 (L2 of `f`) and
+/// 0.266 (L2 of `p`) on the same slice. The GGX tails are what limits the fit. Cost (optimised
+/// build): ≈ 10⁴ quadrature nodes; K = 1 ≈ 50 ms, K = 4 ≈ 1 s (≈ 160 LM iterations in all) —
+/// an offline / per-material step, not a per-shading-point one.
 ///
 /// # Errors
 /// * the view errors of [`Brdf::to_measure`];
@@ -1111,11 +1120,7 @@ where
     let mut values;
     loop {
         rule = Rule::around(&lobes, &weight_fn);
-        values = rule
-            .nodes
-            .iter()
-            .map(|&w| target(w))
-            .collect::<Vec<f64>>();
+        values = rule.nodes.iter().map(|&w| target(w)).collect::<Vec<f64>>();
         if let Some(&bad) = values.iter().find(|v| !v.is_finite()) {
             return Err(Error::InvalidParameter {
                 name: "brdf",
@@ -1128,7 +1133,12 @@ where
             break;
         }
         // Next lobe at the maximum of the weighted residual.
-        let norm2: f64 = rule.weights.iter().zip(&values).map(|(w, t)| w * t * t).sum();
+        let norm2: f64 = rule
+            .weights
+            .iter()
+            .zip(&values)
+            .map(|(w, t)| w * t * t)
+            .sum();
         let cost = objective(&lobes, &rule, &values);
         if !(cost > 1e-18 * norm2) {
             break;
@@ -1136,7 +1146,11 @@ where
         let residual = |w: DVec3| target(w) - model_eval(&lobes, w);
         let rscore = |w: DVec3| residual(w) * weight_fn(w).sqrt();
         let mut cands: Vec<DVec3> = rule.nodes.clone();
-        cands.extend(lobes.iter().map(|l| l.axis.with_z(l.axis.z.max(0.0)).normalize()));
+        cands.extend(
+            lobes
+                .iter()
+                .map(|l| l.axis.with_z(l.axis.z.max(0.0)).normalize()),
+        );
         let (start, s) = best_of(&cands, &rscore);
         if !(s > 0.0) {
             break;
@@ -1145,7 +1159,12 @@ where
         lobes.push(init_lobe(&residual, at));
     }
 
-    let norm2: f64 = rule.weights.iter().zip(&values).map(|(w, t)| w * t * t).sum();
+    let norm2: f64 = rule
+        .weights
+        .iter()
+        .zip(&values)
+        .map(|(w, t)| w * t * t)
+        .sum();
     let cost = objective(&lobes, &rule, &values);
     let relative_l2_error = if norm2 > 0.0 {
         (cost / norm2).sqrt()
@@ -1266,7 +1285,11 @@ fn init_lobe(g: &impl Fn(DVec3) -> f64, at: DVec3) -> Lobe {
             }
             let gw = g(w);
             let ratio = g0 / gw.max(1e-3 * g0);
-            sum += if ratio.is_finite() && ratio > 1.0 { ratio.ln() } else { 0.0 };
+            sum += if ratio.is_finite() && ratio > 1.0 {
+                ratio.ln()
+            } else {
+                0.0
+            };
             count += 1;
         }
         if count > 0 {
@@ -1409,7 +1432,12 @@ fn levenberg_marquardt(
 ) -> usize {
     let k = lobes.len();
     let np = 4 * k;
-    let norm2: f64 = rule.weights.iter().zip(values).map(|(w, t)| w * t * t).sum();
+    let norm2: f64 = rule
+        .weights
+        .iter()
+        .zip(values)
+        .map(|(w, t)| w * t * t)
+        .sum();
     let mut cost = objective(lobes, rule, values);
     let mut damping = 1e-3;
     let mut a = vec![0.0; np * np];

@@ -188,6 +188,11 @@ struct Design<'a> {
     cols: Vec<Vec<f64>>,
     /// Support of each column (cells where it is > 1e-16).
     supp: Vec<Vec<u32>>,
+    /// Cached Gram matrix `Σ Ω g_j g_k` (row-major, `cap × cap`, only the leading `K × K` used).
+    g: Vec<f64>,
+    /// Cached right-hand sides `Σ Ω f g_j`.
+    h: Vec<DVec3>,
+    cap: usize,
 }
 
 fn lobe_column(grid: &SphereGrid, axis: DVec3, lam: f64) -> (Vec<f64>, Vec<u32>) {
@@ -204,25 +209,72 @@ fn lobe_column(grid: &SphereGrid, axis: DVec3, lam: f64) -> (Vec<f64>, Vec<u32>)
 }
 
 impl<'a> Design<'a> {
-    fn new(grid: &'a SphereGrid) -> Self {
+    fn new(grid: &'a SphereGrid, cap: usize) -> Self {
         Self {
             grid,
             shapes: Vec::new(),
             cols: Vec::new(),
             supp: Vec::new(),
+            g: vec![0.0; cap * cap],
+            h: vec![DVec3::ZERO; cap],
+            cap,
         }
+    }
+    fn refresh(&mut self, j: usize) {
+        for k in 0..self.shapes.len() {
+            let v = self.gram_entry(j, k);
+            self.g[j * self.cap + k] = v;
+            self.g[k * self.cap + j] = v;
+        }
+        self.h[j] = self.rhs_entry(j);
     }
     fn push(&mut self, axis: DVec3, lam: f64) {
         let (c, s) = lobe_column(self.grid, axis, lam);
         self.shapes.push((axis, lam));
         self.cols.push(c);
         self.supp.push(s);
+        self.refresh(self.shapes.len() - 1);
     }
     fn set(&mut self, j: usize, axis: DVec3, lam: f64) {
         let (c, s) = lobe_column(self.grid, axis, lam);
         self.shapes[j] = (axis, lam);
         self.cols[j] = c;
         self.supp[j] = s;
+        self.refresh(j);
+    }
+    /// Energy constraints: for the whole sphere and for a cap around every narrow lobe (from
+    /// `first_narrow`), `Σ_k x_k ∫_C g_k = ∫_C f`, as heavily weighted extra rows `(a, b, w)`.
+    fn constraints(&self, first_narrow: usize) -> Vec<(Vec<f64>, DVec3, f64)> {
+        let grid = self.grid;
+        let k = self.shapes.len();
+        let mut out = Vec::new();
+        let mut caps: Vec<Option<(DVec3, f64)>> = vec![None];
+        let cell = std::f64::consts::PI / grid.height as f64;
+        for &(axis, lam) in &self.shapes[first_narrow.min(k)..] {
+            caps.push(Some((axis, (3.0 / lam.sqrt()).max(2.0 * cell))));
+        }
+        for cap in caps {
+            let mut a = vec![0.0; k];
+            let mut b = DVec3::ZERO;
+            let mut area = 0.0;
+            for (m, d) in grid.directions.iter().enumerate() {
+                if let Some((axis, rho)) = cap {
+                    if (*d - axis).length() >= rho {
+                        continue;
+                    }
+                }
+                let w = grid.solid_angles[m];
+                area += w;
+                b += grid.values[m] * w;
+                for (aj, col) in a.iter_mut().zip(&self.cols) {
+                    *aj += w * col[m];
+                }
+            }
+            if area > 0.0 {
+                out.push((a, b, 1000.0 / area));
+            }
+        }
+        out
     }
     fn gram_entry(&self, j: usize, k: usize) -> f64 {
         let (a, b) = if self.supp[j].len() <= self.supp[k].len() {
@@ -346,18 +398,27 @@ fn nnls(g: &[f64], h: &[f64], k: usize) -> Vec<f64> {
     x
 }
 
-/// Amplitudes by NNLS per channel and the weighted squared residual `Σ Ω |f − mix|²`.
-fn solve_amplitudes(d: &Design<'_>, total_sq: f64) -> (Vec<DVec3>, f64) {
+/// Amplitudes by NNLS per channel (grid least squares plus the energy constraints of
+/// [`Design::constraints`]); returns them, the augmented objective and the plain grid
+/// `Σ Ω |f − mix|²`.
+fn solve_amplitudes(d: &Design<'_>, total_sq: f64, first_narrow: usize) -> (Vec<DVec3>, f64, f64) {
     let k = d.shapes.len();
-    let mut g = vec![0.0; k * k];
-    for j in 0..k {
-        for i in 0..=j {
-            let v = d.gram_entry(i, j);
-            g[i * k + j] = v;
-            g[j * k + i] = v;
+    let g0: Vec<f64> = (0..k * k)
+        .map(|ij| d.g[(ij / k) * d.cap + ij % k])
+        .collect();
+    let h0: Vec<DVec3> = d.h[..k].to_vec();
+    let mut g = g0.clone();
+    let mut h = h0.clone();
+    let mut aug_const = 0.0;
+    for (a, b, w) in d.constraints(first_narrow) {
+        for i in 0..k {
+            h[i] += b * (w * a[i]);
+            for j in 0..k {
+                g[i * k + j] += w * a[i] * a[j];
+            }
         }
+        aug_const += w * b.length_squared();
     }
-    let h: Vec<DVec3> = (0..k).map(|j| d.rhs_entry(j)).collect();
     let scale: Vec<f64> = (0..k)
         .map(|j| 1.0 / g[j * k + j].max(1e-300).sqrt())
         .collect();
@@ -365,23 +426,28 @@ fn solve_amplitudes(d: &Design<'_>, total_sq: f64) -> (Vec<DVec3>, f64) {
         .map(|ij| g[ij] * scale[ij / k] * scale[ij % k])
         .collect();
     let mut amps = vec![DVec3::ZERO; k];
-    let mut sse = total_sq;
     for c in 0..3 {
         let hc: Vec<f64> = (0..k).map(|j| h[j][c] * scale[j]).collect();
         let y = nnls(&gs, &hc, k);
-        let mut quad = 0.0;
-        for i in 0..k {
-            for j in 0..k {
-                quad += y[i] * gs[i * k + j] * y[j];
-            }
-        }
-        let lin: f64 = y.iter().zip(&hc).map(|(a, b)| a * b).sum();
-        sse += quad - 2.0 * lin;
         for j in 0..k {
             amps[j][c] = y[j] * scale[j];
         }
     }
-    (amps, sse.max(0.0))
+    let objective = |g: &[f64], h: &[DVec3], base: f64| -> f64 {
+        let mut v = base;
+        for c in 0..3 {
+            for i in 0..k {
+                v -= 2.0 * amps[i][c] * h[i][c];
+                for j in 0..k {
+                    v += amps[i][c] * g[i * k + j] * amps[j][c];
+                }
+            }
+        }
+        v.max(0.0)
+    };
+    let aug = objective(&g, &h, total_sq + aug_const);
+    let sse = objective(&g0, &h0, total_sq);
+    (amps, aug, sse)
 }
 
 /// Fits a non-negative RGB SG mixture to the environment `f` (world direction → radiance).
@@ -412,7 +478,7 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> EnvFit {
         .map(|(v, w)| v.length_squared() * w)
         .sum();
     let broad = options.lobes - 1 - options.narrow_lobes;
-    let mut d = Design::new(grid);
+    let mut d = Design::new(grid, options.lobes);
     d.push(DVec3::Z, 0.0);
     if broad > 0 {
         let spacing = (4.0 * std::f64::consts::PI / broad as f64).sqrt();
@@ -432,8 +498,8 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> EnvFit {
         2.0
     }
     .min(lam_max);
-    let (mut amps, mut sse) = solve_amplitudes(&d, total_sq);
     let first_narrow = d.shapes.len();
+    let (mut amps, mut obj, mut sse) = solve_amplitudes(&d, total_sq, first_narrow);
     for _ in 0..options.narrow_lobes {
         // Residual luminance at the cells.
         let res: Vec<f64> = (0..grid.values.len())
@@ -469,15 +535,16 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> EnvFit {
         }
         let lam = lam.clamp(lam_min_narrow, lam_max);
         d.push(axis, lam);
-        let (a, s) = solve_amplitudes(&d, total_sq);
+        let (a, o, s) = solve_amplitudes(&d, total_sq, first_narrow);
         amps = a;
+        obj = o;
         sse = s;
     }
     // Coordinate sweeps over the narrow lobes' sharpness.
     for _ in 0..options.sharpness_sweeps {
         for j in first_narrow..d.shapes.len() {
             let (axis, lam0) = d.shapes[j];
-            let mut best = (sse, lam0, amps.clone());
+            let mut best = (obj, lam0, amps.clone(), sse);
             for fct in [
                 0.5,
                 std::f64::consts::FRAC_1_SQRT_2,
@@ -489,14 +556,15 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> EnvFit {
                     continue;
                 }
                 d.set(j, axis, lam);
-                let (a, s) = solve_amplitudes(&d, total_sq);
-                if s < best.0 {
-                    best = (s, lam, a);
+                let (a, o, s) = solve_amplitudes(&d, total_sq, first_narrow);
+                if o < best.0 {
+                    best = (o, lam, a, s);
                 }
             }
             d.set(j, axis, best.1);
-            sse = best.0;
+            obj = best.0;
             amps = best.2;
+            sse = best.3;
         }
     }
     let lobes: Vec<RgbLobe> = d

@@ -14,9 +14,9 @@
 //!
 //! * [`Route::Exact`] — the reduction to a 1D integral with the exponentially scaled Bessel
 //!   function `I0e` (THEORY §1.4), integrated by 16-point Gauss–Legendre on panels graded towards
-//!   the peak. Accurate to ≈ 1e-14 relative.
+//!   the peak. Accurate to ≈ 1e-15 relative (≤ 1e-13 even for values near underflow).
 //! * [`Route::Fast`] — a residual table on top of Tokuyoshi's (2022) closed-form approximation
-//!   (THEORY §1.5), for render time. Accurate to ≈ 1e-6 of `S(λ)`.
+//!   (THEORY §1.5), for render time. Error ≤ 1e-5 of `S(λ)`; ≈ 60 ns per call instead of 4–12 µs.
 //!
 //! Both routes accept any `λ ≥ 0` (including `0`, where the lobe is the constant 1, and `+∞`,
 //! where every integral is 0) and clamp `c` to `[−1, 1]`. Values never overflow; they underflow
@@ -41,7 +41,7 @@
 //! // λ = 0: the lobe is the constant 1.
 //! assert_eq!(hemisphere_integral(0.0, c, Route::Exact), 2.0 * PI);
 //! assert_eq!(hemisphere_cosine_integral(0.0, c, Route::Fast), PI);
-//! // The fast route agrees with the exact one to ~1e-6 of S(λ).
+//! // The fast route agrees with the exact one to ~1e-5 of S(λ).
 //! let fast = hemisphere_cosine_integral(lambda, c, Route::Fast);
 //! let exact = hemisphere_cosine_integral(lambda, c, Route::Exact);
 //! assert!((fast - exact).abs() < 1e-5 * sphere_integral(lambda));
@@ -65,22 +65,65 @@ pub enum Route {
     /// angle (so that `sin`/`cos` of both the horizon and the pole are exact); each half uses
     /// 16-point Gauss–Legendre panels at the peak and at geometrically growing distances
     /// `2^{j−1} h` from it (`h = min(λ^{−1/2}, 1/(λ sin d))`, `d` the distance from the peak to the
-    /// interval), dropping breaks beyond a 50-e-fold decay: at most ≈ 20 panels, typically 2–14.
-    /// Cost ≈ 2–10 µs per call.
+    /// interval), cutting the tail beyond a 60-e-fold decay and skipping a half whose share is
+    /// below 1e-17: 2–3 panels at small λ, at most 17 (272 integrand evaluations) at large λ.
     ///
-    /// **Accuracy** (measured against an independent brute-force 2D Gauss–Legendre quadrature in
-    /// `(elevation, azimuth)`, λ ∈ [1e-4, 1e4] × elevation ∈ [−90°, 90°]; see
-    /// `tests/sg_integrals.rs`): worst relative error ≈ 1e-14 for values above 1e-280, and
-    /// ≈ 1e-15 on the closed special values of THEORY §1.4. The input `c` itself is the main
-    /// error source far below the horizon at large λ, where `H` varies like `e^{−λ(1−cosβ)}`:
-    /// a relative perturbation `ε` of `c` changes `H` by ≈ `λ |c| ε`.
+    /// **Accuracy**, measured against an independent brute-force 2D Gauss–Legendre quadrature in
+    /// `(elevation, azimuth)` without the Bessel reduction, λ ∈ [1e-4, 1e4] (17 values) ×
+    /// elevation ∈ [−90°, 90°] (13 values), see `tests/sg_integrals.rs`: typically 1e-15
+    /// relative; worst 5.6e-14 (`H`) and 6.7e-14 (`Hcos`), for values near `e^{−234}`. Against
+    /// the closed special values of THEORY §1.4 for λ ∈ [1e-6, 1e6]: `H(λ,1)`, `H(λ,0)`,
+    /// `Hcos(λ,1)` ≤ 5e-16; `H(λ,−1)` and `Hcos(λ,−1)` 5.8e-14 (values down to 1e-280); the
+    /// complement identity `H(λ,c) + H(λ,−c) = S(λ)` to 5e-16 of `S`, the `Hcos` antisymmetry
+    /// identity to 7e-16. The residual error is the conditioning of the exponential, not the
+    /// quadrature: a value `≈ e^{−X}` carries a relative error ≈ `X · 1e-16`, and far below the
+    /// horizon at large λ a relative perturbation `ε` of `c` itself changes `H` by ≈ `λ |c| ε`.
+    ///
+    /// Cost ≈ 4 µs per call for λ ≤ 1 (2–3 panels), ≈ 12 µs for λ ≥ 100.
     #[default]
     Exact,
-    /// Render-time approximation: a precomputed residual table on top of Tokuyoshi's
-    /// closed-form approximation (THEORY §1.5–1.6), evaluated with one `erf`, one `expm1`, one
-    /// `log10`, two square roots and a bicubic (Catmull-Rom) lookup, without allocation.
+    /// Render-time approximation: a residual table on top of Tokuyoshi's closed-form
+    /// approximation (THEORY §1.5–1.6). One call costs one `erf` (two for λ < 72), one `expm1`,
+    /// one `log10`, two square roots and a 4×4 bicubic (Catmull-Rom) lookup, without
+    /// allocation: ≈ 60 ns per call, ≈ 150–200× cheaper than the exact route.
     ///
-    /// TABLE-DOCS
+    /// **Method.** Both integrals are normalised by their closed-form pole values,
+    /// `R = H/H(λ,1)` and `Rc = Hcos/Hcos(λ,1)`, and split into a base plus a tabulated residual:
+    ///
+    /// ```text
+    /// t(c) = ½ + ½ erf(sT c)/erf(sT)                  (Tokuyoshi's sigmoid, sT(λ) as in THEORY §1.5)
+    /// R  ≈ e^{−λ} + (1 − e^{−λ}) t(c)          + D_H(log10 λ, v)
+    /// Rc ≈ c t(c) + Rc(λ,−1) (1 − t(c))        + D_C(log10 λ, v)
+    /// Rc(λ,−1) = e^{−λ} (1 − e^{−λ} − λe^{−λ}) / (λ − 1 + e^{−λ})   (closed form)
+    /// ```
+    ///
+    /// Both bases are exact at `c = ±1`. The table coordinate is the algebraic sigmoid
+    /// `v = (z/√(6 + z²)) / (sT/√(6 + sT²))`, `z = sT c`, which concentrates nodes in the
+    /// transition `|c| ≲ 1/√λ` without starving the tails.
+    ///
+    /// **Table.** `log10 λ ∈ [−3, 6]` at 16 nodes per decade (145) × 65 nodes in `v ∈ [−1, 1]`,
+    /// plus one ghost node on every side: 2 tables × 147 × 67 `f32` = 78 792 bytes (77 KiB).
+    /// Built from the exact route the first time the fast route is used (a `OnceLock`;
+    /// ≈ 19 700 exact evaluations, ≈ 0.3 s in an optimised build, ≈ 1 s in an unoptimised
+    /// one). Outside the table: for `λ < 1e-3` the second-order Taylor series in λ
+    /// (relative error < 1e-9); for `λ > 1e6` the residual at `λ = 1e6` scaled by `√(1e6/λ)` (it
+    /// decays like `λ^{−1/2}`), whose measured error keeps shrinking (below).
+    ///
+    /// **Accuracy**, measured against [`Route::Exact`] on 321 log-spaced `λ ∈ [1e-4, 1e4]` ×
+    /// 361 axis elevations from −90° to 90° (0.5° steps):
+    ///
+    /// | integral | worst absolute error / `S(λ)` | worst relative error for `c ≥ 0` |
+    /// |----------|--------------------------------|----------------------------------|
+    /// | `H`      | 4.3e-6 (at λ ≈ 5)              | 4.6e-6                           |
+    /// | `Hcos`   | 7.1e-6 (at λ ≈ 3)              | 3.4e-5 (at λ ≈ 3, `c = 0`)       |
+    ///
+    /// For `λ ∈ [1e4, 1e8]` the worst errors are 1.4e-9 (`H`) and 1.2e-7 (`Hcos`) of `S(λ)`;
+    /// relative for `c ≥ 0`: 1.4e-9 and 1.2e-5 (`Hcos` at `c ≈ 0`, where it is smallest).
+    /// `tests/sg_integrals.rs` asserts `|error| ≤ 1e-5 S(λ)` and relative errors (for `c ≥ 0`)
+    /// ≤ 1e-5 (`H`) and 5e-5 (`Hcos`). Below the horizon only the absolute error is controlled:
+    /// values that are tiny compared to `S(λ)` (lobe far below the horizon) are not relatively
+    /// accurate; use [`Route::Exact`] if they matter. Results are clamped to
+    /// `[0, H(λ,1)]` and `[0, Hcos(λ,1)]`.
     Fast,
 }
 
@@ -104,7 +147,10 @@ pub enum Route {
 /// ```
 #[must_use]
 pub fn sphere_integral(lambda: f64) -> f64 {
-    debug_assert!(!(lambda < 0.0), "sharpness must be >= 0, got {lambda}");
+    debug_assert!(
+        lambda.is_nan() || lambda >= 0.0,
+        "sharpness must be >= 0, got {lambda}"
+    );
     if lambda < 1e-8 {
         // 2π(1 − e^{−2λ})/λ = 4π (1 − λ + 2λ²/3 − …)
         return 4.0 * PI * (1.0 - lambda * (1.0 - lambda * (2.0 / 3.0)));
@@ -180,7 +226,10 @@ pub fn hemisphere_cosine_integral(lambda: f64, c: f64, route: Route) -> f64 {
 /// Derivation: tilting the hemisphere relative to the lobe only moves its boundary, so
 /// `∂H/∂β` is the horizon-circle integral `∮ G cos φ dφ = 2π e^{−λ} I1(λ s)`; `dβ/dc = 1/s`.
 pub(crate) fn hemisphere_integral_dc(lambda: f64, c: f64) -> f64 {
-    debug_assert!(!(lambda < 0.0), "sharpness must be >= 0, got {lambda}");
+    debug_assert!(
+        lambda.is_nan() || lambda >= 0.0,
+        "sharpness must be >= 0, got {lambda}"
+    );
     if lambda == 0.0 || lambda == f64::INFINITY {
         return 0.0;
     }
@@ -219,7 +268,10 @@ enum Kernel {
 /// Exact route: `2π ∫_0^{π/2} …` split at 45°, lower half in elevation, upper half in polar
 /// angle.
 fn exact(lambda: f64, c: f64, kernel: Kernel) -> f64 {
-    debug_assert!(!(lambda < 0.0), "sharpness must be >= 0, got {lambda}");
+    debug_assert!(
+        lambda.is_nan() || lambda >= 0.0,
+        "sharpness must be >= 0, got {lambda}"
+    );
     if c.is_nan() || lambda.is_nan() {
         return f64::NAN;
     }
@@ -230,17 +282,18 @@ fn exact(lambda: f64, c: f64, kernel: Kernel) -> f64 {
         return match kernel {
             Kernel::Plain => TAU,
             Kernel::Cosine => PI,
-            // λ·(∫ ½ cos³ e de) at λ = 0 is 0; the caller multiplies by λ.
-            Kernel::CosineDerivative => TAU * 0.5 * (2.0 / 3.0),
+            // 2π ∫_0^{π/2} ½ cos³e de (I1e(0)/0 = ½).
+            Kernel::CosineDerivative => TAU / 3.0,
         };
     }
     let c = c.clamp(-1.0, 1.0);
-    let s = ((1.0 - c) * (1.0 + c)).sqrt(); // cos β = sin γ
-    let beta = c.atan2(s); // axis elevation
-    let gamma = s.atan2(c); // axis polar angle
-                            // Skip a half whose exponential factor stays below e^{−skip} of the global peak: its share is
-                            // then < 1e-17 of the total (the bound allows for the I0e and Jacobian factors, ≥ λ^{−5/2}
-                            // at the peak up to a constant).
+    // cos β = sin γ, with β the axis elevation and γ its polar angle.
+    let s = ((1.0 - c) * (1.0 + c)).sqrt();
+    let beta = c.atan2(s);
+    let gamma = s.atan2(c);
+    // Skip a half whose exponential factor stays below e^{−skip} of the global peak: its share
+    // is then < 1e-17 of the total (the bound allows for the I0e and Jacobian factors, which
+    // are ≥ λ^{−5/2} at the peak up to a constant).
     let decay = |d: f64| {
         let x = (0.5 * d).sin();
         2.0 * lambda * x * x
@@ -248,28 +301,42 @@ fn exact(lambda: f64, c: f64, kernel: Kernel) -> f64 {
     let dist = |lo: f64, hi: f64| (lo - beta).max(beta - hi).max(0.0);
     let peak = decay(dist(0.0, 2.0 * FRAC_PI_4));
     let skip = 43.0 + 2.5 * lambda.ln_1p();
+    // Both halves are parameterised by the offset w from the peak (`w = e − β` below the seam,
+    // `w = θ − γ` above it). The seam sits at `w = ±(π/4 − β)` in both, computed once, so that a
+    // peak on the seam is neither cut nor doubled by the rounding of `β + γ ≈ π/2` (which would
+    // cost ≈ 1e-16 √λ relative).
+    let seam = FRAC_PI_4 - beta;
     let lower = if decay(dist(0.0, FRAC_PI_4)) - peak >= skip {
         0.0
     } else {
-        half_integral(lambda, s, beta, false, kernel)
+        half_integral(lambda, s, beta, -beta, seam, false, kernel)
     };
     let upper = if decay(dist(FRAC_PI_4, 2.0 * FRAC_PI_4)) - peak >= skip {
         0.0
     } else {
-        half_integral(lambda, s, gamma, true, kernel)
+        half_integral(lambda, s, gamma, -gamma, -seam, true, kernel)
     };
     TAU * (lower + upper)
 }
 
-/// `∫_0^{π/4}` of the reduced integrand in the variable `t` (elevation if `!polar`, polar angle
-/// if `polar`), whose exponential factor peaks at `t = p`.
+/// The integral over one half (≈ 45°) of the reduced integrand in the variable `t` (elevation if
+/// `!polar`, polar angle if `polar`), whose exponential factor peaks at `t = p`; the half is
+/// `t − p ∈ [w_lo, w_hi]`.
 ///
-/// The integration variable is the offset `u = t − t0` from the clamped peak `t0`, so that
-/// `t − p = u + (t0 − p)` is exact however narrow the peak (λ up to 1e300).
-fn half_integral(lambda: f64, s: f64, p: f64, polar: bool, kernel: Kernel) -> f64 {
-    const Q: f64 = FRAC_PI_4;
-    let t0 = p.clamp(0.0, Q);
-    let delta = t0 - p; // 0 if the peak is inside
+/// The integration variable is the offset `u` from the peak clamped into the half (`w0`), so
+/// that `t − p = u + w0` is exact however narrow the peak (λ up to 1e300).
+fn half_integral(
+    lambda: f64,
+    s: f64,
+    p: f64,
+    w_lo: f64,
+    w_hi: f64,
+    polar: bool,
+    kernel: Kernel,
+) -> f64 {
+    let w0 = w_lo.max(w_hi.min(0.0));
+    let t0 = p + w0;
+    let delta = w0; // 0 if the peak is inside
     let mut h = 1.0 / lambda.sqrt();
     if delta != 0.0 {
         // The integrand decays from t0 at rate λ sin|δ|.
@@ -284,8 +351,8 @@ fn half_integral(lambda: f64, s: f64, p: f64, polar: bool, kernel: Kernel) -> f6
     };
     let base = half_sq(0.0);
     let drop = |u: f64| 2.0 * lambda * (half_sq(u) - base);
-    let mut lo = -t0;
-    let mut hi = Q - t0;
+    let mut lo = w_lo - w0;
+    let mut hi = w_hi - w0;
     let mut breaks = peak_breaks(0.0, h, lo, hi);
     // Keep a break only while the exponential factor at the previous (inner) break has decayed by
     // less than TAIL e-folds, and cut the interval at the outermost break if the factor has
@@ -560,7 +627,10 @@ fn small_lambda_series(lambda: f64, c: f64, cosine: bool) -> f64 {
 }
 
 fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
-    debug_assert!(!(lambda < 0.0), "sharpness must be >= 0, got {lambda}");
+    debug_assert!(
+        lambda.is_nan() || lambda >= 0.0,
+        "sharpness must be >= 0, got {lambda}"
+    );
     if c.is_nan() || lambda.is_nan() {
         return f64::NAN;
     }

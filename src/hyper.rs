@@ -314,9 +314,10 @@ pub enum Rule {
 }
 
 impl Default for Rule {
-    /// [`Rule::HeldOutIntegral`]: the only rule that was never more than a few percent worse than
-    /// QMC in the study of `docs/hyperparameters.md`; the likelihood rules pick degenerate short
-    /// length scales on maps with a sun or lamps.
+    /// [`Rule::HeldOutIntegral`]. In the study of `docs/hyperparameters.md` (6 maps, n = 20/40/80,
+    /// 1024 normals, diffuse) it was the only rule better than QMC on most cases with every mean
+    /// (SG-mixture mean: 17/18 cases, median RMSE ratio 0.35; ML-II and LOO: ≈ 1.0 with the
+    /// constant means, because they pick ℓ at the bounds on maps with a sun or lamps).
     fn default() -> Self {
         Rule::HeldOutIntegral
     }
@@ -367,14 +368,14 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     /// Default rule, GLS mean, spacing-bounded `ℓ ∈ [ℓ_min, 3]` on 20 points, `η ∈ {1e-8, 1e-7, …,
-    /// 1e-1}`, 12 golden-section steps, luminance, diffuse measure (albedo 1).
+    /// 1}` (decades), 12 golden-section steps, luminance, diffuse measure (albedo 1).
     fn default() -> Self {
         Self {
             rule: Rule::default(),
             mean: MeanModel::Gls,
             length_scale_bounds: None,
             length_scale_grid: 20,
-            noise_ratios: (0..8).map(|k| 10f64.powi(k - 8)).collect(),
+            noise_ratios: (0..9).map(|k| 10f64.powi(k - 8)).collect(),
             refine_iterations: 12,
             channels: Channels::Luminance,
             measure: SgMeasure::diffuse(1.0).expect("albedo 1 is valid"),

@@ -124,7 +124,10 @@ impl SgMeasure {
                 what: "measure terms",
             });
         }
-        if let Some(t) = terms.iter().find(|t| !(t.lobe.amplitude() >= 0.0)) {
+        if let Some(t) = terms
+            .iter()
+            .find(|t| t.lobe.amplitude().is_nan() || t.lobe.amplitude() < 0.0)
+        {
             return Err(Error::InvalidParameter {
                 name: "amplitude",
                 value: t.lobe.amplitude(),

@@ -122,7 +122,7 @@ impl ColorEntropy {
         let (mut num, mut den) = (0.0, 0.0);
         for c in 0..3 {
             let total = sum[c];
-            if !(total > 0.0) || !total.is_finite() {
+            if total.is_nan() || total <= 0.0 || total.is_infinite() {
                 continue;
             }
             let mut h = 0.0;

@@ -10,6 +10,7 @@
 use std::sync::OnceLock;
 
 /// Chebyshev coefficients of `exp(-x) I0(x)` on `[0, 8]` (argument `x/2 - 2`).
+#[allow(clippy::excessive_precision)] // the published Cephes digits, kept verbatim
 const I0_A: [f64; 30] = [
     -4.415_341_646_479_339_379_50e-18,
     3.330_794_518_822_238_097_83e-17,
@@ -44,6 +45,7 @@ const I0_A: [f64; 30] = [
 ];
 
 /// Chebyshev coefficients of `exp(-x) sqrt(x) I0(x)` on `[8, ∞)` (argument `32/x - 2`).
+#[allow(clippy::excessive_precision)] // the published Cephes digits, kept verbatim
 const I0_B: [f64; 25] = [
     -7.233_180_487_874_753_954_56e-18,
     -4.830_504_485_944_182_071_26e-18,
@@ -73,6 +75,7 @@ const I0_B: [f64; 25] = [
 ];
 
 /// Chebyshev coefficients of `exp(-x) I1(x) / x` on `[0, 8]` (argument `x/2 - 2`).
+#[allow(clippy::excessive_precision)] // the published Cephes digits, kept verbatim
 const I1_A: [f64; 29] = [
     2.777_914_112_761_046_399_59e-18,
     -2.111_421_214_358_166_081_15e-17,
@@ -106,6 +109,7 @@ const I1_A: [f64; 29] = [
 ];
 
 /// Chebyshev coefficients of `exp(-x) sqrt(x) I1(x)` on `[8, ∞)` (argument `32/x - 2`).
+#[allow(clippy::excessive_precision)] // the published Cephes digits, kept verbatim
 const I1_B: [f64; 25] = [
     7.517_296_310_842_104_813_53e-18,
     4.414_348_323_071_707_911_51e-18,
@@ -282,8 +286,8 @@ pub(crate) fn integrate_panels(f: impl Fn(f64) -> f64, a: f64, b: f64, breaks: &
     let mut total = 0.0;
     let mut lo = a;
     for &t in pts.iter().chain(std::iter::once(&b)) {
-        // Clip to (a, b] and skip duplicates / non-increasing points (NaN fails `t > lo`).
-        if !(t > lo) || t > b {
+        // Clip to (a, b] and skip NaN, duplicates and non-increasing points.
+        if t.is_nan() || t <= lo || t > b {
             continue;
         }
         let hi = t;
@@ -439,6 +443,15 @@ mod tests {
         assert!(br.windows(2).all(|w| w[0] < w[1]));
         assert!(br.iter().all(|&t| t > 0.0 && t < 1.0));
         assert!(br.contains(&0.3));
+        // All 21 points when the interval is wide enough; t0 ± 2^9 h are the outermost.
+        let all = peak_breaks(0.5, 1e-4, 0.0, 1.0);
+        assert_eq!(all.len(), 21);
+        assert_eq!(
+            (all[0], all[10], all[20]),
+            (0.5 - 512e-4, 0.5, 0.5 + 512e-4)
+        );
+        // A peak on the boundary keeps one side only.
+        assert_eq!(peak_breaks(1.0, 1e-4, 0.0, 1.0).len(), 10);
         let v = integrate_panels(f, 0.0, 1.0, &br);
         let exact = std::f64::consts::PI.sqrt() / 100.0;
         assert!((v - exact).abs() < 1e-15 * exact * 10.0, "{v} vs {exact}");

@@ -36,12 +36,12 @@ fn temp_dir(name: &str) -> PathBuf {
 
 /// Map with a bright spot, a gradient and black rows (zero-luminance rows and
 /// columns must be handled by the sampler).
-fn structured_map(w: usize, h: usize) -> EnvMap {
+fn structured_map(w: usize, h: usize, spot: f32) -> EnvMap {
     EnvMap::from_fn(w, h, |i, j| {
         if i >= h - 2 {
             return [0.0; 3];
         }
-        let spot = if i == h / 4 && j == w / 3 { 500.0 } else { 0.0 };
+        let spot = if i == h / 4 && j == w / 3 { spot } else { 0.0 };
         let g = (j as f32 / w as f32) * 2.0 + 0.05;
         [g + spot, 0.5 * g + spot, 0.1 + spot]
     })
@@ -125,12 +125,12 @@ fn bundled_maps_match_an_independent_decode() {
     let mut negatives = 0;
     for (x, y, p) in raw.enumerate_pixels() {
         let t = map.texels[y as usize * map.width + x as usize];
-        for c in 0..3 {
-            if p.0[c] < 0.0 {
+        for (&clamped, &decoded) in t.iter().zip(&p.0) {
+            if decoded < 0.0 {
                 negatives += 1;
-                assert_eq!(t[c], 0.0);
+                assert_eq!(clamped, 0.0);
             } else {
-                assert_eq!(t[c], p.0[c]);
+                assert_eq!(clamped, decoded);
             }
         }
     }
@@ -211,8 +211,10 @@ fn downsample_preserves_the_sphere_integral() {
 
 #[test]
 fn env_pdf_integrates_to_one() {
+    // (a very bright single texel would make the unaligned midpoint grid's
+    // edge error dominate, so the spot is moderate here)
     let maps = [
-        structured_map(64, 32),
+        structured_map(64, 32, 20.0),
         envmap::default_map().unwrap().downsample(8),
     ];
     for map in &maps {
@@ -241,7 +243,7 @@ fn env_pdf_integrates_to_one() {
 
 #[test]
 fn env_samples_follow_their_pdf() {
-    let map = structured_map(16, 8);
+    let map = structured_map(16, 8, 500.0);
     let s = EnvSampler::new(&map);
     let mut rng = SplitMix64::new(7);
     let n = 400_000;
@@ -270,6 +272,12 @@ fn env_samples_follow_their_pdf() {
         hist[((i * w + j) * sub + si) * sub + sj] += 1;
     }
     assert!(pdf_mismatch < n / 1000, "{pdf_mismatch} pdf mismatches");
+    for _ in 0..10_000 {
+        let (d, pdf, (tu, tv)) = s.sample_with_uv(rng.next_2d());
+        let (u, v) = dir_to_uv(d);
+        assert!((tu - u).abs() < 1e-9 && (tv - v).abs() < 1e-9, "{d}");
+        assert!(pdf > 0.0);
+    }
     let mean = sum / n as f64;
     let se = ((sq / n as f64 - mean * mean) / n as f64).sqrt();
     assert!(

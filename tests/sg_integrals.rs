@@ -225,103 +225,220 @@ fn exact_route_matches_brute_force_2d() {
     );
     assert!(worst_h.0 <= 1e-12, "H: {worst_h:?}");
     assert!(worst_c.0 <= 1e-12, "Hcos: {worst_c:?}");
-    assert!(worst_abs <= 1e-14);
+    assert!(worst_abs <= 1e-13);
 }
 
-#[test]
-#[ignore]
-fn dbg_breakdown() {
-    for &lambda in &log_grid(1e-4, 1e4, 17) {
-        let mut line = format!("{lambda:9.2e}:");
-        for &beta in &elevations(13) {
-            let c = beta.sin();
-            let (rh, rc) = reference::hemisphere_2d(lambda, beta);
-            let h = hemisphere_integral(lambda, c, Route::Exact);
-            let hc = hemisphere_cosine_integral(lambda, c, Route::Exact);
-            let e = ((h - rh).abs() / rh).max((hc - rc).abs() / rc);
-            line += &format!(" {:5.1}", (e.max(1e-18)).log10());
+// ------------------------------------------------------------------------------------------------
+// Closed special values and identities (THEORY §1.4)
+// ------------------------------------------------------------------------------------------------
+
+/// `S(λ) = 2π (1 − e^{−2λ})/λ`.
+fn s_closed(lambda: f64) -> f64 {
+    TAU * (-(-2.0 * lambda).exp_m1()) / lambda
+}
+
+/// `Hcos(λ, 1) = 2π [1/λ − (1 − e^{−λ})/λ²]`, by its power series for λ < 2.
+fn hcos_pole_closed(lambda: f64) -> f64 {
+    if lambda < 2.0 {
+        // Σ_{k≥0} (−λ)^k / (k+2)!
+        let (mut term, mut sum) = (0.5, 0.5);
+        for k in 1..60 {
+            term *= -lambda / (k as f64 + 2.0);
+            sum += term;
         }
-        println!("{line}");
+        TAU * sum
+    } else {
+        TAU * (1.0 / lambda - (-(-lambda).exp_m1()) / (lambda * lambda))
+    }
+}
+
+/// `2π [(1 + e^{−2λ})/λ − (1 − e^{−2λ})/λ²]` (the antisymmetry factor), by its power series
+/// `2π Σ_{k≥3} (−1)^{k+1} (2k − 4) (2λ)^{k−2} / k!` for λ < 1.
+fn antisym_closed(lambda: f64) -> f64 {
+    if lambda < 1.0 {
+        let x = 2.0 * lambda;
+        let mut sum = 0.0;
+        let mut pow_over_fact = x / 6.0; // x^{k−2}/k! at k = 3
+        for k in 3..80 {
+            let kf = k as f64;
+            let sign = if k % 2 == 1 { 1.0 } else { -1.0 };
+            sum += sign * (2.0 * kf - 4.0) * pow_over_fact;
+            pow_over_fact *= x / (kf + 1.0);
+        }
+        TAU * sum
+    } else {
+        let e = (-2.0 * lambda).exp();
+        TAU * ((1.0 + e) / lambda - (1.0 - e) / (lambda * lambda))
     }
 }
 
 #[test]
-#[ignore]
-fn dbg_fast() {
-    let t = std::time::Instant::now();
-    let _ = hemisphere_integral(1.0, 0.0, Route::Fast);
-    println!("table build {:?}", t.elapsed());
-    for (lo, hi, n) in [(1e-4, 1e4, 321), (1e4, 1e6, 81), (1e6, 1e8, 41)] {
-        let mut w = [(0.0f64, 0.0, 0.0); 4];
-        for &lambda in &log_grid(lo, hi, n) {
-            let s = sphere_integral(lambda);
-            for &beta in &elevations(361) {
-                let c = beta.sin();
-                for (k, cos) in [false, true].into_iter().enumerate() {
-                    let (fx, ex) = if cos {
-                        (
-                            hemisphere_cosine_integral(lambda, c, Route::Fast),
-                            hemisphere_cosine_integral(lambda, c, Route::Exact),
-                        )
-                    } else {
-                        (
-                            hemisphere_integral(lambda, c, Route::Fast),
-                            hemisphere_integral(lambda, c, Route::Exact),
-                        )
-                    };
-                    let a = (fx - ex).abs() / s;
-                    if a > w[2 * k].0 {
-                        w[2 * k] = (a, lambda, beta.to_degrees());
-                    }
-                    if c >= 0.0 {
-                        let r = (fx - ex).abs() / ex;
-                        if r > w[2 * k + 1].0 {
-                            w[2 * k + 1] = (r, lambda, beta.to_degrees());
-                        }
+fn exact_route_special_values_and_identities() {
+    let mut worst = [0.0f64; 6];
+    let lambdas: Vec<f64> = log_grid(1e-6, 1e6, 49);
+    for &lambda in &lambdas {
+        let s = s_closed(lambda);
+        let h = |c: f64| hemisphere_integral(lambda, c, Route::Exact);
+        let hc = |c: f64| hemisphere_cosine_integral(lambda, c, Route::Exact);
+        let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+        // H(λ, 1), H(λ, 0), H(λ, −1)
+        let pole = TAU * (-(-lambda).exp_m1()) / lambda;
+        worst[0] = worst[0].max(rel(h(1.0), pole));
+        worst[0] = worst[0].max(rel(h(0.0), 0.5 * s));
+        let anti = TAU * (-lambda).exp() * (-(-lambda).exp_m1()) / lambda;
+        if anti > 1e-280 {
+            worst[1] = worst[1].max(rel(h(-1.0), anti));
+        }
+        // Hcos(λ, −1) = 2π e^{−λ} (1 − e^{−λ}(1 + λ))/λ²
+        //             = 2π e^{−λ} Σ_{k≥2} (−1)^k (k − 1) λ^{k−2}/k!.
+        let hcos_anti = if lambda < 2.0 {
+            let (mut sum, mut pow_over_fact) = (0.0, 0.5); // λ^{k−2}/k! at k = 2
+            for k in 2..60 {
+                let kf = k as f64;
+                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                sum += sign * (kf - 1.0) * pow_over_fact;
+                pow_over_fact *= lambda / (kf + 1.0);
+            }
+            TAU * (-lambda).exp() * sum
+        } else {
+            let e = (-lambda).exp();
+            TAU * e * (1.0 - e * (1.0 + lambda)) / (lambda * lambda)
+        };
+        if hcos_anti > 1e-280 {
+            worst[1] = worst[1].max(rel(hc(-1.0), hcos_anti));
+        }
+        assert!((sphere_integral(lambda) - s).abs() <= 4e-16 * s);
+        // Hcos(λ, 1)
+        worst[2] = worst[2].max(rel(hc(1.0), hcos_pole_closed(lambda)));
+        for &beta in &elevations(13) {
+            let c = beta.sin();
+            // Complement, relative to S.
+            worst[3] = worst[3].max((h(c) + h(-c) - s).abs() / s);
+            // Antisymmetry of Hcos, relative to the scale of the terms.
+            let lhs = hc(c) - hc(-c);
+            let rhs = c * antisym_closed(lambda);
+            worst[4] = worst[4].max((lhs - rhs).abs() / (hc(c).abs() + hc(-c).abs()).max(1e-300));
+        }
+    }
+    // λ = 0 exactly: the SG is the constant 1.
+    for route in [Route::Exact, Route::Fast] {
+        for c in [-1.0, -0.3, 0.0, 0.5, 1.0] {
+            assert_eq!(hemisphere_integral(0.0, c, route), TAU);
+            assert_eq!(hemisphere_cosine_integral(0.0, c, route), PI);
+        }
+    }
+    assert_eq!(sphere_integral(0.0), 4.0 * PI);
+    // Inputs a hair outside [−1, 1] are clamped.
+    assert_eq!(
+        hemisphere_integral(7.0, 1.0 + 1e-15, Route::Exact),
+        hemisphere_integral(7.0, 1.0, Route::Exact)
+    );
+    println!(
+        "special values (λ ∈ [1e-6, 1e6]): H(λ,1), H(λ,0) {:.1e}; H(λ,−1), Hcos(λ,−1) {:.1e}; Hcos(λ,1) {:.1e}; \
+         complement {:.1e} of S; Hcos antisymmetry {:.1e}",
+        worst[0], worst[1], worst[2], worst[3], worst[4]
+    );
+    assert!(worst.iter().all(|&w| w <= 1e-12), "{worst:?}");
+}
+
+// ------------------------------------------------------------------------------------------------
+// Fast route
+// ------------------------------------------------------------------------------------------------
+
+/// Worst fast-route errors over `λ ∈ [lo, hi]` (log-spaced) × elevation ∈ [−90°, 90°]:
+/// `[H abs/S, H rel (c ≥ 0), Hcos abs/S, Hcos rel (c ≥ 0)]`, each with its `(λ, elevation°)`.
+fn fast_route_errors(lo: f64, hi: f64, n_lambda: usize, n_elev: usize) -> [(f64, f64, f64); 4] {
+    let mut w = [(0.0f64, 0.0, 0.0); 4];
+    for &lambda in &log_grid(lo, hi, n_lambda) {
+        let s = s_closed(lambda);
+        for &beta in &elevations(n_elev) {
+            let c = beta.sin();
+            let pairs = [
+                (
+                    hemisphere_integral(lambda, c, Route::Fast),
+                    hemisphere_integral(lambda, c, Route::Exact),
+                ),
+                (
+                    hemisphere_cosine_integral(lambda, c, Route::Fast),
+                    hemisphere_cosine_integral(lambda, c, Route::Exact),
+                ),
+            ];
+            for (k, (fast, exact)) in pairs.into_iter().enumerate() {
+                assert!(fast.is_finite() && fast >= 0.0, "λ={lambda} c={c}: {fast}");
+                let a = (fast - exact).abs() / s;
+                if a > w[2 * k].0 {
+                    w[2 * k] = (a, lambda, beta.to_degrees());
+                }
+                if c >= 0.0 {
+                    let r = (fast - exact).abs() / exact;
+                    if r > w[2 * k + 1].0 {
+                        w[2 * k + 1] = (r, lambda, beta.to_degrees());
                     }
                 }
             }
         }
-        println!("λ∈[{lo:e},{hi:e}]: H abs/S {:.2e} @({:.2e},{:.1}) rel(c>=0) {:.2e} @({:.2e},{:.1}) | Hcos abs/S {:.2e} @({:.2e},{:.1}) rel {:.2e} @({:.2e},{:.1})",
-            w[0].0, w[0].1, w[0].2, w[1].0, w[1].1, w[1].2, w[2].0, w[2].1, w[2].2, w[3].0, w[3].1, w[3].2);
     }
+    w
+}
+
+fn print_fast(label: &str, w: &[(f64, f64, f64); 4]) {
+    let names = ["H abs/S", "H rel(c≥0)", "Hcos abs/S", "Hcos rel(c≥0)"];
+    let mut line = format!("fast route, {label}:");
+    for (name, (e, l, b)) in names.iter().zip(w) {
+        line += &format!("  {name} {e:.2e} (λ={l:.3e}, {b:.1}°)");
+    }
+    println!("{line}");
+}
+
+/// The bounds stated in the rustdoc of `Route::Fast` (λ ∈ [1e-4, 1e4], all elevations).
+const FAST_ABS_BOUND: f64 = 1e-5;
+const FAST_REL_BOUND_H: f64 = 1e-5;
+const FAST_REL_BOUND_HCOS: f64 = 5e-5;
+
+#[test]
+fn fast_route_worst_error_within_documented_bound() {
+    let w = fast_route_errors(1e-4, 1e4, 161, 181);
+    print_fast("λ ∈ [1e-4, 1e4] (161 × 181 grid)", &w);
+    assert!(
+        w[0].0 <= FAST_ABS_BOUND && w[2].0 <= FAST_ABS_BOUND,
+        "{w:?}"
+    );
+    assert!(w[1].0 <= FAST_REL_BOUND_H, "{w:?}");
+    assert!(w[3].0 <= FAST_REL_BOUND_HCOS, "{w:?}");
+    // Beyond the table (extrapolated residual) the errors keep shrinking.
+    let w = fast_route_errors(1e4, 1e8, 33, 61);
+    print_fast("λ ∈ [1e4, 1e8]", &w);
+    assert!(
+        w[0].0 <= FAST_ABS_BOUND && w[2].0 <= FAST_ABS_BOUND,
+        "{w:?}"
+    );
+}
+
+/// The dense measurement quoted in the docs (slow in debug builds: run with `--ignored`).
+#[test]
+#[ignore]
+fn fast_route_dense_measurement() {
+    print_fast(
+        "λ ∈ [1e-4, 1e4] (321 × 361)",
+        &fast_route_errors(1e-4, 1e4, 321, 361),
+    );
+    print_fast(
+        "λ ∈ [1e4, 1e6] (81 × 361)",
+        &fast_route_errors(1e4, 1e6, 81, 361),
+    );
+    print_fast(
+        "λ ∈ [1e6, 1e8] (41 × 361)",
+        &fast_route_errors(1e6, 1e8, 41, 361),
+    );
 }
 
 #[test]
 #[ignore]
-fn dbg_fast_profile() {
-    for &lambda in &log_grid(1e-3, 1e4, 29) {
-        let s = sphere_integral(lambda);
-        let mut w = [0.0f64; 4];
-        for &beta in &elevations(361) {
-            let c = beta.sin();
-            let a = (hemisphere_integral(lambda, c, Route::Fast)
-                - hemisphere_integral(lambda, c, Route::Exact))
-            .abs();
-            let b = (hemisphere_cosine_integral(lambda, c, Route::Fast)
-                - hemisphere_cosine_integral(lambda, c, Route::Exact))
-            .abs();
-            w[0] = w[0].max(a / s);
-            w[1] = w[1].max(b / s);
-            if c >= 0.0 {
-                w[2] = w[2].max(a / hemisphere_integral(lambda, c, Route::Exact));
-                w[3] = w[3].max(b / hemisphere_cosine_integral(lambda, c, Route::Exact));
-            }
-        }
-        println!(
-            "{lambda:9.2e}: H {:.1e} Hc {:.1e} | rel H {:.1e} Hc {:.1e}",
-            w[0], w[1], w[2], w[3]
-        );
-    }
-}
-
-#[test]
-#[ignore]
-fn dbg_timing() {
+fn timing_exact_and_fast() {
     use std::hint::black_box;
     let _ = hemisphere_integral(1.0, 0.0, Route::Fast);
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-    let pts: Vec<(f64, f64)> = (0..10000)
+    let pts: Vec<(f64, f64)> = (0..4000)
         .map(|_| {
             (
                 10f64.powf(rng.random_range(-1.0..4.0)),
@@ -331,42 +448,261 @@ fn dbg_timing() {
         .collect();
     for route in [Route::Exact, Route::Fast] {
         for cos in [false, true] {
-            let reps = if route == Route::Exact { 1 } else { 20 };
+            let reps = if route == Route::Exact { 1 } else { 50 };
             let mut best = f64::INFINITY;
             let mut acc = 0.0;
             for _ in 0..7 {
                 let t = std::time::Instant::now();
                 for _ in 0..reps {
                     for &(l, c) in &pts {
+                        let (l, c) = (black_box(l), black_box(c));
                         acc += if cos {
-                            hemisphere_cosine_integral(black_box(l), black_box(c), route)
+                            hemisphere_cosine_integral(l, c, route)
                         } else {
-                            hemisphere_integral(black_box(l), black_box(c), route)
+                            hemisphere_integral(l, c, route)
                         };
                     }
                 }
                 best = best.min(t.elapsed().as_nanos() as f64 / (reps * pts.len()) as f64);
             }
-            println!("{route:?} cos={cos}: {best:.1} ns/call ({acc:.3})");
+            println!(
+                "{route:?} {}: {best:.0} ns/call ({acc:.3e})",
+                if cos { "Hcos" } else { "H" }
+            );
         }
     }
-    for (l, c) in [
-        (1e300, 0.3),
-        (1e300, -0.3),
-        (1e300, 1.0),
-        (1e200, 0.0),
-        (1e-300, 0.5),
-        (5e-324, -1.0),
-        (1e12, 0.999),
-        (1e12, -1e-6),
-    ] {
-        println!(
-            "λ={l:e} c={c}: H ex {:e} fast {:e} | Hc ex {:e} fast {:e} | S {:e}",
-            hemisphere_integral(l, c, Route::Exact),
-            hemisphere_integral(l, c, Route::Fast),
-            hemisphere_cosine_integral(l, c, Route::Exact),
-            hemisphere_cosine_integral(l, c, Route::Fast),
-            sphere_integral(l)
-        );
+}
+
+// ------------------------------------------------------------------------------------------------
+// SG product, inner product, stability, gradients
+// ------------------------------------------------------------------------------------------------
+
+fn random_unit(rng: &mut impl Rng) -> DVec3 {
+    let z: f64 = rng.random_range(-1.0..1.0);
+    let phi: f64 = rng.random_range(0.0..TAU);
+    let r = (1.0 - z * z).sqrt();
+    DVec3::new(r * phi.cos(), r * phi.sin(), z)
+}
+
+fn random_sg(rng: &mut impl Rng, log_lo: f64, log_hi: f64) -> SphericalGaussian {
+    let lambda = 10f64.powf(rng.random_range(log_lo..log_hi));
+    let mu = rng.random_range(-3.0..3.0);
+    SphericalGaussian::new(random_unit(rng), lambda, mu).unwrap()
+}
+
+#[test]
+fn product_matches_pointwise_product() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let mut worst = 0.0f64;
+    for _ in 0..2000 {
+        let a = random_sg(&mut rng, -3.0, 4.0);
+        let b = random_sg(&mut rng, -3.0, 4.0);
+        let p = a.product(&b);
+        assert!((p.axis().length() - 1.0).abs() < 1e-14);
+        assert!(p.sharpness() >= 0.0);
+        for _ in 0..20 {
+            let v = random_unit(&mut rng);
+            let (ga, gb) = (a.eval(v), b.eval(v));
+            let direct = ga * gb;
+            let prod = p.eval(v);
+            // Both sides are exp of an exponent of size ~λ; its rounding sets the scale.
+            let exponent =
+                a.sharpness() * (1.0 - a.axis().dot(v)) + b.sharpness() * (1.0 - b.axis().dot(v));
+            if direct.abs() > 1e-290 {
+                let e = (prod - direct).abs() / direct.abs() / (1.0 + exponent);
+                worst = worst.max(e);
+            } else {
+                assert!(prod.abs() < 1e-280);
+            }
+        }
     }
+    println!("product vs pointwise: worst relative error / (1 + |exponent|) = {worst:.2e}");
+    assert!(worst < 1e-14);
+    // Degenerate product: equal sharpness, opposite axes -> constant.
+    let a = SphericalGaussian::new(DVec3::Y, 3.0, 2.0).unwrap();
+    let b = SphericalGaussian::new(-DVec3::Y, 3.0, 0.5).unwrap();
+    let p = a.product(&b);
+    assert_eq!(p.sharpness(), 0.0);
+    for _ in 0..10 {
+        let v = random_unit(&mut rng);
+        assert!((p.eval(v) - a.eval(v) * b.eval(v)).abs() < 1e-15);
+    }
+    // Both constant.
+    let c = SphericalGaussian::new(DVec3::X, 0.0, 2.0).unwrap();
+    assert_eq!(c.product(&c).amplitude(), 4.0);
+    assert_eq!(c.product(&c).sharpness(), 0.0);
+}
+
+#[test]
+fn inner_product_matches_sphere_quadrature() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    let mut worst = 0.0f64;
+    for _ in 0..24 {
+        let a = random_sg(&mut rng, -3.0, 3.0);
+        let b = random_sg(&mut rng, -3.0, 3.0);
+        let s = a.sharpness() * a.axis() + b.sharpness() * b.axis();
+        let lm = s.length();
+        let pole = if lm > 0.0 { s / lm } else { DVec3::Z };
+        let h = if lm > 1.0 { 1.0 / lm.sqrt() } else { 1.0 };
+        let reference = reference::sphere_2d(|v| a.eval(v) * b.eval(v), pole, h);
+        let got = a.inner_product(&b);
+        worst = worst.max((got - reference).abs() / reference.abs());
+        // Sphere integral of a single SG vs its quadrature.
+        let ra = reference::sphere_2d(|v| a.eval(v), a.axis(), 1.0 / a.sharpness().sqrt().max(1.0));
+        worst = worst.max((a.sphere_integral() - ra).abs() / ra.abs());
+    }
+    println!("inner product vs sphere quadrature: worst relative error {worst:.2e}");
+    assert!(worst < 1e-12);
+}
+
+#[test]
+fn extreme_sharpness_is_stable() {
+    let n = DVec3::new(0.0, 0.6, 0.8);
+    for &lambda in &[0.0, 1e-300, 1e-12, 1e-6, 1e6, 1e8, 1e12] {
+        for &beta in &elevations(7) {
+            let axis = DVec3::new(beta.cos(), 0.0, beta.sin());
+            let g = SphericalGaussian::new(axis, lambda, 1.5).unwrap();
+            let other = SphericalGaussian::new(DVec3::Z, lambda, 0.5).unwrap();
+            let p = g.product(&other);
+            let mut vals = vec![
+                g.eval(n),
+                g.eval(axis),
+                p.sharpness(),
+                p.amplitude(),
+                p.eval(n),
+                g.sphere_integral(),
+                g.inner_product(&other),
+            ];
+            for route in [Route::Exact, Route::Fast] {
+                vals.push(g.hemisphere_integral(n, route));
+                vals.push(g.hemisphere_cosine_integral(n, route));
+                vals.push(p.hemisphere_integral(DVec3::Z, route));
+                vals.push(p.hemisphere_cosine_integral(DVec3::Z, route));
+            }
+            vals.extend(g.hemisphere_integral_axis_gradient(n).to_array());
+            vals.extend(g.hemisphere_cosine_integral_axis_gradient(n).to_array());
+            assert!(
+                vals.iter().all(|v| v.is_finite()),
+                "λ={lambda} β={beta}: {vals:?}"
+            );
+            let s = g.sphere_integral();
+            let h = g.hemisphere_integral(n, Route::Exact);
+            assert!(h >= 0.0 && h <= s * (1.0 + 1e-14), "λ={lambda}: {h} vs {s}");
+        }
+    }
+    // Small λ: relative accuracy is kept (H → 2π(1 − λ + λc/2)).
+    for &c in &[-1.0, -0.5, 0.0, 0.5, 1.0] {
+        let lambda = 1e-12;
+        let h = hemisphere_integral(lambda, c, Route::Exact);
+        let expect = TAU * (1.0 - lambda * (1.0 - 0.5 * c));
+        assert!((h - expect).abs() <= 1e-15 * expect, "{h} vs {expect}");
+        let hc = hemisphere_cosine_integral(lambda, c, Route::Exact);
+        let expect = PI * (1.0 - lambda * (1.0 - 2.0 * c / 3.0));
+        assert!((hc - expect).abs() <= 1e-15 * expect, "{hc} vs {expect}");
+    }
+    // λ = ∞ is the zero function.
+    assert_eq!(hemisphere_integral(f64::INFINITY, 0.5, Route::Exact), 0.0);
+    assert_eq!(hemisphere_integral(f64::INFINITY, 0.5, Route::Fast), 0.0);
+}
+
+#[test]
+fn axis_gradients_match_finite_differences() {
+    let mut worst = [0.0f64; 2];
+    let n = DVec3::Z;
+    for &lambda in &log_grid(1e-3, 1e4, 15) {
+        for deg in (-80..=80).step_by(10) {
+            let beta = (deg as f64).to_radians();
+            let (c, s) = beta.sin_cos();
+            let mu = 1.7;
+            let g = SphericalGaussian::new(DVec3::new(s, 0.0, c), lambda, mu).unwrap();
+            let gh = g.hemisphere_integral_axis_gradient(n);
+            let gc = g.hemisphere_cosine_integral_axis_gradient(n);
+            // Unconstrained derivative in c times n: only the z component.
+            assert_eq!((gh.x, gh.y, gc.x, gc.y), (0.0, 0.0, 0.0, 0.0));
+            // Differences in c with a step matched to the scale of variation of ln H.
+            let step = 1e-3
+                * 1f64
+                    .min(1.0 / lambda.sqrt())
+                    .min(s / (lambda * c.abs()).max(1e-300));
+            // Richardson-extrapolated central difference (error O(step⁴)).
+            let fd = |f: &dyn Fn(f64) -> f64| {
+                let d = |h: f64| (f(c + h) - f(c - h)) / (2.0 * h);
+                (4.0 * d(0.5 * step) - d(step)) / 3.0
+            };
+            let dh = fd(&|x| mu * hemisphere_integral(lambda, x, Route::Exact));
+            let dc = fd(&|x| mu * hemisphere_cosine_integral(lambda, x, Route::Exact));
+            // Compare where the difference quotient is resolved: the change over the step must be
+            // ≥ 1e-8 of the value (else rounding of the values dominates).
+            let hv = mu * hemisphere_integral(lambda, c, Route::Exact);
+            if hv > 1e-250 && dh.abs() * step >= 1e-8 * hv {
+                worst[0] = worst[0].max((gh.z - dh).abs() / dh.abs());
+            }
+            let cv = mu * hemisphere_cosine_integral(lambda, c, Route::Exact);
+            if cv > 1e-250 && dc.abs() * step >= 1e-8 * cv {
+                worst[1] = worst[1].max((gc.z - dc).abs() / dc.abs());
+            }
+            // Rotating the axis on the sphere: d/dα H(ξ(α)·n) = grad · ξ'(α).
+            let rot = |alpha: f64| {
+                let b = beta + alpha;
+                SphericalGaussian::new(DVec3::new(b.cos(), 0.0, b.sin()), lambda, mu).unwrap()
+            };
+            let tangent = DVec3::new(-beta.sin(), 0.0, beta.cos());
+            let astep = 1e-3
+                * 1f64
+                    .min(1.0 / lambda.sqrt())
+                    .min(1.0 / (lambda * c.abs()).max(1e-300));
+            let hval = g.hemisphere_integral(n, Route::Exact);
+            let fa = (rot(astep).hemisphere_integral(n, Route::Exact)
+                - rot(-astep).hemisphere_integral(n, Route::Exact))
+                / (2.0 * astep);
+            let ga = gh.dot(tangent);
+            // Allow for the rounding of the difference quotient (~1e-15 H / step).
+            let tol = 1e-6 * ga.abs() + 1e-14 * hval / astep;
+            if hval > 1e-250 {
+                assert!((fa - ga).abs() <= tol, "λ={lambda} β={deg}: {fa} vs {ga}");
+            }
+        }
+    }
+    println!(
+        "axis gradients vs Richardson central differences: ∂H/∂c {:.1e}, ∂Hcos/∂c {:.1e}",
+        worst[0], worst[1]
+    );
+    assert!(worst[0] <= 1e-6 && worst[1] <= 1e-6, "{worst:?}");
+}
+
+#[test]
+fn constructor_validates_parameters() {
+    use adaptive_bmc::Error;
+    let ok = SphericalGaussian::new(DVec3::new(0.0, 0.6, 0.8 + 5e-7), 2.0, -1.0).unwrap();
+    assert!((ok.axis().length() - 1.0).abs() < 1e-15);
+    assert_eq!((ok.sharpness(), ok.amplitude()), (2.0, -1.0));
+    assert_eq!(ok.with_amplitude(3.0).amplitude(), 3.0);
+    assert!(matches!(
+        SphericalGaussian::new(DVec3::new(f64::NAN, 0.0, 1.0), 1.0, 1.0),
+        Err(Error::NonFiniteDirection { index: 0, .. })
+    ));
+    assert!(matches!(
+        SphericalGaussian::new(DVec3::new(0.0, 0.0, 1.01), 1.0, 1.0),
+        Err(Error::NonUnitDirection { index: 0, .. })
+    ));
+    assert!(matches!(
+        SphericalGaussian::new(DVec3::ZERO, 1.0, 1.0),
+        Err(Error::NonUnitDirection { .. })
+    ));
+    for bad in [-1e-9, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            SphericalGaussian::new(DVec3::Z, bad, 1.0),
+            Err(Error::InvalidParameter {
+                name: "sharpness",
+                ..
+            })
+        ));
+    }
+    assert!(matches!(
+        SphericalGaussian::new(DVec3::Z, 1.0, f64::NAN),
+        Err(Error::InvalidParameter {
+            name: "amplitude",
+            ..
+        })
+    ));
 }

@@ -110,23 +110,31 @@ impl EnvSampler {
     /// Draws a direction from two uniforms in [0, 1); returns it with its pdf
     /// w.r.t. solid angle (the same value [`Self::pdf`] gives).
     pub fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
+        let (dir, pdf, _) = self.sample_with_uv(u);
+        (dir, pdf)
+    }
+
+    /// [`Self::sample`] that also returns the direction's texture coordinates
+    /// (u, v) (saves a `dir_to_uv` before [`EnvMap::lookup_uv`]).
+    pub fn sample_with_uv(&self, u: [f64; 2]) -> (DVec3, f64, (f64, f64)) {
         let a = self.uniform_fraction;
         let [u0, u1] = u;
         if u0 < a {
             let z = 1.0 - 2.0 * (u0 / a);
             let dir = dir_from_cos_phi(z, TAU * u1);
-            return (dir, self.pdf(dir));
+            let (tu, tv) = dir_to_uv(dir);
+            return (dir, self.pdf_uv(tu, tv), (tu, tv));
         }
         let u0 = ((u0 - a) / (1.0 - a)).min(ONE_MINUS_EPS);
         let (i, du) = sample_cdf(&self.marginal_cdf, u0);
         let w = self.width;
         let (j, dv) = sample_cdf(&self.conditional_cdf[i * (w + 1)..(i + 1) * (w + 1)], u1);
         let (c0, c1) = (self.cos_edges[i], self.cos_edges[i + 1]);
-        let z = c0 + (c1 - c0) * du;
-        let phi = (j as f64 + dv) * TAU / w as f64;
-        let dir = dir_from_cos_phi(z, phi);
+        let z = (c0 + (c1 - c0) * du).clamp(-1.0, 1.0);
+        let tu = (j as f64 + dv) / w as f64;
+        let dir = dir_from_cos_phi(z, TAU * tu);
         let pdf = (1.0 - a) * self.pixel_pdf[i * w + j] + a / (4.0 * PI);
-        (dir, pdf)
+        (dir, pdf, (tu, z.acos() / PI))
     }
 
     /// Density w.r.t. solid angle of [`Self::sample`] at direction `dir`.

@@ -11,6 +11,19 @@
 //! from +z and its azimuth is φ = atan2(y, x) ∈ [0, 2π), so φ = 0 is +x and
 //! φ = π/2 is +y. Map pixel (row i, column j) has its centre at
 //! θ = (i + ½)π/H, φ = (j + ½)2π/W (row 0 = zenith).
+//!
+//! Wiring an estimator in (per surface pixel: f = `map.lookup(ω)`, known
+//! factor p = `scene.material(s).density(s.normal, s.mirror(), ω)`):
+//!
+//! ```ignore
+//! let map = envmap::default_map()?;
+//! let scene = scene::Scene::default_scene(scene::DEFAULT_WIDTH, scene::DEFAULT_HEIGHT);
+//! let frame = scene.trace();
+//! let surface = frame.surface_mask();
+//! let (reference, _) = reference::load_or_render(out, &scene, &frame, &map, &Default::default())?;
+//! let img = render::render_par(&frame, &map, Some("ABMC"), |_k, s| estimate(s, scene.material(s)));
+//! let e = metrics::rmse(&img.pixels, &reference.radiance.pixels, Some(&oversampled_mask));
+//! ```
 #![allow(dead_code)]
 
 pub mod csvout;

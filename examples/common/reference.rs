@@ -16,7 +16,7 @@
 //! Randomness is SplitMix64 seeded per pixel, so renders are deterministic.
 //! Background pixels are the map lookup in the ray direction (error 0).
 
-use super::envmap::EnvMap;
+use super::envmap::{dir_to_uv, EnvMap};
 use super::envsampling::EnvSampler;
 use super::hdrimage::HdrImage;
 use super::metrics::in_mask;
@@ -29,7 +29,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Bump when the estimator or the cache layout changes.
-pub const REFERENCE_FORMAT_VERSION: u32 = 3;
+pub const REFERENCE_FORMAT_VERSION: u32 = 4;
 /// Default samples per surface pixel.
 pub const DEFAULT_REFERENCE_SPP: usize = 4096;
 /// Default number of independent replicates per pixel.
@@ -152,11 +152,11 @@ pub fn mis_replicate(
     let (mut sum_e, mut sq_e) = (DVec3::ZERO, DVec3::ZERO);
     if n_env > 0 {
         for u in jittered_points(n_env, rng) {
-            let (w, pe) = sampler.sample(u);
+            let (w, pe, (tu, tv)) = sampler.sample_with_uv(u);
             let p = material.density(n, r, w);
             if p > 0.0 && pe > 0.0 {
                 let ratio = nm * material.sample_pdf(n, r, w) / (ne * pe);
-                let g = map.lookup(w) * (p / pe / (1.0 + ratio * ratio));
+                let g = map.lookup_uv(tu, tv) * (p / pe / (1.0 + ratio * ratio));
                 sum_e += g;
                 sq_e += g * g;
             }
@@ -168,8 +168,9 @@ pub fn mis_replicate(
             let (w, pm) = material.sample(n, r, u);
             let p = material.density(n, r, w);
             if p > 0.0 && pm > 0.0 {
-                let ratio = ne * sampler.pdf(w) / (nm * pm);
-                let g = map.lookup(w) * (p / pm / (1.0 + ratio * ratio));
+                let (tu, tv) = dir_to_uv(w);
+                let ratio = ne * sampler.pdf_uv(tu, tv) / (nm * pm);
+                let g = map.lookup_uv(tu, tv) * (p / pm / (1.0 + ratio * ratio));
                 sum_m += g;
                 sq_m += g * g;
             }

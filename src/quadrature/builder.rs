@@ -140,19 +140,24 @@ where
                         .sum::<DVec3>()
             })
             .collect();
-        Ok(BmcQuadrature {
+        let diagonal = self.prior.noise_variance() + extra;
+        let mut plan = BmcQuadrature {
             prior: self.prior,
             measure: self.measure,
             directions,
             level_ends,
             factor,
             jitter: extra / scale,
+            diagonal,
             z,
             mean_at_points,
             mean_integral,
             prior_variance,
             weights,
             offsets,
-        })
+            checksum: 0,
+        };
+        plan.checksum = plan.compute_checksum();
+        Ok(plan)
     }
 }

@@ -20,9 +20,21 @@
 //! prior mean). For view-dependent measures see [`ViewState`], which applies the reuse at run time.
 
 mod builder;
+mod glossy;
+mod keys;
+#[cfg(feature = "serde")]
+mod serial;
 mod view;
 
 pub use builder::BmcQuadratureBuilder;
+pub use glossy::{
+    canonical_frame, rotate_frame, seeded_angle, AdaptiveEstimateF32, Decorrelation, GlossyMode,
+    GlossyPlan, GlossyPlanBuilder, GlossyScratch, Interpolation, PhongLobe, TableStats,
+    ViewMeasure, DEFAULT_TABLE_TARGET, GRAZING_COS,
+};
+pub use keys::{measure_key, point_set_key, prior_key, KeyHasher};
+#[cfg(feature = "serde")]
+pub use serial::SerializedPlan;
 pub use view::ViewState;
 
 use glam::DVec3;
@@ -36,6 +48,7 @@ use crate::prior::{ConstantMean, GpPrior, PriorMean};
 
 /// Precomputed per-level weights and variance.
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub(crate) struct LevelWeights {
     /// `w_l = Q_{≤l}⁻¹ z_{≤l}`, length `N_l`.
     pub(crate) weights: Vec<f64>,
@@ -101,6 +114,8 @@ pub struct BmcQuadrature<K = SeKernel, M = SgMeasure, F = ConstantMean> {
     level_ends: Vec<usize>,
     factor: LowerFactor,
     jitter: f64,
+    /// The absolute diagonal `σn² + extra` that was factored (bit-exact, for reloading).
+    diagonal: f64,
     z: Vec<f64>,
     mean_at_points: Vec<DVec3>,
     mean_integral: DVec3,
@@ -108,6 +123,8 @@ pub struct BmcQuadrature<K = SeKernel, M = SgMeasure, F = ConstantMean> {
     weights: Vec<LevelWeights>,
     /// Per level: `Ī − w_l · F̄`, so an estimate is `offset + w_l · Y`.
     offsets: Vec<DVec3>,
+    /// Checksum over all numeric content, computed at build ([`BmcQuadrature::checksum`]).
+    checksum: u64,
 }
 
 impl<K, M, F> BmcQuadrature<K, M, F>
@@ -257,6 +274,53 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         })
     }
 
+    /// A 64-bit checksum over every number the plan holds (directions, level ends, the factor —
+    /// through a fixed probe solve —, embeddings, weights in f64 and f32, variances, offsets),
+    /// computed at build. A serialised plan is rejected on load if it does not match.
+    #[must_use]
+    pub fn checksum(&self) -> u64 {
+        self.checksum
+    }
+
+    /// Recomputes the checksum from the content.
+    pub(crate) fn compute_checksum(&self) -> u64 {
+        let mut h = KeyHasher::new(0x706c_616e);
+        for d in &self.directions {
+            h.write_dvec3(*d);
+        }
+        for &e in &self.level_ends {
+            h.write_u64(e as u64);
+        }
+        // The factor's entries are private to `linalg`: hash a fixed forward + backward probe
+        // solve, which depends on every entry of L.
+        let n = self.directions.len();
+        let mut probe: Vec<f64> = (0..n)
+            .map(|i| 1.0 + ((i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 40) as f64 * 1e-7)
+            .collect();
+        self.factor.forward_from(&mut probe, 0);
+        probe.iter().for_each(|&v| h.write_f64(v));
+        self.factor.backward(&mut probe);
+        probe.iter().for_each(|&v| h.write_f64(v));
+        h.write_f64(self.factor.log_det(n));
+        h.write_f64(self.jitter);
+        h.write_f64(self.diagonal);
+        self.z.iter().for_each(|&v| h.write_f64(v));
+        self.mean_at_points.iter().for_each(|&v| h.write_dvec3(v));
+        h.write_dvec3(self.mean_integral);
+        h.write_f64(self.prior_variance.unwrap_or(f64::NAN));
+        h.write_u64(u64::from(self.prior_variance.is_some()));
+        for w in &self.weights {
+            w.weights.iter().for_each(|&v| h.write_f64(v));
+            w.weights_f32
+                .iter()
+                .for_each(|&v| h.write_u64(u64::from(v.to_bits())));
+            h.write_f64(w.variance.unwrap_or(f64::NAN));
+            h.write_u64(u64::from(w.variance.is_some()));
+        }
+        self.offsets.iter().for_each(|&v| h.write_dvec3(v));
+        h.finish()
+    }
+
     pub(crate) fn factor(&self) -> &LowerFactor {
         &self.factor
     }
@@ -274,6 +338,12 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     fn ml_std(&self, values: &[DVec3]) -> Option<DVec3> {
         let l = level_for_len(&self.level_ends, values.len()).ok()? - 1;
         let v = self.weights[l].variance?;
+        self.scaled_std_for(v, values)
+    }
+
+    /// [`ml_std`](Self::ml_std) for a given unscaled posterior variance `v` of the level that
+    /// `values` completes (used by view-dependent measures, whose `V_l` is not stored).
+    pub(crate) fn scaled_std_for(&self, v: f64, values: &[DVec3]) -> Option<DVec3> {
         let n = values.len();
         let mut out = DVec3::ZERO;
         let mut r = vec![0.0; n];

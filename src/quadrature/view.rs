@@ -39,19 +39,27 @@ use crate::prior::PriorMean;
 /// plan.refine_view(&mut state)?; // level 2 reuses level 1's whitened embeddings
 /// let y2 = vec![DVec3::ONE; plan.level_end(2)];
 /// let e2 = plan.estimate_view(&mut state, &y2)?;
-/// assert!((e1.mean - e2.mean).abs().max_element() < 1e-6); // a constant is integrated exactly
+/// let mass = SgMeasure::glossy(lobe).mass(); // the exact integral of radiance 1
+/// assert!((e2.mean.x - mass).abs() < (e1.mean.x - mass).abs().max(1e-9 * mass));
 /// # Ok::<(), adaptive_bmc::Error>(())
 /// ```
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct ViewState<M = crate::measure::SgMeasure> {
     measure: Option<M>,
     z: Vec<f64>,
-    zhat: Vec<f64>,
+    pub(super) zhat: Vec<f64>,
     w: Vec<f64>,
     level: usize,
-    mean_integral: DVec3,
+    pub(super) mean_integral: DVec3,
     with_variance: bool,
     prior_variance: Option<f64>,
+}
+
+impl<M> Default for ViewState<M> {
+    /// As [`ViewState::new`]`(false)`.
+    fn default() -> Self {
+        Self::new(false)
+    }
 }
 
 impl<M> ViewState<M> {
@@ -137,6 +145,40 @@ where
         self.factor().forward_from(&mut state.zhat, start);
         state.level += 1;
         Ok(())
+    }
+
+    /// The quadrature weights `w = Q_{≤l}⁻¹ z_{≤l}` of the state's current level `l` for its view
+    /// measure (one backward substitution of the whitened embeddings), written into the state's
+    /// scratch and returned. An estimate is `Ī + Σ_i w_i (Y_i − f̄(x_i))`.
+    ///
+    /// # Errors
+    /// [`Error::Missing`] without [`begin_view`](Self::begin_view).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+    /// let m = SgMeasure::diffuse(1.0)?;
+    /// let plan = BmcQuadrature::builder(prior, m.clone())
+    ///     .level(Sobol::new(HemisphereMap::Uniform).generate(16)?)
+    ///     .build()?;
+    /// let mut state = ViewState::new(false);
+    /// plan.begin_view(&m, &mut state)?;
+    /// let w = plan.view_weights(&mut state)?.to_vec();
+    /// assert!((w[0] - plan.weights(1)?[0]).abs() < 1e-12);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn view_weights<'s>(&self, state: &'s mut ViewState<M>) -> Result<&'s [f64]> {
+        if state.measure.is_none() {
+            return Err(Error::Missing {
+                what: "a view measure (call begin_view first)",
+            });
+        }
+        let n = self.level_end(state.level);
+        state.w.clear();
+        state.w.extend_from_slice(&state.zhat[..n]);
+        self.factor().backward(&mut state.w);
+        Ok(&state.w)
     }
 
     /// The estimate at the state's current level from `values.len() == level_end(level)` samples.

@@ -1,0 +1,1296 @@
+//! View-dependent (glossy) quadrature plans: [`GlossyPlan`].
+//!
+//! # Why one table axis suffices
+//!
+//! For an isotropic lobe about the mirror direction `r` of the view, rotate the shading frame
+//! about the normal so that its tangent points along the projection of `r` onto the tangent plane
+//! ([`canonical_frame`]). The kernel is isotropic, so the sample set's Gram matrix `Q` (and its
+//! Cholesky factor) is the same in every such frame, and in that frame the measure — and with it
+//! every embedding `z_i`, weight and variance — depends only on the elevation `θr` of the lobe
+//! axis, i.e. on `cos θ` of the view (THEORY §3.2). A material is therefore described by a
+//! [`ViewMeasure`]: `cos θ_view ↦` the [`SgMeasure`] in the canonical frame, where the view is
+//! `wo = (−sin θ, 0, cos θ)` and the mirror direction `r = (sin θ, 0, cos θ)`.
+//!
+//! # Two apply modes ([`GlossyMode`])
+//!
+//! * **On the fly**: per shading point, `N_l` closed-form embeddings with [`Route::Fast`] (by
+//!   default), the forward substitution of each new level against the shared factor (the
+//!   level-2 reuse of [`ViewState`]), and one backward substitution for the weights:
+//!   `O(N_l²)` per level.
+//! * **Tabulated**: the weights (f64 and f32), offsets and variance terms of every level are
+//!   stored on a grid over `θ ∈ [0, acos(GRAZING_COS)]` and interpolated (Catmull–Rom cubic by
+//!   default, quadratic end conditions; or linear), so a shading point costs `O(N)` — four
+//!   multiply-adds per weight plus the dot product. The grid is uniform in `s` with
+//!   `θ = θmax ((1+α)s − αs²)`, α = 0.8 (9× finer at grazing than at normal incidence, where
+//!   sharp lobes clipped by the horizon change fastest). Grid nodes (*bins*) are computed on first
+//!   use (one [`OnceLock`] per node, exact route, f64), so a scene builds only the bins its views
+//!   touch. The resolution is chosen automatically when the table is first needed: starting at 8
+//!   intervals, the interpolated weights at 12 probe midpoints (denser towards grazing, including
+//!   the first and last interval) are compared against exact weights, and the grid is doubled
+//!   (reusing the computed nodes) until the *unit-weight-norm bound*
+//!   `max_l (‖w̃_l − w_l‖₁ + |Δoffset_l|) / ‖w_l‖₁` is below the target (default
+//!   [`DEFAULT_TABLE_TARGET`] = 1e-4), up to 1024 intervals. This bounds the change of an
+//!   estimate, relative to `‖w‖₁ · max|Y|`, for any radiance. Both modes clamp `cos θ` to
+//!   `[GRAZING_COS, 1]`.
+//!
+//! **Measured** (`tests/glossy.rs`, `tabulated_matches_on_the_fly`; Phong m = 10, 100, 1000,
+//! 40+40 Sobol points, ℓ = 0.35, 100 random views × 3 SG-mixture environments × 2 levels): the
+//! automatic grid chose 128 intervals for all three (probe bound 1.9e-6, 3.8e-5, 7.8e-5); the
+//! worst relative difference of the tabulated estimate from the exact-route on-the-fly estimate
+//! was **4.2e-6**. The default on-the-fly path ([`Route::Fast`]) differs from the exact route
+//! by up to 5.4e-5. The f32 render path ([`GlossyPlan::render_f32`], both modes) differs from
+//! the f64 path by at most **2.0e-6** relative (`f32_path_matches_f64`).
+//!
+//! # Decorrelation ([`Decorrelation`])
+//!
+//! The canonical-frame alignment already rotates the sample set with the lobe azimuth (exact).
+//! [`Decorrelation::Exact`] adds a seeded reflection `y → −y` of the set in the canonical frame,
+//! which leaves `Q` and, since the lobe is symmetric about the `xz` plane, every `z_i` unchanged:
+//! exact, but only one bit of variety. [`Decorrelation::AboutLobeAxis`] rotates the set about
+//! `r` by a seeded angle and keeps the weights: only approximate, because the hemisphere clips
+//! the rotated lobe and points; rotated points below the horizon are reflected back above it
+//! (`z → |z|`). **Measured extra error** (`tests/glossy.rs`, `decorrelation_error`, 64 Sobol
+//! points, ℓ = 0.35, 60 views × 3 SG-mixture environments, relative RMS error against the exact
+//! integral): m = 10: 4.3e-3 without decorrelation, 3.8e-3 with the reflection, **1.4e-1**
+//! rotated about `r`; m = 100: 1.4e-2, 1.3e-2, 3.9e-2. The rotation about `r` is therefore not
+//! recommended for broad lobes; the reflection is exact. For diffuse (axially symmetric)
+//! measures, rotate the frame about the normal instead ([`rotate_frame`] with
+//! [`seeded_angle`]): exact, weights unchanged.
+
+use std::sync::{Arc, OnceLock};
+
+use glam::{DVec3, Vec3};
+
+use super::{BmcQuadrature, LevelWeights, ViewState};
+use crate::error::{Error, Result};
+use crate::estimate::{Estimate, Quadrature};
+use crate::frame::Frame;
+use crate::hemisphere::Route;
+use crate::measure::{KernelEmbedding, SgMeasure};
+use crate::prior::PriorMean;
+use crate::refine::{AdaptiveEstimate, LevelInfo, RefinementCriterion};
+use crate::sg::SphericalGaussian;
+
+/// Views with `cos θ` below this are treated as `cos θ = GRAZING_COS` (θ ≈ 89.94°), the end of
+/// the table's range.
+pub const GRAZING_COS: f64 = 1e-3;
+
+/// The default target of the automatic table resolution (unit-weight-norm bound, relative).
+pub const DEFAULT_TABLE_TARGET: f64 = 1e-4;
+
+const MAX_INTERVALS: usize = 1024;
+const START_INTERVALS: usize = 8;
+const PROBES: [f64; 12] = [
+    0.01, 0.13, 0.27, 0.41, 0.55, 0.69, 0.8, 0.88, 0.94, 0.97, 0.99, 0.999,
+];
+/// Grid warp: `θ(s) = θmax ((1+α)s − αs²)`, nodes uniform in `s`, so the spacing near grazing is
+/// `(1−α)/(1+α)` = 1/9 of that at normal incidence (sharp lobes change fastest near the horizon).
+const WARP: f64 = 0.8;
+/// The table's angle range end, `acos(GRAZING_COS)`.
+fn theta_max() -> f64 {
+    GRAZING_COS.acos()
+}
+fn theta_at(s: f64) -> f64 {
+    theta_max() * ((1.0 + WARP) * s - WARP * s * s)
+}
+fn s_of(theta: f64) -> f64 {
+    let x = (theta / theta_max()).clamp(0.0, 1.0);
+    let b = 1.0 + WARP;
+    // Stable root of α s² − b s + x = 0 in [0, 1].
+    2.0 * x / (b + (b * b - 4.0 * WARP * x).max(0.0).sqrt())
+}
+
+/// A material's known factor `p = BRDF × cos` as a function of the view, in the canonical frame
+/// of [`canonical_frame`] (view `wo = (−sin θ, 0, cos θ)`, mirror direction
+/// `r = (sin θ, 0, cos θ)`).
+///
+/// Implementations must be isotropic (depend on the view only through `cos θ` in that frame).
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// let phong = PhongLobe::new(100.0, 1.0)?;
+/// let m = phong.measure(0.8)?;
+/// assert!((m.terms()[0].lobe.axis() - glam::DVec3::new(0.6, 0.0, 0.8)).length() < 1e-15);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+pub trait ViewMeasure: std::fmt::Debug + Send + Sync {
+    /// The measure for a view with `cos θ = cos_theta_view ∈ (0, 1]`.
+    ///
+    /// # Errors
+    /// Implementation-defined (e.g. invalid parameters).
+    fn measure(&self, cos_theta_view: f64) -> Result<SgMeasure>;
+
+    /// A key identifying the material's parameters bit for bit (e.g. from
+    /// [`KeyHasher`](super::KeyHasher) over the f64 bit patterns and a type tag), used by
+    /// [`PlanCache`](crate::cache::PlanCache).
+    fn key(&self) -> u64;
+}
+
+/// A normalised Phong lobe about the mirror direction, as an SG times the exact clamped cosine:
+/// `p(ω) = G(ω; r, m, ρs (m+2)/(2π)) max(0, n·ω)` (THEORY §1.7; `cos^m α ≈ e^{m(cos α − 1)}`).
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// let p = PhongLobe::new(10.0, 0.5)?;
+/// assert_eq!(p.exponent(), 10.0);
+/// assert!(PhongLobe::new(-1.0, 0.5).is_err());
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PhongLobe {
+    exponent: f64,
+    specular: f64,
+}
+
+impl PhongLobe {
+    /// A lobe with Phong exponent `m > 0` (the SG sharpness) and specular albedo `ρs ≥ 0`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a non-finite or non-positive exponent, or a negative or
+    /// non-finite albedo.
+    pub fn new(exponent: f64, specular: f64) -> Result<Self> {
+        if !(exponent.is_finite() && exponent > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "exponent",
+                value: exponent,
+                reason: "must be finite and > 0",
+            });
+        }
+        if !(specular.is_finite() && specular >= 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "specular",
+                value: specular,
+                reason: "must be finite and >= 0",
+            });
+        }
+        Ok(Self { exponent, specular })
+    }
+
+    /// The exponent `m`.
+    #[must_use]
+    pub fn exponent(&self) -> f64 {
+        self.exponent
+    }
+
+    /// The specular albedo `ρs`.
+    #[must_use]
+    pub fn specular(&self) -> f64 {
+        self.specular
+    }
+}
+
+impl ViewMeasure for PhongLobe {
+    fn measure(&self, cos_theta_view: f64) -> Result<SgMeasure> {
+        let c = cos_theta_view.clamp(0.0, 1.0);
+        let s = (1.0 - c * c).max(0.0).sqrt();
+        let amplitude = self.specular * (self.exponent + 2.0) / std::f64::consts::TAU;
+        Ok(SgMeasure::glossy(SphericalGaussian::from_normalized(
+            DVec3::new(s, 0.0, c),
+            self.exponent,
+            amplitude,
+        )))
+    }
+
+    fn key(&self) -> u64 {
+        let mut h = super::KeyHasher::new(0x70_686f_6e67);
+        h.write_f64(self.exponent);
+        h.write_f64(self.specular);
+        h.finish()
+    }
+}
+
+/// The canonical shading frame of a view: normal `n`, tangent along the projection of the mirror
+/// direction `r = 2(n·wo)n − wo` onto the tangent plane; returns it with `cos θ = n·wo`.
+///
+/// At normal incidence (no tangent direction) any tangent is used: the measure is then
+/// axially symmetric. `view` is normalised.
+///
+/// # Errors
+/// The errors of [`Frame::from_normal`] for `n`; [`Error::NonFiniteDirection`] (index 1) or
+/// [`Error::InvalidParameter`] `view` for a non-finite or zero view; [`Error::BelowHorizon`]
+/// if `n·wo ≤ 0`.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use glam::DVec3;
+/// let wo = DVec3::new(0.0, -0.6, 0.8);
+/// let (frame, cos) = canonical_frame(DVec3::Z, wo)?;
+/// assert!((cos - 0.8).abs() < 1e-15);
+/// // In the canonical frame the view is (−sin θ, 0, cos θ).
+/// assert!((frame.to_local(wo) - DVec3::new(-0.6, 0.0, 0.8)).length() < 1e-15);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+pub fn canonical_frame(normal: DVec3, view: DVec3) -> Result<(Frame, f64)> {
+    let base = Frame::from_normal(normal)?;
+    if !view.is_finite() {
+        return Err(Error::NonFiniteDirection {
+            index: 1,
+            value: view.to_array(),
+        });
+    }
+    let len = view.length();
+    if !(len > 0.0 && len.is_finite()) {
+        return Err(Error::InvalidParameter {
+            name: "view",
+            value: len,
+            reason: "the view direction must be non-zero",
+        });
+    }
+    let wo = view / len;
+    let n = base.normal();
+    let c = wo.dot(n);
+    if c.is_nan() || c <= 0.0 {
+        return Err(Error::BelowHorizon { index: 0, z: c });
+    }
+    let t = c * n - wo;
+    if t.length() <= 1e-9 {
+        return Ok((base, c.min(1.0)));
+    }
+    Ok((
+        Frame::from_normal_and_tangent(n, t).unwrap_or(base),
+        c.min(1.0),
+    ))
+}
+
+/// The frame rotated about its normal by `angle` (tangent `cos a · t + sin a · b`).
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use glam::DVec3;
+/// let f = rotate_frame(&Frame::default(), std::f64::consts::FRAC_PI_2);
+/// assert!((f.tangent() - DVec3::Y).length() < 1e-15);
+/// assert_eq!(f.normal(), DVec3::Z);
+/// ```
+#[must_use]
+pub fn rotate_frame(frame: &Frame, angle: f64) -> Frame {
+    let (s, c) = angle.sin_cos();
+    let t = c * frame.tangent() + s * frame.bitangent();
+    Frame::from_normal_and_tangent(frame.normal(), t).unwrap_or(*frame)
+}
+
+/// A deterministic angle in `[0, 2π)` from a seed and a per-shading-point key (e.g. the pixel
+/// index): the per-pixel rotation of a diffuse plan's sample set about the normal.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// let a = seeded_angle(7, 1234);
+/// assert!(a >= 0.0 && a < std::f64::consts::TAU);
+/// assert_eq!(a, seeded_angle(7, 1234));
+/// assert_ne!(a, seeded_angle(7, 1235));
+/// ```
+#[must_use]
+pub fn seeded_angle(seed: u64, key: u64) -> f64 {
+    let mut h = super::KeyHasher::new(seed);
+    h.write_u64(key);
+    (h.finish() >> 11) as f64 * (1.0 / (1u64 << 53) as f64) * std::f64::consts::TAU
+}
+
+/// How a [`GlossyPlan`] evaluates its weights at a shading point.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum GlossyMode {
+    /// Interpolated from a lazily filled table over the view angle: `O(N)` per shading point.
+    #[default]
+    Tabulated,
+    /// Closed-form embeddings and triangular solves per shading point: `O(N²)`.
+    OnTheFly,
+}
+
+/// The interpolation of the tabulated weights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Interpolation {
+    /// Piecewise linear (2 nodes per query).
+    Linear,
+    /// Catmull–Rom cubic with quadratic end conditions (4 nodes per query; 3 at the ends).
+    #[default]
+    Cubic,
+}
+
+/// Per-shading-point decorrelation of a glossy plan's sample set (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Decorrelation {
+    /// The canonical frame only (already varies with the lobe azimuth).
+    #[default]
+    None,
+    /// Plus a seeded reflection `y → −y` in the canonical frame: exact.
+    Exact {
+        /// Seed, combined with the bits of the normal and view.
+        seed: u64,
+    },
+    /// Plus a seeded rotation about the lobe axis `r`, weights kept: approximate; points rotated
+    /// below the horizon are reflected back (`z → |z|`).
+    AboutLobeAxis {
+        /// Seed, combined with the bits of the normal and view.
+        seed: u64,
+    },
+}
+
+/// Counters of a glossy plan's table.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TableStats {
+    /// Grid intervals over `θ ∈ [0, acos(GRAZING_COS)]` (nodes = intervals + 1).
+    pub intervals: usize,
+    /// Nodes (bins) computed so far.
+    pub bins_filled: usize,
+    /// The worst unit-weight-norm bound measured at the probe midpoints.
+    pub measured_error: f64,
+    /// Bytes held by the filled bins.
+    pub bytes: usize,
+}
+
+/// Exact per-level data at one view angle.
+#[derive(Debug)]
+struct NodeLevel {
+    w: Vec<f64>,
+    w32: Vec<f32>,
+    offset: DVec3,
+    offset32: Vec3,
+    /// `Σ_{i < N_l} ẑ_i²`, so `V_l = V0 − zhat2`.
+    zhat2: f64,
+}
+
+#[derive(Debug)]
+struct Node {
+    levels: Vec<NodeLevel>,
+    measure: SgMeasure,
+    v0: OnceLock<f64>,
+}
+
+impl Node {
+    fn bytes(&self) -> usize {
+        self.levels
+            .iter()
+            .map(|l| l.w.len() * 12 + std::mem::size_of::<NodeLevel>())
+            .sum::<usize>()
+            + std::mem::size_of::<Node>()
+    }
+}
+
+#[derive(Debug)]
+struct Table {
+    intervals: usize,
+    step: f64,
+    nodes: Vec<OnceLock<Result<Node>>>,
+    measured_error: f64,
+}
+
+impl Table {
+    fn new(intervals: usize) -> Self {
+        Self {
+            intervals,
+            step: 1.0 / intervals as f64,
+            nodes: (0..=intervals).map(|_| OnceLock::new()).collect(),
+            measured_error: f64::NAN,
+        }
+    }
+
+    /// The table with twice the intervals, keeping the computed nodes.
+    fn refined(self) -> Self {
+        let out = Table::new(self.intervals * 2);
+        for (j, node) in self.nodes.into_iter().enumerate() {
+            if let Some(n) = node.into_inner() {
+                let _ = out.nodes[2 * j].set(n);
+            }
+        }
+        out
+    }
+
+    /// Node indices and coefficients for `theta` (unused slots have coefficient 0).
+    fn coefs(&self, theta: f64, interp: Interpolation) -> [(usize, f64); 4] {
+        let r = self.intervals;
+        let t = (s_of(theta) / self.step).clamp(0.0, r as f64);
+        let j = (t.floor() as usize).min(r - 1);
+        let u = t - j as f64;
+        match interp {
+            Interpolation::Linear => [(j, 1.0 - u), (j + 1, u), (j, 0.0), (j, 0.0)],
+            Interpolation::Cubic => {
+                let (u2, u3) = (u * u, u * u * u);
+                let cm = 0.5 * (-u + 2.0 * u2 - u3);
+                let c0 = 0.5 * (2.0 - 5.0 * u2 + 3.0 * u3);
+                let c1 = 0.5 * (u + 4.0 * u2 - 3.0 * u3);
+                let c2 = 0.5 * (-u2 + u3);
+                if j == 0 {
+                    // Ghost p₋₁ = 3p₀ − 3p₁ + p₂.
+                    [
+                        (0, c0 + 3.0 * cm),
+                        (1, c1 - 3.0 * cm),
+                        (2, c2 + cm),
+                        (0, 0.0),
+                    ]
+                } else if j == r - 1 {
+                    // Ghost p_{r+1} = 3p_r − 3p_{r−1} + p_{r−2}.
+                    [
+                        (r - 2, cm + c2),
+                        (r - 1, c0 - 3.0 * c2),
+                        (r, c1 + 3.0 * c2),
+                        (r, 0.0),
+                    ]
+                } else {
+                    [(j - 1, cm), (j, c0), (j + 1, c1), (j + 2, c2)]
+                }
+            }
+        }
+    }
+
+    fn filled(&self) -> usize {
+        self.nodes.iter().filter(|n| n.get().is_some()).count()
+    }
+
+    fn bytes(&self) -> usize {
+        self.nodes
+            .iter()
+            .filter_map(|n| n.get().and_then(|r| r.as_ref().ok()))
+            .map(Node::bytes)
+            .sum::<usize>()
+            + self.nodes.len() * std::mem::size_of::<OnceLock<Result<Node>>>()
+    }
+}
+
+/// Builds a [`GlossyPlan`].
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use std::sync::Arc;
+/// let prior = GpPrior::new(SeKernel::new(0.4, 1.0)?, ConstantMean::grey(0.0));
+/// let base = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+///     .levels(Sobol::new(HemisphereMap::Uniform).levels(&[16, 16])?)
+///     .with_variance(false)
+///     .build()?;
+/// let plan = GlossyPlan::builder(Arc::new(base), Arc::new(PhongLobe::new(50.0, 1.0)?))
+///     .mode(GlossyMode::OnTheFly)
+///     .build()?;
+/// assert_eq!(plan.mode(), GlossyMode::OnTheFly);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+#[must_use]
+pub struct GlossyPlanBuilder {
+    quadrature: Arc<BmcQuadrature>,
+    material: Arc<dyn ViewMeasure>,
+    mode: GlossyMode,
+    route: Route,
+    interpolation: Interpolation,
+    target: f64,
+    intervals: Option<usize>,
+    with_variance: bool,
+    decorrelation: Decorrelation,
+}
+
+impl GlossyPlanBuilder {
+    /// The apply mode (default [`GlossyMode::Tabulated`]).
+    pub fn mode(mut self, mode: GlossyMode) -> Self {
+        self.mode = mode;
+        self
+    }
+
+    /// The route of the on-the-fly embeddings (default [`Route::Fast`]); tables always use
+    /// [`Route::Exact`].
+    pub fn route(mut self, route: Route) -> Self {
+        self.route = route;
+        self
+    }
+
+    /// The table interpolation (default [`Interpolation::Cubic`]).
+    pub fn interpolation(mut self, interpolation: Interpolation) -> Self {
+        self.interpolation = interpolation;
+        self
+    }
+
+    /// The target of the automatic table resolution (default [`DEFAULT_TABLE_TARGET`]).
+    pub fn table_target(mut self, target: f64) -> Self {
+        self.target = target;
+        self
+    }
+
+    /// A fixed number of table intervals (4..=1024) instead of the automatic choice.
+    pub fn table_intervals(mut self, intervals: usize) -> Self {
+        self.intervals = Some(intervals);
+        self
+    }
+
+    /// Whether estimates carry the posterior variance (default `false`). Variances need the
+    /// double integral `V0` per table node (computed lazily, ~10–100 ms each); in on-the-fly mode
+    /// `V0` is interpolated from the table too (which then gets built).
+    pub fn with_variance(mut self, yes: bool) -> Self {
+        self.with_variance = yes;
+        self
+    }
+
+    /// The per-shading-point decorrelation (default [`Decorrelation::None`]).
+    pub fn decorrelation(mut self, decorrelation: Decorrelation) -> Self {
+        self.decorrelation = decorrelation;
+        self
+    }
+
+    /// Validates the settings. Nothing is computed yet: the table (if any) is built on first use.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a target that is not finite and > 0, or intervals outside
+    /// 4..=1024.
+    pub fn build(self) -> Result<GlossyPlan> {
+        if !(self.target.is_finite() && self.target > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "table_target",
+                value: self.target,
+                reason: "must be finite and > 0",
+            });
+        }
+        if let Some(r) = self.intervals {
+            if !(4..=MAX_INTERVALS).contains(&r) {
+                return Err(Error::InvalidParameter {
+                    name: "table_intervals",
+                    value: r as f64,
+                    reason: "must be in 4..=1024",
+                });
+            }
+        }
+        Ok(GlossyPlan {
+            quadrature: self.quadrature,
+            material: self.material,
+            mode: self.mode,
+            route: self.route,
+            interpolation: self.interpolation,
+            target: self.target,
+            intervals: self.intervals,
+            with_variance: self.with_variance,
+            decorrelation: self.decorrelation,
+            table: OnceLock::new(),
+        })
+    }
+}
+
+/// The result of an adaptive f32 estimate ([`GlossyPlan::render_f32`]).
+#[must_use]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdaptiveEstimateF32 {
+    /// The estimate at the last level drawn.
+    pub estimate: Estimate<Vec3>,
+    /// The last level drawn (1 = not refined).
+    pub level: usize,
+    /// The number of samples evaluated.
+    pub evaluations: usize,
+}
+
+/// Per-thread scratch of [`GlossyPlan::render`]: reuse one per thread; after the first shading
+/// point nothing is allocated (except the material's measure in on-the-fly mode).
+#[derive(Clone, Debug, Default)]
+pub struct GlossyScratch {
+    values: Vec<DVec3>,
+    values32: Vec<Vec3>,
+    weights: Vec<f64>,
+    state: ViewState,
+}
+
+impl GlossyScratch {
+    /// Empty scratch.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+/// A view-dependent BMC plan for one isotropic material: a shared sample set and Cholesky factor
+/// ([`BmcQuadrature`], any build measure) plus a [`ViewMeasure`]; `Send + Sync`, share by `Arc`.
+///
+/// See the [module docs](self) for the canonical frame, the two modes, the measured accuracy of
+/// the table and of the f32 path, and decorrelation.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use adaptive_bmc::refine::Always;
+/// use glam::DVec3;
+/// use std::sync::Arc;
+/// let prior = GpPrior::new(SeKernel::new(0.4, 1.0)?, ConstantMean::grey(0.0));
+/// let base = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+///     .levels(Sobol::new(HemisphereMap::Uniform).levels(&[32, 32])?)
+///     .with_variance(false)
+///     .build()?;
+/// let phong = PhongLobe::new(30.0, 1.0)?;
+/// let plan = GlossyPlan::builder(Arc::new(base), Arc::new(phong)).build()?;
+/// let env = SgMixture::random(3, 6, (1.0, 10.0));
+/// let (n, wo) = (DVec3::Z, DVec3::new(0.3, 0.4, 0.866).normalize());
+/// let mut scratch = GlossyScratch::new();
+/// let r = plan.render(n, wo, |w| env.value(w), &Always, &mut scratch)?;
+/// // Exact: the environment moved into the canonical frame, against the view's measure.
+/// let (frame, cos) = canonical_frame(n, wo)?;
+/// let exact = env.transformed(|d| frame.to_local(d)).integral(&phong.measure(cos)?);
+/// assert_eq!(r.level, 2);
+/// assert!(((r.estimate.mean - exact) / exact).abs().max_element() < 2e-2);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Debug)]
+pub struct GlossyPlan {
+    quadrature: Arc<BmcQuadrature>,
+    material: Arc<dyn ViewMeasure>,
+    mode: GlossyMode,
+    route: Route,
+    interpolation: Interpolation,
+    target: f64,
+    intervals: Option<usize>,
+    with_variance: bool,
+    decorrelation: Decorrelation,
+    table: OnceLock<Result<Table>>,
+}
+
+/// What a shading point resolved to before sampling.
+struct Shade<'a> {
+    frame: Frame,
+    flip: bool,
+    /// Rotation about the lobe axis: (axis, cos, sin).
+    rot: Option<(DVec3, f64, f64)>,
+    /// Tabulated mode: nodes and coefficients.
+    nodes: [(Option<&'a Node>, f64); 4],
+    theta: f64,
+}
+
+impl Shade<'_> {
+    #[inline]
+    fn local(&self, d: DVec3) -> DVec3 {
+        let mut d = if self.flip {
+            DVec3::new(d.x, -d.y, d.z)
+        } else {
+            d
+        };
+        if let Some((r, c, s)) = self.rot {
+            d = d * c + r.cross(d) * s + r * (r.dot(d) * (1.0 - c));
+            d.z = d.z.abs();
+        }
+        d
+    }
+}
+
+fn clamp_cos(cos_theta: f64) -> f64 {
+    cos_theta.clamp(GRAZING_COS, 1.0)
+}
+
+fn theta_of(cos_theta: f64) -> f64 {
+    clamp_cos(cos_theta).acos()
+}
+
+impl GlossyPlan {
+    /// Starts a builder from a shared factor (any [`BmcQuadrature`] with the wanted prior and
+    /// levels; its build measure is not used) and a material.
+    pub fn builder(
+        quadrature: Arc<BmcQuadrature>,
+        material: Arc<dyn ViewMeasure>,
+    ) -> GlossyPlanBuilder {
+        GlossyPlanBuilder {
+            quadrature,
+            material,
+            mode: GlossyMode::Tabulated,
+            route: Route::Fast,
+            interpolation: Interpolation::Cubic,
+            target: DEFAULT_TABLE_TARGET,
+            intervals: None,
+            with_variance: false,
+            decorrelation: Decorrelation::None,
+        }
+    }
+
+    /// The shared factor and sample set.
+    #[must_use]
+    pub fn quadrature(&self) -> &Arc<BmcQuadrature> {
+        &self.quadrature
+    }
+
+    /// The material.
+    #[must_use]
+    pub fn material(&self) -> &Arc<dyn ViewMeasure> {
+        &self.material
+    }
+
+    /// The apply mode.
+    #[must_use]
+    pub fn mode(&self) -> GlossyMode {
+        self.mode
+    }
+
+    /// Counters of the table, `None` if it was never needed.
+    #[must_use]
+    pub fn table_stats(&self) -> Option<TableStats> {
+        let t = self.table.get()?.as_ref().ok()?;
+        Some(TableStats {
+            intervals: t.intervals,
+            bins_filled: t.filled(),
+            measured_error: t.measured_error,
+            bytes: t.bytes(),
+        })
+    }
+
+    /// Bytes held by this plan's own data (the table; the shared factor is counted by its
+    /// [`BmcQuadrature::bytes`]).
+    #[must_use]
+    pub fn bytes(&self) -> usize {
+        std::mem::size_of::<Self>() + self.table_stats().map_or(0, |s| s.bytes)
+    }
+
+    /// Exact data at one view angle (exact route, f64).
+    fn exact_node(&self, cos_theta: f64) -> Result<Node> {
+        let q = &*self.quadrature;
+        let measure = self.material.measure(cos_theta)?.with_route(Route::Exact);
+        let kernel = q.prior().kernel();
+        let z: Vec<f64> = q
+            .directions()
+            .iter()
+            .map(|&x| kernel.kernel_mean(&measure, x))
+            .collect();
+        let mut zhat = z.clone();
+        q.factor().forward_from(&mut zhat, 0);
+        let lw = LevelWeights::compute(q.factor(), q.level_ends(), &z, None);
+        let mi = q.prior().mean().integral(&measure);
+        let levels = lw
+            .into_iter()
+            .zip(q.level_ends())
+            .map(|(w, &end)| {
+                let offset = mi
+                    - w.weights
+                        .iter()
+                        .zip(q.mean_at_points())
+                        .map(|(&wi, &m)| wi * m)
+                        .sum::<DVec3>();
+                NodeLevel {
+                    offset32: offset.as_vec3(),
+                    offset,
+                    zhat2: zhat[..end].iter().map(|x| x * x).sum(),
+                    w32: w.weights_f32,
+                    w: w.weights,
+                }
+            })
+            .collect();
+        Ok(Node {
+            levels,
+            measure,
+            v0: OnceLock::new(),
+        })
+    }
+
+    fn node<'a>(&self, table: &'a Table, j: usize) -> Result<&'a Node> {
+        table.nodes[j]
+            .get_or_init(|| self.exact_node(theta_at(j as f64 * table.step).cos()))
+            .as_ref()
+            .map_err(Clone::clone)
+    }
+
+    /// The table, calibrated on first call (thread-safe; built once).
+    fn table(&self) -> Result<&Table> {
+        self.table
+            .get_or_init(|| self.make_table())
+            .as_ref()
+            .map_err(Clone::clone)
+    }
+
+    fn make_table(&self) -> Result<Table> {
+        let mut table = Table::new(self.intervals.unwrap_or(START_INTERVALS));
+        loop {
+            table.measured_error = self.probe_error(&table)?;
+            if self.intervals.is_some()
+                || table.measured_error <= self.target
+                || table.intervals >= MAX_INTERVALS
+            {
+                return Ok(table);
+            }
+            table = table.refined();
+        }
+    }
+
+    /// The worst unit-weight-norm bound at the probe midpoints.
+    fn probe_error(&self, table: &Table) -> Result<f64> {
+        let r = table.intervals;
+        let mut worst: f64 = 0.0;
+        let mut w = Vec::new();
+        for f in PROBES {
+            let j = ((f * r as f64) as usize).min(r - 1);
+            let theta = theta_at((j as f64 + 0.5) * table.step);
+            let exact = self.exact_node(theta.cos())?;
+            let nodes = self.resolve(table, theta)?;
+            for (l, ex) in exact.levels.iter().enumerate() {
+                interp_weights(&nodes, l, &mut w);
+                let dw: f64 = w.iter().zip(&ex.w).map(|(a, b)| (a - b).abs()).sum();
+                let off: DVec3 = nodes
+                    .iter()
+                    .filter_map(|(n, c)| n.map(|n| n.levels[l].offset * *c))
+                    .sum();
+                let norm: f64 = ex.w.iter().map(|x| x.abs()).sum();
+                let e = (dw + (off - ex.offset).abs().max_element()) / norm.max(1e-300);
+                worst = worst.max(e);
+            }
+        }
+        Ok(worst)
+    }
+
+    fn resolve<'a>(&self, table: &'a Table, theta: f64) -> Result<[(Option<&'a Node>, f64); 4]> {
+        let coefs = table.coefs(theta, self.interpolation);
+        let mut out = [(None, 0.0); 4];
+        for (o, &(j, c)) in out.iter_mut().zip(&coefs) {
+            if c != 0.0 {
+                *o = (Some(self.node(table, j)?), c);
+            }
+        }
+        Ok(out)
+    }
+
+    /// The interpolated `V_l` at `theta` (computes the nodes' `V0` on first use).
+    fn interp_variance(
+        &self,
+        nodes: &[(Option<&Node>, f64); 4],
+        l: usize,
+        zhat2: Option<f64>,
+    ) -> f64 {
+        let kernel = self.quadrature.prior().kernel();
+        let mut v = 0.0;
+        for (n, c) in nodes {
+            if let Some(n) = n {
+                let v0 = *n.v0.get_or_init(|| kernel.kernel_variance(&n.measure));
+                v += c * (v0 - zhat2.unwrap_or(n.levels[l].zhat2));
+            }
+        }
+        v.max(0.0)
+    }
+
+    fn shade(&self, normal: DVec3, view: DVec3) -> Result<(Shade<'_>, f64)> {
+        let (frame, cos) = canonical_frame(normal, view)?;
+        let cos = clamp_cos(cos);
+        let theta = theta_of(cos);
+        let point_key = || {
+            let mut h = super::KeyHasher::new(0x73_6861_6465);
+            h.write_dvec3(normal);
+            h.write_dvec3(view);
+            h.finish()
+        };
+        let (flip, rot) = match self.decorrelation {
+            Decorrelation::None => (false, None),
+            Decorrelation::Exact { seed } => {
+                (seeded_angle(seed, point_key()) < std::f64::consts::PI, None)
+            }
+            Decorrelation::AboutLobeAxis { seed } => {
+                let (s, c) = seeded_angle(seed, point_key()).sin_cos();
+                let r = DVec3::new((1.0 - cos * cos).max(0.0).sqrt(), 0.0, cos);
+                (false, Some((r, c, s)))
+            }
+        };
+        let nodes = if self.mode == GlossyMode::Tabulated {
+            self.resolve(self.table()?, theta)?
+        } else {
+            [(None, 0.0); 4]
+        };
+        Ok((
+            Shade {
+                frame,
+                flip,
+                rot,
+                nodes,
+                theta,
+            },
+            cos,
+        ))
+    }
+
+    /// The level-`level` weights for a view with `cos θ` in the canonical frame, by the plan's
+    /// mode (tabulated: interpolated; on the fly: exact solve with the plan's route).
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`]; the material's errors.
+    pub fn weights(&self, cos_theta: f64, level: usize) -> Result<Vec<f64>> {
+        self.weights_by(self.mode, cos_theta, level)
+    }
+
+    /// As [`weights`](Self::weights) with an explicit mode.
+    ///
+    /// # Errors
+    /// As [`weights`](Self::weights).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use std::sync::Arc;
+    /// let prior = GpPrior::new(SeKernel::new(0.4, 1.0)?, ConstantMean::grey(0.0));
+    /// let base = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+    ///     .level(Sobol::new(HemisphereMap::Uniform).generate(24)?)
+    ///     .build()?;
+    /// let plan = GlossyPlan::builder(Arc::new(base), Arc::new(PhongLobe::new(20.0, 1.0)?))
+    ///     .route(Route::Exact)
+    ///     .build()?;
+    /// let a = plan.weights_by(GlossyMode::Tabulated, 0.7, 1)?;
+    /// let b = plan.weights_by(GlossyMode::OnTheFly, 0.7, 1)?;
+    /// let norm: f64 = b.iter().map(|x| x.abs()).sum();
+    /// let diff: f64 = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum();
+    /// assert!(diff / norm < 1e-3);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn weights_by(&self, mode: GlossyMode, cos_theta: f64, level: usize) -> Result<Vec<f64>> {
+        let q = &*self.quadrature;
+        if level == 0 || level > q.num_levels() {
+            return Err(Error::LevelOutOfRange {
+                level,
+                levels: q.num_levels(),
+            });
+        }
+        match mode {
+            GlossyMode::Tabulated => {
+                let nodes = self.resolve(self.table()?, theta_of(cos_theta))?;
+                let mut w = Vec::new();
+                interp_weights(&nodes, level - 1, &mut w);
+                Ok(w)
+            }
+            GlossyMode::OnTheFly => {
+                let m = self
+                    .material
+                    .measure(clamp_cos(cos_theta))?
+                    .with_route(self.route);
+                let mut state = ViewState::new(false);
+                q.begin_view(&m, &mut state)?;
+                for _ in 1..level {
+                    q.refine_view(&mut state)?;
+                }
+                Ok(q.view_weights(&mut state)?.to_vec())
+            }
+        }
+    }
+
+    /// The estimate from samples `values` taken at the plan's first `level_end(l)` directions in
+    /// the canonical frame of a view with `cos θ` (no decorrelation), by `mode`.
+    ///
+    /// # Errors
+    /// [`Error::LengthMismatch`] if the length is not a level end; [`Error::NonFiniteSample`];
+    /// the material's errors.
+    pub fn estimate_local(
+        &self,
+        mode: GlossyMode,
+        cos_theta: f64,
+        values: &[DVec3],
+    ) -> Result<Estimate<DVec3>> {
+        let q = &*self.quadrature;
+        let level = crate::estimate::level_for_len(q.level_ends(), values.len())?;
+        let w = self.weights_by(mode, cos_theta, level)?;
+        let mean_integral = match mode {
+            GlossyMode::Tabulated => {
+                let nodes = self.resolve(self.table()?, theta_of(cos_theta))?;
+                let off: DVec3 = nodes
+                    .iter()
+                    .filter_map(|(n, c)| n.map(|n| n.levels[level - 1].offset * *c))
+                    .sum();
+                // offset = Ī − w·F̄ ⇒ Ī = offset + w·F̄ (with the interpolated w).
+                off + w
+                    .iter()
+                    .zip(q.mean_at_points())
+                    .map(|(&a, &m)| a * m)
+                    .sum::<DVec3>()
+            }
+            GlossyMode::OnTheFly => q.prior().mean().integral(
+                &self
+                    .material
+                    .measure(clamp_cos(cos_theta))?
+                    .with_route(self.route),
+            ),
+        };
+        let mut acc = mean_integral;
+        for ((&wi, &y), &m) in w.iter().zip(values).zip(q.mean_at_points()) {
+            acc += wi * (y - m);
+        }
+        if !acc.is_finite() {
+            return Err(crate::estimate::find_non_finite(values.iter().copied()));
+        }
+        Ok(Estimate {
+            mean: acc,
+            variance: DVec3::ZERO,
+        })
+    }
+
+    /// Renders one shading point: canonical frame of (`normal`, `view`) (world space, `view`
+    /// pointing away from the surface), decorrelation, then level 1, and further levels while
+    /// `criterion` asks (the level-2 reuse in both modes). `radiance` is evaluated at world
+    /// directions. [`PosteriorStd`](crate::refine::PosteriorStd) needs
+    /// [`with_variance(true)`](GlossyPlanBuilder::with_variance) (otherwise the variance is 0
+    /// and it never refines).
+    ///
+    /// # Errors
+    /// The errors of [`canonical_frame`] (e.g. [`Error::BelowHorizon`] for a view below the
+    /// surface); [`Error::NonFiniteSample`]; the material's errors.
+    pub fn render(
+        &self,
+        normal: DVec3,
+        view: DVec3,
+        mut radiance: impl FnMut(DVec3) -> DVec3,
+        criterion: &dyn RefinementCriterion,
+        scratch: &mut GlossyScratch,
+    ) -> Result<AdaptiveEstimate> {
+        let q = &*self.quadrature;
+        let (shade, cos) = self.shade(normal, view)?;
+        let GlossyScratch {
+            values,
+            weights,
+            state,
+            ..
+        } = scratch;
+        values.clear();
+        let on_the_fly = self.mode == GlossyMode::OnTheFly;
+        let dirs = q.directions();
+        let levels = q.num_levels();
+        let mut level = 1;
+        loop {
+            let end = q.level_end(level);
+            let start = values.len();
+            values.extend(
+                dirs[start..end]
+                    .iter()
+                    .map(|&d| radiance(shade.frame.to_world(shade.local(d)))),
+            );
+            let estimate = if on_the_fly {
+                if level == 1 {
+                    let m = self.material.measure(cos)?.with_route(self.route);
+                    q.begin_view(&m, state)?;
+                } else {
+                    q.refine_view(state)?;
+                }
+                let mut acc = state.mean_integral;
+                let w = q.view_weights(state)?;
+                for ((&wi, &y), &m) in w.iter().zip(values.iter()).zip(q.mean_at_points()) {
+                    acc += wi * (y - m);
+                }
+                let variance = if self.with_variance {
+                    let zhat2 = state.zhat[..end].iter().map(|x| x * x).sum();
+                    let nodes = self.resolve(self.table()?, shade.theta)?;
+                    self.interp_variance(&nodes, level - 1, Some(zhat2))
+                } else {
+                    0.0
+                };
+                Estimate {
+                    mean: acc,
+                    variance: DVec3::splat(variance),
+                }
+            } else {
+                interp_weights(&shade.nodes, level - 1, weights);
+                let mut acc: DVec3 = shade
+                    .nodes
+                    .iter()
+                    .filter_map(|(n, c)| n.map(|n| n.levels[level - 1].offset * *c))
+                    .sum();
+                for (&wi, &y) in weights.iter().zip(values.iter()) {
+                    acc += wi * y;
+                }
+                let variance = if self.with_variance {
+                    self.interp_variance(&shade.nodes, level - 1, None)
+                } else {
+                    0.0
+                };
+                Estimate {
+                    mean: acc,
+                    variance: DVec3::splat(variance),
+                }
+            };
+            if !estimate.mean.is_finite() {
+                return Err(crate::estimate::find_non_finite(values.iter().copied()));
+            }
+            if level == levels || !self.refine(criterion, level, values, estimate) {
+                return Ok(AdaptiveEstimate {
+                    estimate,
+                    level,
+                    evaluations: end,
+                });
+            }
+            level += 1;
+        }
+    }
+
+    fn refine(
+        &self,
+        criterion: &dyn RefinementCriterion,
+        level: usize,
+        values: &[DVec3],
+        estimate: Estimate<DVec3>,
+    ) -> bool {
+        let scaled_std = if criterion.needs_scaled_std() && self.with_variance {
+            self.quadrature.scaled_std_for(estimate.variance.x, values)
+        } else {
+            None
+        };
+        criterion.should_refine(&LevelInfo {
+            level,
+            values,
+            estimate,
+            scaled_std,
+        })
+    }
+
+    /// The f32 render path: as [`render`](Self::render) with `Vec3` directions and radiance;
+    /// tabulated mode interpolates the f32 weights and accumulates RGB in one pass (f32).
+    /// Measured difference from the f64 path: ≤ 2.0e-6 relative (module docs).
+    ///
+    /// # Errors
+    /// As [`render`](Self::render).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use adaptive_bmc::refine::Never;
+    /// use glam::Vec3;
+    /// use std::sync::Arc;
+    /// let prior = GpPrior::new(SeKernel::new(0.4, 1.0)?, ConstantMean::grey(1.0));
+    /// let base = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+    ///     .level(Sobol::new(HemisphereMap::Uniform).generate(32)?)
+    ///     .build()?;
+    /// let plan = GlossyPlan::builder(Arc::new(base), Arc::new(PhongLobe::new(30.0, 1.0)?)).build()?;
+    /// let mut scratch = GlossyScratch::new();
+    /// let r = plan.render_f32(Vec3::Z, Vec3::new(0.0, 0.6, 0.8), |_| Vec3::ONE, &Never, &mut scratch)?;
+    /// // With the prior mean equal to a constant radiance, the estimate is the measure's mass.
+    /// let mass = PhongLobe::new(30.0, 1.0)?.measure(0.8)?.mass() as f32;
+    /// assert!((r.estimate.mean.x - mass).abs() < 1e-3 * mass);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn render_f32(
+        &self,
+        normal: Vec3,
+        view: Vec3,
+        mut radiance: impl FnMut(Vec3) -> Vec3,
+        criterion: &dyn RefinementCriterion,
+        scratch: &mut GlossyScratch,
+    ) -> Result<AdaptiveEstimateF32> {
+        let q = &*self.quadrature;
+        let (shade, cos) = self.shade(normal.as_dvec3(), view.as_dvec3())?;
+        let GlossyScratch {
+            values,
+            values32,
+            state,
+            ..
+        } = scratch;
+        values32.clear();
+        let on_the_fly = self.mode == GlossyMode::OnTheFly;
+        let dirs = q.directions();
+        let levels = q.num_levels();
+        let mut level = 1;
+        loop {
+            let end = q.level_end(level);
+            let start = values32.len();
+            values32.extend(
+                dirs[start..end]
+                    .iter()
+                    .map(|&d| radiance(shade.frame.to_world(shade.local(d)).as_vec3())),
+            );
+            let (mean, variance) = if on_the_fly {
+                if level == 1 {
+                    let m = self.material.measure(cos)?.with_route(self.route);
+                    q.begin_view(&m, state)?;
+                } else {
+                    q.refine_view(state)?;
+                }
+                let mut acc = state.mean_integral;
+                let w = q.view_weights(state)?;
+                for ((&wi, &y), &m) in w.iter().zip(values32.iter()).zip(q.mean_at_points()) {
+                    acc += wi * (y.as_dvec3() - m);
+                }
+                let variance = if self.with_variance {
+                    let zhat2 = state.zhat[..end].iter().map(|x| x * x).sum();
+                    let nodes = self.resolve(self.table()?, shade.theta)?;
+                    self.interp_variance(&nodes, level - 1, Some(zhat2))
+                } else {
+                    0.0
+                };
+                (acc.as_vec3(), variance as f32)
+            } else {
+                let l = level - 1;
+                let mut acc = Vec3::ZERO;
+                let mut k = 0;
+                let mut w = [&[][..]; 4];
+                let mut c = [0.0f32; 4];
+                for (n, cf) in &shade.nodes {
+                    if let Some(n) = n {
+                        acc += n.levels[l].offset32 * *cf as f32;
+                        w[k] = &n.levels[l].w32;
+                        c[k] = *cf as f32;
+                        k += 1;
+                    }
+                }
+                let ys = &values32[..end];
+                match k {
+                    2 => {
+                        for ((&y, &a), &b) in ys.iter().zip(w[0]).zip(w[1]) {
+                            acc += (c[0] * a + c[1] * b) * y;
+                        }
+                    }
+                    3 => {
+                        for (((&y, &a), &b), &d) in ys.iter().zip(w[0]).zip(w[1]).zip(w[2]) {
+                            acc += (c[0] * a + c[1] * b + c[2] * d) * y;
+                        }
+                    }
+                    4 => {
+                        let it = ys.iter().zip(w[0]).zip(w[1]).zip(w[2]).zip(w[3]);
+                        for ((((&y, &a), &b), &d), &e) in it {
+                            acc += (c[0] * a + c[1] * b + c[2] * d + c[3] * e) * y;
+                        }
+                    }
+                    _ => {
+                        for i in 0..ys.len() {
+                            let wi: f32 = (0..k).map(|j| c[j] * w[j][i]).sum();
+                            acc += wi * ys[i];
+                        }
+                    }
+                }
+                let variance = if self.with_variance {
+                    self.interp_variance(&shade.nodes, l, None)
+                } else {
+                    0.0
+                };
+                (acc, variance as f32)
+            };
+            let estimate = Estimate {
+                mean,
+                variance: Vec3::splat(variance),
+            };
+            if !mean.is_finite() {
+                return Err(crate::estimate::find_non_finite(
+                    values32.iter().map(|v| v.as_dvec3()),
+                ));
+            }
+            let done = level == levels || {
+                values.clear();
+                values.extend(values32.iter().map(|v| v.as_dvec3()));
+                let e64 = Estimate {
+                    mean: mean.as_dvec3(),
+                    variance: DVec3::splat(f64::from(variance)),
+                };
+                !self.refine(criterion, level, values, e64)
+            };
+            if done {
+                return Ok(AdaptiveEstimateF32 {
+                    estimate,
+                    level,
+                    evaluations: end,
+                });
+            }
+            level += 1;
+        }
+    }
+}
+
+/// `out = Σ_k c_k w_k` for level `l`.
+fn interp_weights(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut Vec<f64>) {
+    out.clear();
+    let mut first = true;
+    for (n, c) in nodes {
+        if let Some(n) = n {
+            let w = &n.levels[l].w;
+            if first {
+                out.extend(w.iter().map(|&x| c * x));
+                first = false;
+            } else {
+                for (o, &x) in out.iter_mut().zip(w) {
+                    *o += c * x;
+                }
+            }
+        }
+    }
+}
+
+#[allow(dead_code)]
+fn _assert_send_sync() {
+    fn is<T: Send + Sync>() {}
+    is::<GlossyPlan>();
+    is::<GlossyScratch>();
+    is::<GlossyPlanBuilder>();
+}
