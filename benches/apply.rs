@@ -3,6 +3,10 @@
 //!
 //! For n = 16, 40, 80: QMC mean (f32 weights); BMC diffuse (constant f32 weights); BMC glossy
 //! tabulated (`render_f32`, table pre-filled); BMC glossy on the fly (`render_f32`, fast route).
+//! The library's f64 paths on the same samples: `QmcQuadrature::estimate_rgb` (mean and sample
+//! variance) and `BmcQuadrature::estimate_rgb`. Two levels of n/2 + n/2: BMC diffuse level 2
+//! with the precomputed constant weights, and BMC glossy on the fly refined to level 2 (the
+//! reuse of level 1's whitened embeddings, `criterion = Always`).
 //! Shading points cycle through 256 random (normal, view) pairs.
 //!
 //! Run: `cargo bench --bench apply` (< 2 min).
@@ -12,7 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use adaptive_bmc::prelude::*;
-use adaptive_bmc::refine::Never;
+use adaptive_bmc::refine::{Always, Never};
 use criterion::{criterion_group, criterion_main, Criterion};
 use glam::{DVec3, Vec3};
 use rand::{Rng, SeedableRng};
@@ -179,6 +183,86 @@ fn bench_apply(c: &mut Criterion) {
                 )
             })
         });
+        // The library's f64 estimators on the same samples (lookups included).
+        let mut values64: Vec<DVec3> = Vec::with_capacity(n);
+        group.bench_function(format!("qmc_estimate_rgb_f64/n={n}"), |b| {
+            b.iter(|| {
+                k = (k + 1) & 255;
+                let [t, bt, nn] = frames[k];
+                values64.clear();
+                values64.extend(
+                    dirs32
+                        .iter()
+                        .map(|d| map.lookup(t * d.x + bt * d.y + nn * d.z).as_dvec3()),
+                );
+                black_box(qmc.estimate_rgb(&values64).unwrap().mean)
+            })
+        });
+        group.bench_function(format!("bmc_estimate_rgb_f64/n={n}"), |b| {
+            b.iter(|| {
+                k = (k + 1) & 255;
+                let [t, bt, nn] = frames[k];
+                values64.clear();
+                values64.extend(
+                    dirs32
+                        .iter()
+                        .map(|d| map.lookup(t * d.x + bt * d.y + nn * d.z).as_dvec3()),
+                );
+                black_box(bmc.estimate_rgb(&values64).unwrap().mean)
+            })
+        });
+        // Two levels n/2 + n/2: level-2 estimates after a level-1 estimate.
+        let levels = Sobol::new(HemisphereMap::Cosine)
+            .levels(&[n / 2, n / 2])
+            .unwrap();
+        let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.0));
+        let bmc2 = Arc::new(
+            BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0).unwrap())
+                .levels(levels)
+                .with_variance(false)
+                .build()
+                .unwrap(),
+        );
+        let dirs2: Vec<Vec3> = bmc2.directions().iter().map(|d| d.as_vec3()).collect();
+        group.bench_function(format!("bmc_diffuse_level2/n={}+{}", n / 2, n / 2), |b| {
+            b.iter(|| {
+                k = (k + 1) & 255;
+                let [t, bt, nn] = frames[k];
+                values.clear();
+                values.extend(
+                    dirs2[..n / 2]
+                        .iter()
+                        .map(|d| map.lookup(t * d.x + bt * d.y + nn * d.z)),
+                );
+                let e1 = bmc2.estimate_rgb_f32(&values).unwrap().mean;
+                values.extend(
+                    dirs2[n / 2..]
+                        .iter()
+                        .map(|d| map.lookup(t * d.x + bt * d.y + nn * d.z)),
+                );
+                black_box((e1, bmc2.estimate_rgb_f32(&values).unwrap().mean))
+            })
+        });
+        let phong: Arc<dyn ViewMeasure> = Arc::new(PhongLobe::new(100.0, 1.0).unwrap());
+        let otf2 = GlossyPlan::builder(bmc2.clone(), phong)
+            .mode(GlossyMode::OnTheFly)
+            .build()
+            .unwrap();
+        group.bench_function(
+            format!("bmc_glossy_on_the_fly_level2/n={}+{}", n / 2, n / 2),
+            |b| {
+                b.iter(|| {
+                    k = (k + 1) & 255;
+                    let (nn, wo) = points32[k];
+                    black_box(
+                        otf2.render_f32(nn, wo, |d| map.lookup(d), &Always, &mut scratch)
+                            .unwrap()
+                            .estimate
+                            .mean,
+                    )
+                })
+            },
+        );
     }
     group.finish();
 }

@@ -23,7 +23,9 @@ fn bench_reuse(c: &mut Criterion) {
     let env = SgMixture::random(1, 6, (2.0, 20.0));
     for (n1, n2) in [(10, 10), (10, 30), (10, 70), (40, 40)] {
         let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.3));
-        let levels = Sobol::new(HemisphereMap::Uniform).levels(&[n1, n2]).unwrap();
+        let levels = Sobol::new(HemisphereMap::Uniform)
+            .levels(&[n1, n2])
+            .unwrap();
         let two = BmcQuadrature::builder(prior.clone(), SgMeasure::diffuse(1.0).unwrap())
             .levels(levels.clone())
             .with_variance(false)
@@ -69,7 +71,9 @@ fn bench_constant(c: &mut Criterion) {
     for (n1, n2) in [(10, 10), (10, 30), (10, 70), (40, 40)] {
         let measure = SgMeasure::diffuse(1.0).unwrap();
         let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.3));
-        let levels = Sobol::new(HemisphereMap::Uniform).levels(&[n1, n2]).unwrap();
+        let levels = Sobol::new(HemisphereMap::Uniform)
+            .levels(&[n1, n2])
+            .unwrap();
         let bmc = BmcQuadrature::builder(prior, measure.clone())
             .levels(levels.clone())
             .build()

@@ -13,7 +13,9 @@ mod common;
 use std::time::Instant;
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFitOptions};
-use adaptive_bmc::hyper::{self, fibonacci_sphere, gls_weights, FitOptions, MeanModel, Rule, TrainingSet};
+use adaptive_bmc::hyper::{
+    self, fibonacci_sphere, gls_weights, FitOptions, MeanModel, Rule, TrainingSet,
+};
 use adaptive_bmc::prelude::*;
 use common::envmap::EnvMap;
 use common::metrics::{median_abs_error, rmse};
@@ -139,7 +141,10 @@ fn bmc_estimates(
             match mean {
                 Mean::Avg => {
                     c.avg * mass
-                        + w.iter().zip(y).map(|(wi, v)| *wi * (*v - c.avg)).sum::<DVec3>()
+                        + w.iter()
+                            .zip(y)
+                            .map(|(wi, v)| *wi * (*v - c.avg))
+                            .sum::<DVec3>()
                 }
                 Mean::Gls => w.iter().zip(y).map(|(wi, v)| *wi * *v).sum(),
                 Mean::Mix => {
@@ -164,13 +169,25 @@ fn main() {
     files.sort();
     let t_all = Instant::now();
     let test_normals = fibonacci_sphere(a.normals, 0.0);
-    let frames: Vec<Frame> = test_normals.iter().map(|&n| Frame::from_normal(n).unwrap()).collect();
+    let frames: Vec<Frame> = test_normals
+        .iter()
+        .map(|&n| Frame::from_normal(n).unwrap())
+        .collect();
     let train_normals = fibonacci_sphere(256, 0.5);
     let diffuse = SgMeasure::diffuse(1.0).unwrap();
     // Glossy: SG lobe of sharpness 20 tilted 30° from the normal (a fixed view), times the cosine.
-    let glossy_lobe = SphericalGaussian::new(DVec3::new(0.5, 0.0, 0.75f64.sqrt()), 20.0, 20.0 / std::f64::consts::TAU).unwrap();
+    let glossy_lobe = SphericalGaussian::new(
+        DVec3::new(0.5, 0.0, 0.75f64.sqrt()),
+        20.0,
+        20.0 / std::f64::consts::TAU,
+    )
+    .unwrap();
     let glossy = SgMeasure::glossy(glossy_lobe);
-    let rules = [Rule::MaximumLikelihood, Rule::LeaveOneOut, Rule::HeldOutIntegral];
+    let rules = [
+        Rule::MaximumLikelihood,
+        Rule::LeaveOneOut,
+        Rule::HeldOutIntegral,
+    ];
     let means = [Mean::Avg, Mean::Gls, Mean::Mix];
     let mut summary = Vec::new();
     for file in &files {
@@ -203,11 +220,23 @@ fn main() {
             let points = Sobol::new(HemisphereMap::Cosine).generate(n).unwrap();
             let ys: Vec<Vec<DVec3>> = frames
                 .par_iter()
-                .map(|fr| points.directions().iter().map(|&x| f(fr.to_world(x))).collect())
+                .map(|fr| {
+                    points
+                        .directions()
+                        .iter()
+                        .map(|&x| f(fr.to_world(x)))
+                        .collect()
+                })
                 .collect();
             let mix_y: Vec<Vec<DVec3>> = frames
                 .par_iter()
-                .map(|fr| points.directions().iter().map(|&x| mix.value(fr.to_world(x))).collect())
+                .map(|fr| {
+                    points
+                        .directions()
+                        .iter()
+                        .map(|&x| mix.value(fr.to_world(x)))
+                        .collect()
+                })
                 .collect();
             let ctx = Ctx {
                 points: &points,
@@ -220,8 +249,10 @@ fn main() {
                 .unwrap()
                 .with_references(&diffuse, 4096, Some(&mix), f)
                 .unwrap();
-            let configs: Vec<(Mean, Rule)> =
-                means.iter().flat_map(|&m| rules.iter().map(move |&r| (m, r))).collect();
+            let configs: Vec<(Mean, Rule)> = means
+                .iter()
+                .flat_map(|&m| rules.iter().map(move |&r| (m, r)))
+                .collect();
             let fits: Vec<_> = configs
                 .par_iter()
                 .map(|&(m, r)| {
@@ -237,27 +268,44 @@ fn main() {
                     hyper::fit(&training, &opts).unwrap()
                 })
                 .collect();
-            for (mname, measure, refs, mi) in
-                [("diffuse", &diffuse, &refs_d, &mi_d), ("glossy", &glossy, &refs_g, &mi_g)]
-            {
+            for (mname, measure, refs, mi) in [
+                ("diffuse", &diffuse, &refs_d, &mi_d),
+                ("glossy", &glossy, &refs_g, &mi_g),
+            ] {
                 let qmc = QmcQuadrature::new(measure, vec![points.clone()]).unwrap();
-                let q: Vec<DVec3> = ys.iter().map(|y| qmc.estimate_rgb(y).unwrap().mean).collect();
+                let q: Vec<DVec3> = ys
+                    .iter()
+                    .map(|y| qmc.estimate_rgb(y).unwrap().mean)
+                    .collect();
                 let qcv: Vec<DVec3> = (0..frames.len())
                     .map(|h| {
-                        let r: Vec<DVec3> = ys[h].iter().zip(&mix_y[h]).map(|(a, b)| *a - *b).collect();
+                        let r: Vec<DVec3> =
+                            ys[h].iter().zip(&mix_y[h]).map(|(a, b)| *a - *b).collect();
                         mi[h] + qmc.estimate_rgb(&r).unwrap().mean
                     })
                     .collect();
                 let (q_rmse, q_med) = (rmse(&q, refs, None), median_abs_error(&q, refs, None));
                 let (c_rmse, c_med) = (rmse(&qcv, refs, None), median_abs_error(&qcv, refs, None));
-                println!("\n### {} {mname} n = {n}   (ref. RMS {:.4})", map.name, common::metrics::rms(refs, None));
+                println!(
+                    "\n### {} {mname} n = {n}   (ref. RMS {:.4})",
+                    map.name,
+                    common::metrics::rms(refs, None)
+                );
                 println!("| method | ℓ | η | RMSE | median | RMSE / QMC | RMSE / QMC-CV |");
                 println!("|---|---|---|---|---|---|---|");
-                println!("| QMC | | | {q_rmse:.4e} | {q_med:.3e} | 1.000 | {:.3} |", q_rmse / c_rmse);
-                println!("| QMC + SG-mix CV | | | {c_rmse:.4e} | {c_med:.3e} | {:.3} | 1.000 |", c_rmse / q_rmse);
+                println!(
+                    "| QMC | | | {q_rmse:.4e} | {q_med:.3e} | 1.000 | {:.3} |",
+                    q_rmse / c_rmse
+                );
+                println!(
+                    "| QMC + SG-mix CV | | | {c_rmse:.4e} | {c_med:.3e} | {:.3} | 1.000 |",
+                    c_rmse / q_rmse
+                );
                 for (&(m, r), fit) in configs.iter().zip(&fits) {
-                    let est = bmc_estimates(&ctx, m, fit.length_scale, fit.noise_ratio, measure, mi);
-                    let (e_rmse, e_med) = (rmse(&est, refs, None), median_abs_error(&est, refs, None));
+                    let est =
+                        bmc_estimates(&ctx, m, fit.length_scale, fit.noise_ratio, measure, mi);
+                    let (e_rmse, e_med) =
+                        (rmse(&est, refs, None), median_abs_error(&est, refs, None));
                     println!(
                         "| BMC {} {} | {:.3} | {:.0e} | {e_rmse:.4e} | {e_med:.3e} | {:.3} | {:.3} |",
                         m.name(),
@@ -267,7 +315,18 @@ fn main() {
                         e_rmse / q_rmse,
                         e_rmse / c_rmse
                     );
-                    summary.push((map.name.clone(), mname, n, m.name(), rule_name(r), e_rmse / q_rmse, e_rmse / c_rmse, e_med / q_med, e_med / c_med, fit.length_scale));
+                    summary.push((
+                        map.name.clone(),
+                        mname,
+                        n,
+                        m.name(),
+                        rule_name(r),
+                        e_rmse / q_rmse,
+                        e_rmse / c_rmse,
+                        e_med / q_med,
+                        e_med / c_med,
+                        fit.length_scale,
+                    ));
                 }
                 // Sensitivity of the held-out fits to ℓ.
                 let mut line = String::new();
@@ -276,14 +335,20 @@ fn main() {
                         continue;
                     }
                     let base = if m == Mean::Mix { c_rmse } else { q_rmse };
-                    let vals: Vec<String> = [0.5, std::f64::consts::FRAC_1_SQRT_2, 1.0, std::f64::consts::SQRT_2, 2.0]
-                        .iter()
-                        .map(|&s| {
-                            let ell = (fit.length_scale * s).max(1e-3);
-                            let est = bmc_estimates(&ctx, m, ell, fit.noise_ratio, measure, mi);
-                            format!("{:.3}", rmse(&est, refs, None) / base)
-                        })
-                        .collect();
+                    let vals: Vec<String> = [
+                        0.5,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                        1.0,
+                        std::f64::consts::SQRT_2,
+                        2.0,
+                    ]
+                    .iter()
+                    .map(|&s| {
+                        let ell = (fit.length_scale * s).max(1e-3);
+                        let est = bmc_estimates(&ctx, m, ell, fit.noise_ratio, measure, mi);
+                        format!("{:.3}", rmse(&est, refs, None) / base)
+                    })
+                    .collect();
                     line += &format!(" {} [{}]", m.name(), vals.join(" "));
                 }
                 println!("\nsensitivity (RMSE / {{QMC, QMC-CV for SG-mix}} at ℓ×0.5,0.71,1,1.41,2):{line}");

@@ -92,11 +92,11 @@
 //! | 0.3 | −0.045 | −0.016 | +0.210 | 0.065 | 0.203 | 0.683 |
 //! | 0.5 | −0.221 | −0.060 | +0.974 | 0.211 | 0.293 | 0.985 |
 //!
-//! Reading the tables: the GGX NDF's long tails cannot be matched by one SG (≈ 27 % L2 even at
-//! normal incidence, independently of α), but its integral is; at grazing views the true lobe is
-//! strongly anisotropic (stretched out of the plane of incidence and cut by the horizon), which
-//! one isotropic SG cannot follow — beyond ≈ 45° view and α ≳ 0.2 prefer a fitted multi-lobe
-//! model ([`fit_sg_lobes`]) per view elevation.
+//! Reading the tables: one SG cannot follow the GGX NDF's long tails (L2 of `p` 18–29 % at
+//! views ≤ 30° for α ≤ 0.3), but it matches the integral to ≤ 2.5 % there; at grazing views the
+//! true lobe is strongly anisotropic (stretched out of the plane of incidence and cut by the
+//! horizon), which one isotropic SG cannot follow — beyond ≈ 45° view and α ≳ 0.2 prefer a
+//! fitted multi-lobe model ([`fit_sg_lobes`]) per view elevation.
 //!
 //! # Fitting
 //!

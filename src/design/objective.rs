@@ -125,7 +125,6 @@ impl DesignObjective {
     #[must_use]
     pub fn embedding_gradient(&self, x: DVec3) -> DVec3 {
         let lk = self.kernel.sharpness();
-        let sf2 = self.kernel.signal_variance();
         let mut g = DVec3::ZERO;
         for t in self.measure.terms() {
             let lp = t.lobe.sharpness();
@@ -137,7 +136,6 @@ impl DesignObjective {
             let am = m.axis();
             let c = am.z;
             let mu = m.amplitude();
-            let _ = sf2;
             let (h, dc) = if t.cosine {
                 (
                     hemisphere_cosine_integral(lm, c, Route::Exact),

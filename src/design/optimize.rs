@@ -84,7 +84,7 @@ pub struct OptimizeOptions {
 }
 
 impl Default for OptimizeOptions {
-    /// Starts `[Fibonacci, Sobol(1), Random(1), Greedy]`, 400 iterations, memory 12,
+    /// Starts `[Fibonacci, Sobol(1), Random(1), Greedy]`, 800 iterations, memory 12,
     /// tolerance 1e-9, max step 0.2 rad.
     fn default() -> Self {
         Self {
@@ -94,7 +94,7 @@ impl Default for OptimizeOptions {
                 Start::Random(1),
                 Start::Greedy,
             ],
-            max_iterations: 400,
+            max_iterations: 800,
             memory: 12,
             tolerance: 1e-9,
             max_step: 0.2,

@@ -549,6 +549,12 @@ impl GlossyPlanBuilder {
                 });
             }
         }
+        let directions32 = self
+            .quadrature
+            .directions()
+            .iter()
+            .map(|d| d.as_vec3())
+            .collect();
         Ok(GlossyPlan {
             quadrature: self.quadrature,
             material: self.material,
@@ -560,6 +566,7 @@ impl GlossyPlanBuilder {
             with_variance: self.with_variance,
             decorrelation: self.decorrelation,
             table: OnceLock::new(),
+            directions32,
         })
     }
 }
@@ -636,6 +643,8 @@ pub struct GlossyPlan {
     with_variance: bool,
     decorrelation: Decorrelation,
     table: OnceLock<Result<Table>>,
+    /// The plan's directions in f32, for the f32 render path (no per-sample f64 round trip).
+    directions32: Vec<Vec3>,
 }
 
 /// What a shading point resolved to before sampling.
@@ -662,6 +671,17 @@ impl Shade<'_> {
             d.z = d.z.abs();
         }
         d
+    }
+
+    /// The f32 frame `[tangent, bitangent, normal]` with the flip folded in.
+    fn frame32(&self) -> [Vec3; 3] {
+        let t = self.frame.tangent().as_vec3();
+        let b = self.frame.bitangent().as_vec3();
+        [
+            t,
+            if self.flip { -b } else { b },
+            self.frame.normal().as_vec3(),
+        ]
     }
 }
 
@@ -1044,7 +1064,7 @@ impl GlossyPlan {
             let estimate = if on_the_fly {
                 if level == 1 {
                     let m = self.material.measure(cos)?.with_route(self.route);
-                    q.begin_view(&m, state)?;
+                    q.begin_view_owned(m, state)?;
                 } else {
                     q.refine_view(state)?;
                 }
@@ -1160,6 +1180,7 @@ impl GlossyPlan {
             ..
         } = scratch;
         values32.clear();
+        let frame32 = shade.frame32();
         let on_the_fly = self.mode == GlossyMode::OnTheFly;
         let dirs = q.directions();
         let levels = q.num_levels();
@@ -1167,15 +1188,25 @@ impl GlossyPlan {
         loop {
             let end = q.level_end(level);
             let start = values32.len();
-            values32.extend(
-                dirs[start..end]
-                    .iter()
-                    .map(|&d| radiance(shade.frame.to_world(shade.local(d)).as_vec3())),
-            );
+            if shade.rot.is_none() {
+                // f32 directions through the f32 frame (the reflection folded into the frame).
+                let [t, b, nn] = frame32;
+                values32.extend(
+                    self.directions32[start..end]
+                        .iter()
+                        .map(|d| radiance(t * d.x + b * d.y + nn * d.z)),
+                );
+            } else {
+                values32.extend(
+                    dirs[start..end]
+                        .iter()
+                        .map(|&d| radiance(shade.frame.to_world(shade.local(d)).as_vec3())),
+                );
+            }
             let (mean, variance) = if on_the_fly {
                 if level == 1 {
                     let m = self.material.measure(cos)?.with_route(self.route);
-                    q.begin_view(&m, state)?;
+                    q.begin_view_owned(m, state)?;
                 } else {
                     q.refine_view(state)?;
                 }

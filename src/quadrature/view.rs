@@ -104,16 +104,25 @@ where
     /// # Errors
     /// None today; the `Result` leaves room for validating the measure.
     pub fn begin_view(&self, measure: &M, state: &mut ViewState<M>) -> Result<()> {
+        self.begin_view_owned(measure.clone(), state)
+    }
+
+    /// As [`begin_view`](Self::begin_view), taking the measure by value (no clone: the render
+    /// paths build a fresh measure per shading point and move it in).
+    ///
+    /// # Errors
+    /// As [`begin_view`](Self::begin_view).
+    pub fn begin_view_owned(&self, measure: M, state: &mut ViewState<M>) -> Result<()> {
         state.z.clear();
         state.zhat.clear();
         state.level = 0;
-        state.mean_integral = self.prior().mean().integral(measure);
+        state.mean_integral = self.prior().mean().integral(&measure);
         state.prior_variance = if state.with_variance {
-            Some(self.prior().kernel().kernel_variance(measure))
+            Some(self.prior().kernel().kernel_variance(&measure))
         } else {
             None
         };
-        state.measure = Some(measure.clone());
+        state.measure = Some(measure);
         self.refine_view(state)
     }
 

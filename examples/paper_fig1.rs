@@ -1,0 +1,825 @@
+//! Reproduces Fig. 1 of the adaptive-BMC paper: a few spheres (one diffuse, glossy ones of
+//! increasing sharpness) lit by an HDR environment map, rendered with adaptive BMC (ABMC) and
+//! adaptive QMC (AQMC) on the same samples with the same colour-entropy refinement, against an
+//! importance-sampled (MIS) reference. Writes the images, the RMSE plot and `results.csv`, and
+//! prints the table.
+//!
+//! ```text
+//! cargo run --release --example paper_fig1                      # bundled map, default settings
+//! cargo run --release --example paper_fig1 -- --env my.hdr     # any .hdr / .exr
+//! cargo run --release --example paper_fig1 -- --all-maps DIR   # every map in a folder
+//! ```
+//!
+//! Everything is layered on the public API: the library provides the point sets, the fitted
+//! priors (`envprior`, `hyper`), the BMC plans (constant weights for the diffuse sphere, tabulated
+//! view-dependent `GlossyPlan`s for the glossy ones), the QMC baseline and the colour-entropy
+//! criterion; the example only traces rays, looks up the map and writes files.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use adaptive_bmc::envprior::{fit_sg_mixture, EnvFit, EnvFitOptions};
+use adaptive_bmc::hyper::{
+    self, fibonacci_sphere, FitOptions, FittedHyper, MeanModel, TrainingSet,
+};
+use adaptive_bmc::prelude::*;
+use adaptive_bmc::quadrature::KeyHasher;
+use clap::Parser;
+use common::csvout::{print_table, write_csv, ResultRow};
+use common::envmap::{load_map, EnvMap};
+use common::envsampling::EnvSampler;
+use common::hdrimage::{HdrImage, Rect};
+use common::image_out::{
+    exposure_for_mean, sampling_map, side_by_side, write_exr, write_png, write_rgb8_png,
+};
+use common::metrics::{mask_fraction, percent_higher, rmse};
+use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series};
+use common::reference::{load_or_render, mis_estimate, ReferenceParams};
+use common::render::par_pixels;
+use common::rng::{hash_seed, SplitMix64};
+use common::scene::{MaterialKind, Pixel, Scene, Shading};
+use glam::DVec3;
+use rayon::prelude::*;
+
+type AnyResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+/// Command line.
+#[derive(Parser, Debug)]
+#[command(about = "Adaptive BMC vs adaptive QMC on an environment-lit scene (paper Fig. 1)")]
+struct Args {
+    /// Environment map (.hdr or .exr); default: the bundled potsdamer_platz_1k.hdr.
+    #[arg(long)]
+    env: Option<String>,
+    /// Run every .hdr/.exr map in this folder instead of --env.
+    #[arg(long)]
+    all_maps: Option<PathBuf>,
+    /// Image width in pixels (height = width / 2).
+    #[arg(long, default_value_t = 320)]
+    width: usize,
+    /// Level-1 samples of the image comparison (Fig. 1(b)).
+    #[arg(long, default_value_t = 40)]
+    n1: usize,
+    /// Level-2 samples of the image comparison.
+    #[arg(long, default_value_t = 40)]
+    n2: usize,
+    /// Colour-entropy threshold in [0, 1]; default: the rule of `--oversample` (below).
+    #[arg(long)]
+    threshold: Option<f64>,
+    /// Without --threshold, the threshold is the (1 − f) quantile of the level-1 colour contrast
+    /// over the surface pixels, so a fraction f of them is oversampled (one threshold for both
+    /// methods, per map, point set and n1).
+    #[arg(long, default_value_t = 0.4)]
+    oversample: f64,
+    /// Output folder.
+    #[arg(long, default_value = "out/paper_fig1")]
+    out: PathBuf,
+    /// Seed of the per-pixel rotation of the diffuse sample set (exact decorrelation; the same
+    /// rotation is used by both methods) and of the MIS rows.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Samples per pixel of the MIS reference.
+    #[arg(long, default_value_t = 4096)]
+    ref_spp: usize,
+}
+
+/// The example's glossy BRDF × cos as the library's view-dependent measure: in the canonical
+/// frame (view in the xz-plane) the lobe axis is the mirror direction `r = (sin θ, 0, cos θ)`;
+/// `p(ω) = albedo · vMF(ω; r, λ) · max(0, n·ω)`, exactly the scene's `MaterialKind::Glossy`.
+#[derive(Debug)]
+struct VmfMaterial {
+    sharpness: f64,
+    albedo: f64,
+}
+
+impl ViewMeasure for VmfMaterial {
+    fn measure(&self, cos_theta_view: f64) -> adaptive_bmc::Result<SgMeasure> {
+        let c = cos_theta_view.clamp(0.0, 1.0);
+        let r = DVec3::new((1.0 - c * c).max(0.0).sqrt(), 0.0, c);
+        let l = self.sharpness;
+        let amplitude = self.albedo * l / (std::f64::consts::TAU * -(-2.0 * l).exp_m1());
+        Ok(SgMeasure::glossy(SphericalGaussian::new(r, l, amplitude)?))
+    }
+    fn key(&self) -> u64 {
+        let mut h = KeyHasher::new(0x766d_66);
+        h.write_f64(self.sharpness);
+        h.write_f64(self.albedo);
+        h.finish()
+    }
+}
+
+/// One point-set configuration of the study.
+struct Config {
+    point_set: &'static str,
+    n1: usize,
+    n2: usize,
+    levels: Vec<PointSet>,
+}
+
+/// Everything a render pass needs for one configuration.
+struct Plans {
+    /// Constant-mean BMC (the paper's model), diffuse measure per albedo.
+    bmc_const: BmcQuadrature,
+    /// Zero-mean BMC with the hyperparameters of the SG-mixture prior (residual of the mixture).
+    bmc_zero: BmcQuadrature,
+    qmc: QmcQuadrature,
+    /// Per material index: (constant-mean, zero-mean) glossy plans.
+    glossy: Vec<Option<(GlossyPlan, GlossyPlan)>>,
+    /// 1 / pdf of each direction (QMC weights of the glossy spheres).
+    inv_pdf: Vec<f64>,
+    threshold: f64,
+    n1: usize,
+    n: usize,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Method {
+    Abmc,
+    Aqmc,
+    AbmcSgPrior,
+    AqmcSgCv,
+}
+
+impl Method {
+    fn name(self) -> &'static str {
+        match self {
+            Method::Abmc => "abmc",
+            Method::Aqmc => "aqmc",
+            Method::AbmcSgPrior => "abmc_sgprior",
+            Method::AqmcSgCv => "aqmc_sgcv",
+        }
+    }
+}
+
+/// Per map: the map, the scene and its traced pixels, the reference and the SG-mixture fit.
+struct MapContext {
+    name: String,
+    map: EnvMap,
+    sampler: EnvSampler,
+    scene: Scene,
+    frame: common::scene::Frame,
+    surface: Vec<bool>,
+    reference: HdrImage,
+    env_fit: EnvFit,
+    average: DVec3,
+}
+
+/// A pixel's local frame and what its material needs.
+enum PixelFrame {
+    Diffuse(Frame, f64),
+    Glossy(Frame, f64, usize),
+}
+
+fn pixel_frame(scene: &Scene, s: &Shading, k: usize, seed: u64) -> PixelFrame {
+    match *scene.material(s) {
+        MaterialKind::Diffuse { albedo } => {
+            let f = Frame::from_normal(s.normal).expect("unit normal");
+            PixelFrame::Diffuse(rotate_frame(&f, seeded_angle(seed, k as u64)), albedo)
+        }
+        MaterialKind::Glossy { .. } => {
+            // Silhouette pixels can see the view a hair below the tangent plane.
+            let n = s.normal;
+            let wo = (s.view + n * (1e-4 - n.dot(s.view)).max(0.0)).normalize();
+            let (f, cos) = canonical_frame(n, wo).expect("view above the surface");
+            PixelFrame::Glossy(f, cos, s.material_index)
+        }
+    }
+}
+
+fn main() -> AnyResult<()> {
+    let args = Args::parse();
+    let maps: Vec<String> = match &args.all_maps {
+        Some(dir) => {
+            let mut v: Vec<String> = std::fs::read_dir(dir)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| matches!(p.extension().and_then(|e| e.to_str()), Some("hdr" | "exr")))
+                .map(|p| p.to_string_lossy().into_owned())
+                .collect();
+            v.sort();
+            v
+        }
+        None => vec![args
+            .env
+            .clone()
+            .unwrap_or_else(|| "potsdamer_platz_1k.hdr".to_owned())],
+    };
+    std::fs::create_dir_all(&args.out)?;
+    let mut rows = Vec::new();
+    let mut plot_series = Vec::new();
+    for m in &maps {
+        let t0 = Instant::now();
+        let (map_rows, series) = run_map(&args, m)?;
+        eprintln!("{m}: {:.1} s", t0.elapsed().as_secs_f64());
+        rows.extend(map_rows);
+        plot_series = series;
+    }
+    write_csv(args.out.join("results.csv"), &rows)?;
+    print_table(&rows);
+    if maps.len() == 1 {
+        write_plot(
+            args.out.join("rmse.png"),
+            &PlotSpec {
+                title: format!("RMSE in the oversampled zone, n1 = 10 ({})", rows[0].map),
+                x_label: "total samples in oversampled pixels (n1 + n2)".into(),
+                y_label: "RMSE".into(),
+                log_y: true,
+                width: 900,
+                height: 560,
+            },
+            &plot_series,
+        )?;
+    }
+    summarise(&rows);
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series>)> {
+    let ctx = load_context(args, map_name)?;
+    let name = ctx.name.clone();
+    let out = if args.all_maps.is_some() {
+        args.out.join(&name)
+    } else {
+        args.out.clone()
+    };
+    std::fs::create_dir_all(&out)?;
+
+    let mut configs = Vec::new();
+    let pairs = [(args.n1, args.n2), (10, 10), (10, 30), (10, 70)];
+    for (point_set, gen) in generators() {
+        for &(n1, n2) in &pairs {
+            if configs
+                .iter()
+                .any(|c: &Config| c.point_set == point_set && c.n1 == n1 && c.n2 == n2)
+            {
+                continue;
+            }
+            match gen.levels(&[n1, n2]) {
+                Ok(levels) => configs.push(Config {
+                    point_set,
+                    n1,
+                    n2,
+                    levels,
+                }),
+                Err(e) => eprintln!("skipping {point_set} {n1}+{n2}: {e}"),
+            }
+        }
+    }
+
+    let mut rows = Vec::new();
+    let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for cfg in &configs {
+        let plans = build_plans(args, &ctx, cfg)?;
+        let mut mask = vec![false; ctx.surface.len()];
+        let mut images = Vec::new();
+        for method in [
+            Method::Abmc,
+            Method::Aqmc,
+            Method::AbmcSgPrior,
+            Method::AqmcSgCv,
+        ] {
+            let t = Instant::now();
+            let (img, refined) = render(&ctx, &plans, method, args.seed);
+            let seconds = t.elapsed().as_secs_f64();
+            if method == Method::Abmc {
+                mask = refined;
+            } else {
+                debug_assert_eq!(mask, refined, "same samples, same criterion");
+            }
+            rows.push(row(&ctx, method.name(), cfg, &img, &mask, seconds));
+            images.push((method, img));
+        }
+        // MIS at the same sample counts per pixel (n1, or n1 + n2 where ABMC/AQMC refined).
+        let t = Instant::now();
+        let mis = render_mis(&ctx, &mask, cfg.n1, cfg.n1 + cfg.n2, args.seed);
+        rows.push(row(
+            &ctx,
+            "mis",
+            cfg,
+            &mis,
+            &mask,
+            t.elapsed().as_secs_f64(),
+        ));
+
+        if cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
+            write_images(&out, &ctx, &images, &mask)?;
+        }
+        if cfg.n1 == 10 {
+            for r in rows.iter().rev().take(5) {
+                let key = format!("{} {}", r.method, r.point_set);
+                let pt = ((r.n1 + r.n2) as f64, r.rmse_oversampled);
+                match curves.iter_mut().find(|(k, _)| *k == key) {
+                    Some((_, v)) => v.push(pt),
+                    None => curves.push((key, vec![pt])),
+                }
+            }
+        }
+    }
+    let series = curves
+        .into_iter()
+        .filter(|(k, _)| !k.starts_with("mis") || k.ends_with("sobol"))
+        .map(|(k, mut pts)| {
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let line = if k.contains("aqmc") || k.starts_with("mis") {
+                LineStyle::Dashed
+            } else {
+                LineStyle::Solid
+            };
+            let marker = if k.contains("fibonacci") {
+                Marker::Square
+            } else if k.contains("optimized") {
+                Marker::Triangle
+            } else {
+                Marker::Circle
+            };
+            Series::new(k, pts).line(line).marker(marker)
+        })
+        .collect();
+    Ok((rows, series))
+}
+
+/// The kernel length scale the shipped optimised sets were optimised for (the optimised sets are
+/// chosen before the map is known; `adaptive_bmc::design` ships 0.25, 0.35 and 0.5).
+const OPTIMIZED_LENGTH_SCALE: f64 = 0.35;
+
+/// The point-set generators of the study: Sobol (cosine map, hierarchical: level 2 continues the
+/// sequence), spherical Fibonacci (level 2 rotated by π), BMC-optimised sets shipped with the
+/// crate (independently optimised per level, level 2 rotated by π, as in the paper).
+fn generators() -> Vec<(&'static str, Box<dyn PointGenerator>)> {
+    let mut g: Vec<(&'static str, Box<dyn PointGenerator>)> = vec![
+        ("sobol", Box::new(Sobol::new(HemisphereMap::Cosine))),
+        ("fibonacci", Box::new(Fibonacci)),
+    ];
+    match Optimized::diffuse(OPTIMIZED_LENGTH_SCALE) {
+        Ok(o) => g.push(("optimized", Box::new(o))),
+        Err(e) => eprintln!("no optimised sets: {e}"),
+    }
+    g
+}
+
+fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
+    let map = load_map(map_name)?;
+    let name = Path::new(map_name)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| map_name.to_owned());
+    let scene = Scene::default_scene(args.width, (args.width / 2).max(2));
+    let frame = scene.trace();
+    let surface = frame.surface_mask();
+    let params = ReferenceParams {
+        spp: args.ref_spp,
+        ..ReferenceParams::default()
+    };
+    let t = Instant::now();
+    let (reference, path) = load_or_render(&args.out.join("cache"), &scene, &frame, &map, &params)?;
+    eprintln!(
+        "{name}: reference {} spp ({}, {:.1} s), estimated RMS error {:.3e} on the spheres",
+        reference.spp,
+        if reference.from_cache {
+            "cached"
+        } else {
+            "rendered"
+        },
+        t.elapsed().as_secs_f64(),
+        reference.rms_stderr(Some(&surface)),
+    );
+    let _ = path;
+    let t = Instant::now();
+    let env_fit = fit_sg_mixture(|d| map.lookup(d), &EnvFitOptions::default())?;
+    eprintln!(
+        "{name}: SG-mixture prior mean fitted ({} lobes, relative L2 {:.3}, sphere-integral error {:.1e}, {:.1} s)",
+        env_fit.mixture.lobes().len(),
+        env_fit.relative_l2,
+        env_fit.integral_error,
+        t.elapsed().as_secs_f64()
+    );
+    let average = env_fit.average;
+    Ok(MapContext {
+        sampler: EnvSampler::new(&map),
+        reference: reference.radiance,
+        name,
+        map,
+        scene,
+        frame,
+        surface,
+        env_fit,
+        average,
+    })
+}
+
+/// Fits the hyperparameters by the crate's default rule (held-out integrals on Fibonacci
+/// training normals, `docs/hyperparameters.md`) for a mean model, on the union of the levels.
+fn fit(
+    ctx: &MapContext,
+    training: &TrainingSet,
+    mean: MeanModel,
+) -> adaptive_bmc::Result<FittedHyper> {
+    let _ = ctx;
+    hyper::fit(
+        training,
+        &FitOptions {
+            mean,
+            ..FitOptions::default()
+        },
+    )
+}
+
+fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> {
+    let t = Instant::now();
+    let union = cfg.levels[0].concat(&cfg.levels[1])?;
+    let f = |d: DVec3| ctx.map.lookup(d);
+    let normals = fibonacci_sphere(256, 0.5);
+    let diffuse_unit = SgMeasure::diffuse(1.0)?;
+    let training = TrainingSet::from_fn(&union, &normals, f)?.with_references(
+        &diffuse_unit,
+        4096,
+        Some(&ctx.env_fit.mixture),
+        f,
+    )?;
+    let h_const = fit(ctx, &training, MeanModel::Constant(ctx.average))?;
+    let h_mix = fit(
+        ctx,
+        &training,
+        MeanModel::Mixture(ctx.env_fit.mixture.clone()),
+    )?;
+    let albedo = ctx
+        .scene
+        .materials
+        .iter()
+        .find_map(|m| matches!(m, MaterialKind::Diffuse { .. }).then(|| m.albedo()))
+        .unwrap_or(1.0);
+    let diffuse = SgMeasure::diffuse(albedo)?;
+    let build = |prior: GpPrior<SeKernel, ConstantMean>, m: SgMeasure| {
+        BmcQuadrature::builder(prior, m)
+            .levels(cfg.levels.clone())
+            .with_variance(false)
+            .build()
+    };
+    let bmc_const = build(h_const.prior(ConstantMean(ctx.average))?, diffuse.clone())?;
+    let bmc_zero = build(h_mix.prior(ConstantMean::ZERO)?, diffuse.clone())?;
+    let qmc = QmcQuadrature::new(&diffuse, cfg.levels.clone())?;
+    let base_const = Arc::new(build(
+        h_const.prior(ConstantMean(ctx.average))?,
+        diffuse.clone(),
+    )?);
+    let base_zero = Arc::new(build(h_mix.prior(ConstantMean::ZERO)?, diffuse)?);
+    let glossy = ctx
+        .scene
+        .materials
+        .iter()
+        .map(|m| match *m {
+            MaterialKind::Glossy { sharpness, albedo } => {
+                let mat: Arc<dyn ViewMeasure> = Arc::new(VmfMaterial { sharpness, albedo });
+                let a = GlossyPlan::builder(base_const.clone(), mat.clone()).build();
+                let b = GlossyPlan::builder(base_zero.clone(), mat).build();
+                Some(a.and_then(|a| b.map(|b| (a, b))))
+            }
+            MaterialKind::Diffuse { .. } => None,
+        })
+        .map(|o| o.transpose())
+        .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+    let inv_pdf = cfg
+        .levels
+        .iter()
+        .flat_map(|l| {
+            l.directions().iter().map(move |&d| {
+                let pdf = l.density().pdf(d).unwrap_or(1.0 / std::f64::consts::TAU);
+                // A direction the density never draws (e.g. the horizon under the cosine
+                // map) gets weight 0, as in `QmcQuadrature`.
+                if pdf > 0.0 {
+                    1.0 / pdf
+                } else {
+                    0.0
+                }
+            })
+        })
+        .collect();
+    // Fill the lazily built weight tables now, so the timed render passes measure the
+    // per-shading-point cost only (as a renderer would after its first frame).
+    for (a, b) in glossy.iter().flatten() {
+        for i in 0..=1024 {
+            let cos = (i as f64 / 1024.0).max(1e-3);
+            for level in 1..=cfg.levels.len() {
+                a.weights(cos, level)?;
+                b.weights(cos, level)?;
+            }
+        }
+    }
+    let n = union.len();
+    let mut plans = Plans {
+        bmc_const,
+        bmc_zero,
+        qmc,
+        glossy,
+        inv_pdf,
+        threshold: 0.0,
+        n1: cfg.n1,
+        n,
+    };
+    plans.threshold = match args.threshold {
+        Some(t) => ColorEntropy::new(t)?.threshold(),
+        None => auto_threshold(ctx, &plans, args.oversample, args.seed),
+    };
+    eprintln!(
+        "{}: {} {}+{}: ℓ = {:.3} (η = {:.0e}) constant mean, ℓ = {:.3} (η = {:.0e}) SG-mixture mean; threshold {:.4}; plans {:.1} s",
+        ctx.name,
+        cfg.point_set,
+        cfg.n1,
+        cfg.n2,
+        h_const.length_scale,
+        h_const.noise_ratio,
+        h_mix.length_scale,
+        h_mix.noise_ratio,
+        plans.threshold,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(plans)
+}
+
+/// The (1 − f) quantile of the level-1 colour contrast over the surface pixels.
+fn auto_threshold(ctx: &MapContext, plans: &Plans, fraction: f64, seed: u64) -> f64 {
+    let dirs = &plans.bmc_const.directions()[..plans.n1];
+    let mut c: Vec<f64> = ctx
+        .frame
+        .pixels
+        .par_iter()
+        .enumerate()
+        .filter_map(|(k, p)| match p {
+            Pixel::Surface(s) => {
+                let frame = match pixel_frame(&ctx.scene, s, k, seed) {
+                    PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => f,
+                };
+                let v: Vec<DVec3> = dirs
+                    .iter()
+                    .map(|&d| ctx.map.lookup(frame.to_world(d)))
+                    .collect();
+                Some(ColorEntropy::contrast(&v))
+            }
+            Pixel::Background { .. } => None,
+        })
+        .collect();
+    c.sort_by(f64::total_cmp);
+    let q = ((1.0 - fraction.clamp(0.0, 1.0)) * (c.len().max(1) - 1) as f64).round() as usize;
+    c.get(q).copied().unwrap_or(0.5).clamp(0.0, 1.0)
+}
+
+/// One render pass: every surface pixel samples level 1, refines by colour entropy, and is
+/// estimated by `method`. Returns the image and the refinement mask.
+fn render(ctx: &MapContext, plans: &Plans, method: Method, seed: u64) -> (HdrImage, Vec<bool>) {
+    let (w, h) = (ctx.frame.width, ctx.frame.height);
+    let dirs = plans.bmc_const.directions();
+    let criterion = ColorEntropy::new(plans.threshold).expect("threshold in [0, 1]");
+    let out: Vec<(DVec3, bool)> = par_pixels(w, h, None, |x, y| {
+        let k = y * w + x;
+        let s = match &ctx.frame.pixels[k] {
+            Pixel::Background { dir } => return (ctx.map.lookup(*dir), false),
+            Pixel::Surface(s) => s,
+        };
+        let pf = pixel_frame(&ctx.scene, s, k, seed);
+        let frame = match &pf {
+            PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => *f,
+        };
+        let mut world: Vec<DVec3> = Vec::with_capacity(plans.n);
+        let mut values: Vec<DVec3> = Vec::with_capacity(plans.n);
+        for &d in &dirs[..plans.n1] {
+            let wd = frame.to_world(d);
+            world.push(wd);
+            values.push(ctx.map.lookup(wd));
+        }
+        let info_est = Estimate {
+            mean: DVec3::ZERO,
+            variance: DVec3::ZERO,
+        };
+        let refine = criterion.should_refine(&adaptive_bmc::refine::LevelInfo {
+            level: 1,
+            values: &values,
+            estimate: info_est,
+            scaled_std: None,
+        });
+        if refine {
+            for &d in &dirs[plans.n1..plans.n] {
+                let wd = frame.to_world(d);
+                world.push(wd);
+                values.push(ctx.map.lookup(wd));
+            }
+        }
+        let sg = matches!(method, Method::AbmcSgPrior | Method::AqmcSgCv);
+        // The SG-mixture prior mean (or control variate) in this pixel's frame.
+        let (mean_integral, residual) = if sg {
+            let local = ctx.env_fit.mixture.transformed(|d| frame.to_local(d));
+            let m = match &pf {
+                PixelFrame::Diffuse(_, albedo) => SgMeasure::diffuse(*albedo).expect("albedo"),
+                PixelFrame::Glossy(_, cos, mi) => {
+                    let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                    zero.material()
+                        .measure(*cos)
+                        .expect("measure")
+                        .with_route(Route::Fast)
+                }
+            };
+            let r: Vec<DVec3> = values
+                .iter()
+                .zip(&world)
+                .map(|(v, &wd)| *v - ctx.env_fit.mixture.value(wd))
+                .collect();
+            (local.integral(&m), r)
+        } else {
+            (DVec3::ZERO, Vec::new())
+        };
+        let est = match (&pf, method) {
+            (PixelFrame::Diffuse(..), Method::Abmc) => {
+                plans.bmc_const.estimate_rgb(&values).map(|e| e.mean)
+            }
+            (PixelFrame::Diffuse(..), Method::Aqmc) => {
+                plans.qmc.estimate_rgb(&values).map(|e| e.mean)
+            }
+            (PixelFrame::Diffuse(..), Method::AbmcSgPrior) => plans
+                .bmc_zero
+                .estimate_rgb(&residual)
+                .map(|e| mean_integral + e.mean),
+            (PixelFrame::Diffuse(..), Method::AqmcSgCv) => plans
+                .qmc
+                .estimate_rgb(&residual)
+                .map(|e| mean_integral + e.mean),
+            (PixelFrame::Glossy(_, cos, mi), Method::Abmc) => {
+                let (p, _) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                p.estimate_local(GlossyMode::Tabulated, *cos, &values)
+                    .map(|e| e.mean)
+            }
+            (PixelFrame::Glossy(_, cos, mi), Method::AbmcSgPrior) => {
+                let (_, p) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                p.estimate_local(GlossyMode::Tabulated, *cos, &residual)
+                    .map(|e| mean_integral + e.mean)
+            }
+            (PixelFrame::Glossy(..), Method::Aqmc | Method::AqmcSgCv) => {
+                let material = ctx.scene.material(s);
+                let r = s.mirror();
+                let ys = if sg { &residual } else { &values };
+                let nn = ys.len() as f64;
+                let sum: DVec3 = ys
+                    .iter()
+                    .zip(&world)
+                    .zip(&plans.inv_pdf)
+                    .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
+                    .sum();
+                Ok(mean_integral + sum / nn)
+            }
+        };
+        (est.expect("finite samples"), refine)
+    });
+    let mut img = HdrImage::new(w, h);
+    let mut mask = vec![false; w * h];
+    for (k, (c, r)) in out.into_iter().enumerate() {
+        img.pixels[k] = c;
+        mask[k] = r;
+    }
+    (img, mask)
+}
+
+/// MIS (env-map importance sampling + BRDF sampling, power heuristic) with `n_lo` samples per
+/// pixel, or `n_hi` where `mask` is set.
+fn render_mis(ctx: &MapContext, mask: &[bool], n_lo: usize, n_hi: usize, seed: u64) -> HdrImage {
+    let (w, h) = (ctx.frame.width, ctx.frame.height);
+    let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {
+        let k = y * w + x;
+        match &ctx.frame.pixels[k] {
+            Pixel::Background { dir } => ctx.map.lookup(*dir),
+            Pixel::Surface(s) => {
+                let mut rng = SplitMix64::new(hash_seed(seed ^ 0x6d15, k as u64));
+                let spp = if mask[k] { n_hi } else { n_lo };
+                mis_estimate(
+                    s,
+                    ctx.scene.material(s),
+                    &ctx.map,
+                    &ctx.sampler,
+                    spp,
+                    1,
+                    &mut rng,
+                )
+                .mean
+            }
+        }
+    });
+    let mut img = HdrImage::new(w, h);
+    img.pixels = px;
+    img
+}
+
+fn row(
+    ctx: &MapContext,
+    method: &str,
+    cfg: &Config,
+    img: &HdrImage,
+    mask: &[bool],
+    seconds: f64,
+) -> ResultRow {
+    let over: Vec<bool> = mask
+        .iter()
+        .zip(&ctx.surface)
+        .map(|(a, b)| *a && *b)
+        .collect();
+    ResultRow {
+        map: ctx.name.clone(),
+        method: method.to_owned(),
+        point_set: cfg.point_set.to_owned(),
+        n1: cfg.n1,
+        n2: cfg.n2,
+        rmse_oversampled: rmse(&img.pixels, &ctx.reference.pixels, Some(&over)),
+        rmse_all: rmse(&img.pixels, &ctx.reference.pixels, Some(&ctx.surface)),
+        oversampled_fraction: over.iter().filter(|&&b| b).count() as f64
+            / ctx.surface.iter().filter(|&&b| b).count().max(1) as f64,
+        seconds,
+    }
+}
+
+/// Fig. 1(a)–(c): reference, ABMC, AQMC, sampling map, close-ups of the most oversampled zone.
+fn write_images(
+    out: &Path,
+    ctx: &MapContext,
+    images: &[(Method, HdrImage)],
+    mask: &[bool],
+) -> AnyResult<()> {
+    let exposure = exposure_for_mean(&ctx.reference, Some(&ctx.surface), 0.18);
+    write_png(out.join("reference.png"), &ctx.reference, exposure)?;
+    write_exr(out.join("reference.exr"), &ctx.reference)?;
+    for (m, img) in images {
+        write_png(out.join(format!("{}.png", m.name())), img, exposure)?;
+        write_exr(out.join(format!("{}.exr", m.name())), img)?;
+    }
+    let (w, h) = (ctx.frame.width, ctx.frame.height);
+    write_rgb8_png(
+        out.join("sampling_map.png"),
+        &sampling_map(w, h, mask, Some(&ctx.surface)),
+    )?;
+    // The window (a quarter of the height, 3:2) with the most oversampled pixels.
+    let ch = (h / 4).max(4);
+    let cw = (ch * 3 / 2).min(w);
+    let mut best = (0, 0, 0usize);
+    for y in (0..=h - ch).step_by(2) {
+        for x in (0..=w - cw).step_by(2) {
+            let c = (y..y + ch)
+                .flat_map(|yy| (x..x + cw).map(move |xx| yy * w + xx))
+                .filter(|&k| mask[k] && ctx.surface[k])
+                .count();
+            if c > best.2 {
+                best = (x, y, c);
+            }
+        }
+    }
+    let crop = Rect {
+        x: best.0,
+        y: best.1,
+        width: cw,
+        height: ch,
+    };
+    let get = |m: Method| &images.iter().find(|(mm, _)| *mm == m).expect("rendered").1;
+    let side = side_by_side(
+        &[&ctx.reference, get(Method::Abmc), get(Method::Aqmc)],
+        Some(crop),
+        4,
+        4,
+        DVec3::ONE,
+    );
+    write_png(out.join("closeup_reference_abmc_aqmc.png"), &side, exposure)?;
+    let _ = mask_fraction(mask);
+    Ok(())
+}
+
+/// The paper's headline comparisons next to ours.
+fn summarise(rows: &[ResultRow]) {
+    let find = |map: &str, m: &str, ps: &str, n1: usize, n2: usize| {
+        rows.iter().find(|r| {
+            r.map == map && r.method == m && r.point_set == ps && r.n1 == n1 && r.n2 == n2
+        })
+    };
+    let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
+    maps.dedup();
+    println!();
+    println!("paper vs this run (oversampled zone; positive = QMC's RMSE above BMC's)");
+    for map in maps {
+        if let (Some(b), Some(q)) = (
+            find(map, "abmc", "sobol", 40, 40),
+            find(map, "aqmc", "sobol", 40, 40),
+        ) {
+            println!(
+                "{map}: 40+40 Sobol: AQMC RMSE {:+.2}% vs ABMC (paper +6.83%); render time ABMC/AQMC {:.2} (paper 6.6 s / 6.6 s)",
+                percent_higher(q.rmse_oversampled, b.rmse_oversampled),
+                b.seconds / q.seconds.max(1e-9)
+            );
+        }
+        for n2 in [10, 30, 70] {
+            if let (Some(b), Some(q)) = (
+                find(map, "abmc", "sobol", 10, n2),
+                find(map, "aqmc", "sobol", 10, n2),
+            ) {
+                println!(
+                    "{map}: 10+{n2} Sobol: ABMC RMSE {:+.2}% vs AQMC (paper ≈ −5%); time ratio {:.2}",
+                    percent_higher(b.rmse_oversampled, q.rmse_oversampled),
+                    b.seconds / q.seconds.max(1e-9)
+                );
+            }
+        }
+    }
+}
