@@ -103,7 +103,7 @@ impl ViewMeasure for VmfMaterial {
         Ok(SgMeasure::glossy(SphericalGaussian::new(r, l, amplitude)?))
     }
     fn key(&self) -> u64 {
-        let mut h = KeyHasher::new(0x766d_66);
+        let mut h = KeyHasher::new(0x0076_6d66);
         h.write_f64(self.sharpness);
         h.write_f64(self.albedo);
         h.finish()

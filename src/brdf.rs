@@ -1571,3 +1571,32 @@ fn cholesky_solve(m: &mut [f64], b: &mut [f64], n: usize) -> bool {
     }
     true
 }
+
+/// A [`Brdf`] is a view-dependent measure for [`GlossyPlan`](crate::quadrature::GlossyPlan): in
+/// the canonical frame the view is `wo = (−sin θ, 0, cos θ)` and `p = BRDF × cos` comes from
+/// [`Brdf::to_measure`]. Every model here is isotropic, as the trait requires.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// let ggx = Brdf::microfacet(Distribution::Ggx, 0.2, 0.04)?;
+/// let m = ggx.measure(0.8)?; // view 36.9° off the normal
+/// assert!(m.mass() > 0.0);
+/// assert_eq!(ggx.key(), Brdf::microfacet(Distribution::Ggx, 0.2, 0.04)?.key());
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+impl crate::quadrature::ViewMeasure for Brdf {
+    fn measure(&self, cos_theta_view: f64) -> Result<SgMeasure> {
+        let c = cos_theta_view.clamp(1e-6, 1.0);
+        self.to_measure(DVec3::new(-(1.0 - c * c).max(0.0).sqrt(), 0.0, c))
+    }
+
+    fn key(&self) -> u64 {
+        // `Debug` prints every f64 with round-trip precision, so it identifies the parameters.
+        let mut h = crate::quadrature::KeyHasher::new(0x0062_7264_6600);
+        for b in format!("{self:?}").bytes() {
+            h.write_u64(u64::from(b));
+        }
+        h.finish()
+    }
+}

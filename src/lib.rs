@@ -47,6 +47,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![deny(missing_docs)]
 
+pub mod brdf;
 pub mod cache;
 pub mod design;
 pub mod envprior;
@@ -72,6 +73,7 @@ pub use linalg::JitterPolicy;
 
 /// The types most programs need, for `use adaptive_bmc::prelude::*`.
 pub mod prelude {
+    pub use crate::brdf::{Brdf, Distribution};
     pub use crate::cache::{PlanCache, PlanSpec};
     pub use crate::design::{Greedy, Optimized};
     pub use crate::error::{Error, Result};

@@ -604,8 +604,8 @@ impl GlossyScratch {
 /// A view-dependent BMC plan for one isotropic material: a shared sample set and Cholesky factor
 /// ([`BmcQuadrature`], any build measure) plus a [`ViewMeasure`]; `Send + Sync`, share by `Arc`.
 ///
-/// See the [module docs](self) for the canonical frame, the two modes, the measured accuracy of
-/// the table and of the f32 path, and decorrelation.
+/// See the module docs of `src/quadrature/glossy.rs` for the canonical frame, the two modes,
+/// the measured accuracy of the table and of the f32 path, and decorrelation.
 ///
 /// # Example
 /// ```
