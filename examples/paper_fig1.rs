@@ -18,7 +18,6 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFit, EnvFitOptions};
@@ -26,8 +25,8 @@ use adaptive_bmc::hyper::{
     self, fibonacci_sphere, FitOptions, FittedHyper, MeanModel, TrainingSet,
 };
 use adaptive_bmc::prelude::*;
-use adaptive_bmc::quadrature::KeyHasher;
 use clap::Parser;
+use common::abmc::{auto_threshold, render, render_mis, Method, Plans, Scenario};
 use common::csvout::{print_table, write_csv, ResultRow};
 use common::envmap::{load_map, EnvMap};
 use common::envsampling::EnvSampler;
@@ -37,12 +36,9 @@ use common::image_out::{
 };
 use common::metrics::{mask_fraction, percent_higher, rmse};
 use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series};
-use common::reference::{load_or_render, mis_estimate, ReferenceParams};
-use common::render::par_pixels;
-use common::rng::{hash_seed, SplitMix64};
-use common::scene::{MaterialKind, Pixel, Scene, Shading};
+use common::reference::{load_or_render, ReferenceParams};
+use common::scene::Scene;
 use glam::DVec3;
-use rayon::prelude::*;
 
 type AnyResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -85,72 +81,12 @@ struct Args {
     ref_spp: usize,
 }
 
-/// The example's glossy BRDF × cos as the library's view-dependent measure: in the canonical
-/// frame (view in the xz-plane) the lobe axis is the mirror direction `r = (sin θ, 0, cos θ)`;
-/// `p(ω) = albedo · vMF(ω; r, λ) · max(0, n·ω)`, exactly the scene's `MaterialKind::Glossy`.
-#[derive(Debug)]
-struct VmfMaterial {
-    sharpness: f64,
-    albedo: f64,
-}
-
-impl ViewMeasure for VmfMaterial {
-    fn measure(&self, cos_theta_view: f64) -> adaptive_bmc::Result<SgMeasure> {
-        let c = cos_theta_view.clamp(0.0, 1.0);
-        let r = DVec3::new((1.0 - c * c).max(0.0).sqrt(), 0.0, c);
-        let l = self.sharpness;
-        let amplitude = self.albedo * l / (std::f64::consts::TAU * -(-2.0 * l).exp_m1());
-        Ok(SgMeasure::glossy(SphericalGaussian::new(r, l, amplitude)?))
-    }
-    fn key(&self) -> u64 {
-        let mut h = KeyHasher::new(0x0076_6d66);
-        h.write_f64(self.sharpness);
-        h.write_f64(self.albedo);
-        h.finish()
-    }
-}
-
 /// One point-set configuration of the study.
 struct Config {
     point_set: &'static str,
     n1: usize,
     n2: usize,
     levels: Vec<PointSet>,
-}
-
-/// Everything a render pass needs for one configuration.
-struct Plans {
-    /// Constant-mean BMC (the paper's model), diffuse measure per albedo.
-    bmc_const: BmcQuadrature,
-    /// Zero-mean BMC with the hyperparameters of the SG-mixture prior (residual of the mixture).
-    bmc_zero: BmcQuadrature,
-    qmc: QmcQuadrature,
-    /// Per material index: (constant-mean, zero-mean) glossy plans.
-    glossy: Vec<Option<(GlossyPlan, GlossyPlan)>>,
-    /// 1 / pdf of each direction (QMC weights of the glossy spheres).
-    inv_pdf: Vec<f64>,
-    threshold: f64,
-    n1: usize,
-    n: usize,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
-enum Method {
-    Abmc,
-    Aqmc,
-    AbmcSgPrior,
-    AqmcSgCv,
-}
-
-impl Method {
-    fn name(self) -> &'static str {
-        match self {
-            Method::Abmc => "abmc",
-            Method::Aqmc => "aqmc",
-            Method::AbmcSgPrior => "abmc_sgprior",
-            Method::AqmcSgCv => "aqmc_sgcv",
-        }
-    }
 }
 
 /// Per map: the map, the scene and its traced pixels, the reference and the SG-mixture fit.
@@ -164,28 +100,6 @@ struct MapContext {
     reference: HdrImage,
     env_fit: EnvFit,
     average: DVec3,
-}
-
-/// A pixel's local frame and what its material needs.
-enum PixelFrame {
-    Diffuse(Frame, f64),
-    Glossy(Frame, f64, usize),
-}
-
-fn pixel_frame(scene: &Scene, s: &Shading, k: usize, seed: u64) -> PixelFrame {
-    match *scene.material(s) {
-        MaterialKind::Diffuse { albedo } => {
-            let f = Frame::from_normal(s.normal).expect("unit normal");
-            PixelFrame::Diffuse(rotate_frame(&f, seeded_angle(seed, k as u64)), albedo)
-        }
-        MaterialKind::Glossy { .. } => {
-            // Silhouette pixels can see the view a hair below the tangent plane.
-            let n = s.normal;
-            let wo = (s.view + n * (1e-4 - n.dot(s.view)).max(0.0)).normalize();
-            let (f, cos) = canonical_frame(n, wo).expect("view above the surface");
-            PixelFrame::Glossy(f, cos, s.material_index)
-        }
-    }
 }
 
 fn main() -> AnyResult<()> {
@@ -281,7 +195,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             Method::AqmcSgCv,
         ] {
             let t = Instant::now();
-            let (img, refined) = render(&ctx, &plans, method, args.seed);
+            let (img, refined) = render(&ctx.scenario(args.seed), &plans, method);
             let seconds = t.elapsed().as_secs_f64();
             if method == Method::Abmc {
                 mask = refined;
@@ -293,7 +207,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         }
         // MIS at the same sample counts per pixel (n1, or n1 + n2 where ABMC/AQMC refined).
         let t = Instant::now();
-        let mis = render_mis(&ctx, &mask, cfg.n1, cfg.n1 + cfg.n2, args.seed);
+        let mis = render_mis(&ctx.scenario(args.seed), &mask, cfg.n1, cfg.n1 + cfg.n2);
         rows.push(row(
             &ctx,
             "mis",
@@ -409,6 +323,19 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
     })
 }
 
+impl MapContext {
+    fn scenario(&self, seed: u64) -> Scenario<'_> {
+        Scenario {
+            map: &self.map,
+            sampler: &self.sampler,
+            scene: &self.scene,
+            pixels: &self.frame,
+            mixture: &self.env_fit.mixture,
+            seed,
+        }
+    }
+}
+
 /// Fits the hyperparameters by the crate's default rule (held-out integrals on Fibonacci
 /// training normals, `docs/hyperparameters.md`) for a mean model, on the union of the levels.
 fn fit(
@@ -444,83 +371,15 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
         &training,
         MeanModel::Mixture(ctx.env_fit.mixture.clone()),
     )?;
-    let albedo = ctx
-        .scene
-        .materials
-        .iter()
-        .find_map(|m| matches!(m, MaterialKind::Diffuse { .. }).then(|| m.albedo()))
-        .unwrap_or(1.0);
-    let diffuse = SgMeasure::diffuse(albedo)?;
-    let build = |prior: GpPrior<SeKernel, ConstantMean>, m: SgMeasure| {
-        BmcQuadrature::builder(prior, m)
-            .levels(cfg.levels.clone())
-            .with_variance(false)
-            .build()
-    };
-    let bmc_const = build(h_const.prior(ConstantMean(ctx.average))?, diffuse.clone())?;
-    let bmc_zero = build(h_mix.prior(ConstantMean::ZERO)?, diffuse.clone())?;
-    let qmc = QmcQuadrature::new(&diffuse, cfg.levels.clone())?;
-    let base_const = Arc::new(build(
+    let mut plans = Plans::new(
+        &ctx.scene,
+        &cfg.levels,
         h_const.prior(ConstantMean(ctx.average))?,
-        diffuse.clone(),
-    )?);
-    let base_zero = Arc::new(build(h_mix.prior(ConstantMean::ZERO)?, diffuse)?);
-    let glossy = ctx
-        .scene
-        .materials
-        .iter()
-        .map(|m| match *m {
-            MaterialKind::Glossy { sharpness, albedo } => {
-                let mat: Arc<dyn ViewMeasure> = Arc::new(VmfMaterial { sharpness, albedo });
-                let a = GlossyPlan::builder(base_const.clone(), mat.clone()).build();
-                let b = GlossyPlan::builder(base_zero.clone(), mat).build();
-                Some(a.and_then(|a| b.map(|b| (a, b))))
-            }
-            MaterialKind::Diffuse { .. } => None,
-        })
-        .map(|o| o.transpose())
-        .collect::<adaptive_bmc::Result<Vec<_>>>()?;
-    let inv_pdf = cfg
-        .levels
-        .iter()
-        .flat_map(|l| {
-            l.directions().iter().map(move |&d| {
-                let pdf = l.density().pdf(d).unwrap_or(1.0 / std::f64::consts::TAU);
-                // A direction the density never draws (e.g. the horizon under the cosine
-                // map) gets weight 0, as in `QmcQuadrature`.
-                if pdf > 0.0 {
-                    1.0 / pdf
-                } else {
-                    0.0
-                }
-            })
-        })
-        .collect();
-    // Fill the lazily built weight tables now, so the timed render passes measure the
-    // per-shading-point cost only (as a renderer would after its first frame).
-    for (a, b) in glossy.iter().flatten() {
-        for i in 0..=1024 {
-            let cos = (i as f64 / 1024.0).max(1e-3);
-            for level in 1..=cfg.levels.len() {
-                a.weights(cos, level)?;
-                b.weights(cos, level)?;
-            }
-        }
-    }
-    let n = union.len();
-    let mut plans = Plans {
-        bmc_const,
-        bmc_zero,
-        qmc,
-        glossy,
-        inv_pdf,
-        threshold: 0.0,
-        n1: cfg.n1,
-        n,
-    };
+        h_mix.prior(ConstantMean::ZERO)?,
+    )?;
     plans.threshold = match args.threshold {
         Some(t) => ColorEntropy::new(t)?.threshold(),
-        None => auto_threshold(ctx, &plans, args.oversample, args.seed),
+        None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
     };
     eprintln!(
         "{}: {} {}+{}: ℓ = {:.3} (η = {:.0e}) constant mean, ℓ = {:.3} (η = {:.0e}) SG-mixture mean; threshold {:.4}; plans {:.1} s",
@@ -536,175 +395,6 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
         t.elapsed().as_secs_f64()
     );
     Ok(plans)
-}
-
-/// The (1 − f) quantile of the level-1 colour contrast over the surface pixels.
-fn auto_threshold(ctx: &MapContext, plans: &Plans, fraction: f64, seed: u64) -> f64 {
-    let dirs = &plans.bmc_const.directions()[..plans.n1];
-    let mut c: Vec<f64> = ctx
-        .frame
-        .pixels
-        .par_iter()
-        .enumerate()
-        .filter_map(|(k, p)| match p {
-            Pixel::Surface(s) => {
-                let frame = match pixel_frame(&ctx.scene, s, k, seed) {
-                    PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => f,
-                };
-                let v: Vec<DVec3> = dirs
-                    .iter()
-                    .map(|&d| ctx.map.lookup(frame.to_world(d)))
-                    .collect();
-                Some(ColorEntropy::contrast(&v))
-            }
-            Pixel::Background { .. } => None,
-        })
-        .collect();
-    c.sort_by(f64::total_cmp);
-    let q = ((1.0 - fraction.clamp(0.0, 1.0)) * (c.len().max(1) - 1) as f64).round() as usize;
-    c.get(q).copied().unwrap_or(0.5).clamp(0.0, 1.0)
-}
-
-/// One render pass: every surface pixel samples level 1, refines by colour entropy, and is
-/// estimated by `method`. Returns the image and the refinement mask.
-fn render(ctx: &MapContext, plans: &Plans, method: Method, seed: u64) -> (HdrImage, Vec<bool>) {
-    let (w, h) = (ctx.frame.width, ctx.frame.height);
-    let dirs = plans.bmc_const.directions();
-    let criterion = ColorEntropy::new(plans.threshold).expect("threshold in [0, 1]");
-    let out: Vec<(DVec3, bool)> = par_pixels(w, h, None, |x, y| {
-        let k = y * w + x;
-        let s = match &ctx.frame.pixels[k] {
-            Pixel::Background { dir } => return (ctx.map.lookup(*dir), false),
-            Pixel::Surface(s) => s,
-        };
-        let pf = pixel_frame(&ctx.scene, s, k, seed);
-        let frame = match &pf {
-            PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => *f,
-        };
-        let mut world: Vec<DVec3> = Vec::with_capacity(plans.n);
-        let mut values: Vec<DVec3> = Vec::with_capacity(plans.n);
-        for &d in &dirs[..plans.n1] {
-            let wd = frame.to_world(d);
-            world.push(wd);
-            values.push(ctx.map.lookup(wd));
-        }
-        let info_est = Estimate {
-            mean: DVec3::ZERO,
-            variance: DVec3::ZERO,
-        };
-        let refine = criterion.should_refine(&adaptive_bmc::refine::LevelInfo {
-            level: 1,
-            values: &values,
-            estimate: info_est,
-            scaled_std: None,
-        });
-        if refine {
-            for &d in &dirs[plans.n1..plans.n] {
-                let wd = frame.to_world(d);
-                world.push(wd);
-                values.push(ctx.map.lookup(wd));
-            }
-        }
-        let sg = matches!(method, Method::AbmcSgPrior | Method::AqmcSgCv);
-        // The SG-mixture prior mean (or control variate) in this pixel's frame.
-        let (mean_integral, residual) = if sg {
-            let local = ctx.env_fit.mixture.transformed(|d| frame.to_local(d));
-            let m = match &pf {
-                PixelFrame::Diffuse(_, albedo) => SgMeasure::diffuse(*albedo).expect("albedo"),
-                PixelFrame::Glossy(_, cos, mi) => {
-                    let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
-                    zero.material()
-                        .measure(*cos)
-                        .expect("measure")
-                        .with_route(Route::Fast)
-                }
-            };
-            let r: Vec<DVec3> = values
-                .iter()
-                .zip(&world)
-                .map(|(v, &wd)| *v - ctx.env_fit.mixture.value(wd))
-                .collect();
-            (local.integral(&m), r)
-        } else {
-            (DVec3::ZERO, Vec::new())
-        };
-        let est = match (&pf, method) {
-            (PixelFrame::Diffuse(..), Method::Abmc) => {
-                plans.bmc_const.estimate_rgb(&values).map(|e| e.mean)
-            }
-            (PixelFrame::Diffuse(..), Method::Aqmc) => {
-                plans.qmc.estimate_rgb(&values).map(|e| e.mean)
-            }
-            (PixelFrame::Diffuse(..), Method::AbmcSgPrior) => plans
-                .bmc_zero
-                .estimate_rgb(&residual)
-                .map(|e| mean_integral + e.mean),
-            (PixelFrame::Diffuse(..), Method::AqmcSgCv) => plans
-                .qmc
-                .estimate_rgb(&residual)
-                .map(|e| mean_integral + e.mean),
-            (PixelFrame::Glossy(_, cos, mi), Method::Abmc) => {
-                let (p, _) = plans.glossy[*mi].as_ref().expect("glossy plan");
-                p.estimate_local(GlossyMode::Tabulated, *cos, &values)
-                    .map(|e| e.mean)
-            }
-            (PixelFrame::Glossy(_, cos, mi), Method::AbmcSgPrior) => {
-                let (_, p) = plans.glossy[*mi].as_ref().expect("glossy plan");
-                p.estimate_local(GlossyMode::Tabulated, *cos, &residual)
-                    .map(|e| mean_integral + e.mean)
-            }
-            (PixelFrame::Glossy(..), Method::Aqmc | Method::AqmcSgCv) => {
-                let material = ctx.scene.material(s);
-                let r = s.mirror();
-                let ys = if sg { &residual } else { &values };
-                let nn = ys.len() as f64;
-                let sum: DVec3 = ys
-                    .iter()
-                    .zip(&world)
-                    .zip(&plans.inv_pdf)
-                    .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
-                    .sum();
-                Ok(mean_integral + sum / nn)
-            }
-        };
-        (est.expect("finite samples"), refine)
-    });
-    let mut img = HdrImage::new(w, h);
-    let mut mask = vec![false; w * h];
-    for (k, (c, r)) in out.into_iter().enumerate() {
-        img.pixels[k] = c;
-        mask[k] = r;
-    }
-    (img, mask)
-}
-
-/// MIS (env-map importance sampling + BRDF sampling, power heuristic) with `n_lo` samples per
-/// pixel, or `n_hi` where `mask` is set.
-fn render_mis(ctx: &MapContext, mask: &[bool], n_lo: usize, n_hi: usize, seed: u64) -> HdrImage {
-    let (w, h) = (ctx.frame.width, ctx.frame.height);
-    let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {
-        let k = y * w + x;
-        match &ctx.frame.pixels[k] {
-            Pixel::Background { dir } => ctx.map.lookup(*dir),
-            Pixel::Surface(s) => {
-                let mut rng = SplitMix64::new(hash_seed(seed ^ 0x6d15, k as u64));
-                let spp = if mask[k] { n_hi } else { n_lo };
-                mis_estimate(
-                    s,
-                    ctx.scene.material(s),
-                    &ctx.map,
-                    &ctx.sampler,
-                    spp,
-                    1,
-                    &mut rng,
-                )
-                .mean
-            }
-        }
-    });
-    let mut img = HdrImage::new(w, h);
-    img.pixels = px;
-    img
 }
 
 fn row(

@@ -2,7 +2,7 @@
 //! thread-safely, and shares them as `Arc`.
 //!
 //! * Keys ([`PlanKey`]) come from the parameters' f64 bit patterns
-//!   ([`KeyHasher`](crate::quadrature::KeyHasher)): the material ([`measure_key`] or
+//!   ([`KeyHasher`]): the material ([`measure_key`] or
 //!   [`ViewMeasure::key`]), the point sets ([`point_set_key`]) and the hyperparameters /
 //!   settings ([`prior_key`] plus the [`PlanSpec`] flags).
 //! * Each entry is an `Arc<OnceLock<…>>` handed out under a short `Mutex` lock; the build runs

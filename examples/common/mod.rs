@@ -3,8 +3,8 @@
 //! small sphere scene, a multiple-importance-sampled reference render, image
 //! output, error metrics, plots and CSV tables.
 //!
-//! Nothing here depends on the `adaptive_bmc` library; only `glam` types are
-//! shared. Each example that does `mod common;` compiles all of this, hence the
+//! Only `abmc.rs` uses the `adaptive_bmc` library (the estimators of the
+//! paper example); everything else shares only `glam` types. Each example that does `mod common;` compiles all of this, hence the
 //! `dead_code` allowance.
 //!
 //! World frame: right-handed, **z up**. A direction's polar angle θ is measured
@@ -26,6 +26,7 @@
 //! ```
 #![allow(dead_code)]
 
+pub mod abmc;
 pub mod csvout;
 pub mod envmap;
 pub mod envsampling;

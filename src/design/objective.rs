@@ -233,9 +233,9 @@ impl DesignObjective {
                 let gi = nf + i;
                 let x = ev.points[gi];
                 let mut s = DVec3::ZERO;
-                for j in 0..n {
+                for (j, (&wj, &xj)) in w.iter().zip(&ev.points).enumerate() {
                     if j != gi {
-                        s += (w[j] * ev.gram[gi * n + j]) * ev.points[j];
+                        s += (wj * ev.gram[gi * n + j]) * xj;
                     }
                 }
                 let g = 2.0 * w[gi] * (lk * s - self.embedding_gradient(x));

@@ -1,0 +1,385 @@
+//! The adaptive estimators of the paper-reproduction renderer, on the library's public API:
+//! per surface pixel, level-1 samples, colour-entropy refinement, level 2, and the estimate by
+//! ABMC (constant weights for the diffuse sphere, tabulated `GlossyPlan`s for the glossy ones),
+//! AQMC on the same samples, and the SG-mixture variants (`abmc_sgprior`: BMC with the mixture as
+//! prior mean; `aqmc_sgcv`: QMC with the mixture as control variate). Shared by
+//! `examples/paper_fig1.rs` and `tests/paper_pipeline.rs`.
+
+use std::sync::Arc;
+
+use adaptive_bmc::prelude::*;
+use adaptive_bmc::quadrature::KeyHasher;
+use adaptive_bmc::refine::LevelInfo;
+use glam::DVec3;
+use rayon::prelude::*;
+
+use super::envmap::EnvMap;
+use super::envsampling::EnvSampler;
+use super::hdrimage::HdrImage;
+use super::reference::mis_estimate;
+use super::render::par_pixels;
+use super::rng::{hash_seed, SplitMix64};
+use super::scene::{Frame as Pixels, MaterialKind, Pixel, Scene, Shading};
+
+/// What the estimators see of one map and scene.
+pub struct Scenario<'a> {
+    /// The environment (radiance = bilinear lookup).
+    pub map: &'a EnvMap,
+    /// Its importance sampler (MIS rows).
+    pub sampler: &'a EnvSampler,
+    /// The scene (materials).
+    pub scene: &'a Scene,
+    /// The traced primary hits.
+    pub pixels: &'a Pixels,
+    /// The SG mixture fitted to the map (world frame).
+    pub mixture: &'a SgMixture,
+    /// Seed of the per-pixel rotation of the diffuse sample set.
+    pub seed: u64,
+}
+
+/// The example's glossy BRDF × cos as the library's view-dependent measure: in the canonical
+/// frame (view in the xz-plane) the lobe axis is the mirror direction `r = (sin θ, 0, cos θ)`;
+/// `p(ω) = albedo · vMF(ω; r, λ) · max(0, n·ω)`, exactly the scene's `MaterialKind::Glossy`.
+#[derive(Debug)]
+pub struct VmfMaterial {
+    /// vMF concentration λ.
+    pub sharpness: f64,
+    /// Scale of the normalised lobe.
+    pub albedo: f64,
+}
+
+impl ViewMeasure for VmfMaterial {
+    fn measure(&self, cos_theta_view: f64) -> adaptive_bmc::Result<SgMeasure> {
+        let c = cos_theta_view.clamp(0.0, 1.0);
+        let r = DVec3::new((1.0 - c * c).max(0.0).sqrt(), 0.0, c);
+        let l = self.sharpness;
+        let amplitude = self.albedo * l / (std::f64::consts::TAU * -(-2.0 * l).exp_m1());
+        Ok(SgMeasure::glossy(SphericalGaussian::new(r, l, amplitude)?))
+    }
+    fn key(&self) -> u64 {
+        let mut h = KeyHasher::new(0x0076_6d66);
+        h.write_f64(self.sharpness);
+        h.write_f64(self.albedo);
+        h.finish()
+    }
+}
+
+/// Everything a render pass needs for one configuration.
+pub struct Plans {
+    /// Constant-mean BMC (the paper's model), diffuse measure per albedo.
+    pub bmc_const: Arc<BmcQuadrature>,
+    /// Zero-mean BMC with the hyperparameters of the SG-mixture prior (residual of the mixture).
+    pub bmc_zero: Arc<BmcQuadrature>,
+    /// The QMC baseline for the diffuse measure.
+    pub qmc: QmcQuadrature,
+    /// Per material index: (constant-mean, zero-mean) glossy plans.
+    pub glossy: Vec<Option<(GlossyPlan, GlossyPlan)>>,
+    /// 1 / pdf of each direction (QMC weights of the glossy spheres).
+    pub inv_pdf: Vec<f64>,
+    /// Colour-entropy threshold (one for every method).
+    pub threshold: f64,
+    /// Level-1 size.
+    pub n1: usize,
+    /// Total size of both levels.
+    pub n: usize,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Method {
+    /// Adaptive BMC, constant prior mean (the paper).
+    Abmc,
+    /// Adaptive QMC on the same samples.
+    Aqmc,
+    /// ABMC with the SG-mixture prior mean.
+    AbmcSgPrior,
+    /// AQMC with the SG mixture as control variate.
+    AqmcSgCv,
+}
+
+impl Method {
+    /// The method's name in `results.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Abmc => "abmc",
+            Method::Aqmc => "aqmc",
+            Method::AbmcSgPrior => "abmc_sgprior",
+            Method::AqmcSgCv => "aqmc_sgcv",
+        }
+    }
+}
+
+impl Plans {
+    /// Builds every plan of one configuration: `prior_const` (constant mean, the paper's model)
+    /// and `prior_zero` (zero mean, with the hyperparameters fitted to the residual of the
+    /// SG mixture), the QMC baseline, one pair of tabulated glossy plans per glossy material
+    /// (their tables filled now, so render passes time the per-pixel cost only), and the QMC
+    /// weights `1/pdf` of the directions.
+    ///
+    /// # Errors
+    /// The library's build errors.
+    pub fn new(
+        scene: &Scene,
+        levels: &[PointSet],
+        prior_const: GpPrior<SeKernel, ConstantMean>,
+        prior_zero: GpPrior<SeKernel, ConstantMean>,
+    ) -> adaptive_bmc::Result<Plans> {
+        let albedo = scene
+            .materials
+            .iter()
+            .find_map(|m| matches!(m, MaterialKind::Diffuse { .. }).then(|| m.albedo()))
+            .unwrap_or(1.0);
+        let diffuse = SgMeasure::diffuse(albedo)?;
+        let build = |prior: GpPrior<SeKernel, ConstantMean>| {
+            BmcQuadrature::builder(prior, diffuse.clone())
+                .levels(levels.iter().cloned())
+                .with_variance(false)
+                .build()
+                .map(Arc::new)
+        };
+        let bmc_const = build(prior_const)?;
+        let bmc_zero = build(prior_zero)?;
+        let qmc = QmcQuadrature::new(&diffuse, levels.to_vec())?;
+        let glossy = scene
+            .materials
+            .iter()
+            .map(|m| match *m {
+                MaterialKind::Glossy { sharpness, albedo } => {
+                    let mat: Arc<dyn ViewMeasure> = Arc::new(VmfMaterial { sharpness, albedo });
+                    let a = GlossyPlan::builder(bmc_const.clone(), mat.clone()).build();
+                    let b = GlossyPlan::builder(bmc_zero.clone(), mat).build();
+                    Some(a.and_then(|a| b.map(|b| (a, b))))
+                }
+                MaterialKind::Diffuse { .. } => None,
+            })
+            .map(|o| o.transpose())
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        for (a, b) in glossy.iter().flatten() {
+            for i in 0..=1024 {
+                let cos = (i as f64 / 1024.0).max(1e-3);
+                for level in 1..=levels.len() {
+                    a.weights(cos, level)?;
+                    b.weights(cos, level)?;
+                }
+            }
+        }
+        let inv_pdf = levels
+            .iter()
+            .flat_map(|l| {
+                l.directions().iter().map(move |&d| {
+                    let pdf = l.density().pdf(d).unwrap_or(1.0 / std::f64::consts::TAU);
+                    // A direction the density never draws (e.g. the horizon under the cosine
+                    // map) gets weight 0, as in `QmcQuadrature`.
+                    if pdf > 0.0 {
+                        1.0 / pdf
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect();
+        Ok(Plans {
+            n1: levels[0].len(),
+            n: bmc_const.directions().len(),
+            bmc_const,
+            bmc_zero,
+            qmc,
+            glossy,
+            inv_pdf,
+            threshold: 0.5,
+        })
+    }
+}
+
+/// A pixel's local frame and what its material needs.
+pub enum PixelFrame {
+    /// Diffuse: the normal's frame rotated by a seeded angle (exact decorrelation), albedo.
+    Diffuse(Frame, f64),
+    /// Glossy: the canonical frame of (normal, view), cos θ of the view, material index.
+    Glossy(Frame, f64, usize),
+}
+
+/// The local frame of a surface pixel `k`.
+pub fn pixel_frame(scene: &Scene, s: &Shading, k: usize, seed: u64) -> PixelFrame {
+    match *scene.material(s) {
+        MaterialKind::Diffuse { albedo } => {
+            let f = Frame::from_normal(s.normal).expect("unit normal");
+            PixelFrame::Diffuse(rotate_frame(&f, seeded_angle(seed, k as u64)), albedo)
+        }
+        MaterialKind::Glossy { .. } => {
+            // Silhouette pixels can see the view a hair below the tangent plane.
+            let n = s.normal;
+            let wo = (s.view + n * (1e-4 - n.dot(s.view)).max(0.0)).normalize();
+            let (f, cos) = canonical_frame(n, wo).expect("view above the surface");
+            PixelFrame::Glossy(f, cos, s.material_index)
+        }
+    }
+}
+
+/// The (1 − f) quantile of the level-1 colour contrast over the surface pixels.
+pub fn auto_threshold(sc: &Scenario, plans: &Plans, fraction: f64) -> f64 {
+    let dirs = &plans.bmc_const.directions()[..plans.n1];
+    let mut c: Vec<f64> = sc
+        .pixels
+        .pixels
+        .par_iter()
+        .enumerate()
+        .filter_map(|(k, p)| match p {
+            Pixel::Surface(s) => {
+                let frame = match pixel_frame(sc.scene, s, k, sc.seed) {
+                    PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => f,
+                };
+                let v: Vec<DVec3> = dirs
+                    .iter()
+                    .map(|&d| sc.map.lookup(frame.to_world(d)))
+                    .collect();
+                Some(ColorEntropy::contrast(&v))
+            }
+            Pixel::Background { .. } => None,
+        })
+        .collect();
+    c.sort_by(f64::total_cmp);
+    let q = ((1.0 - fraction.clamp(0.0, 1.0)) * (c.len().max(1) - 1) as f64).round() as usize;
+    c.get(q).copied().unwrap_or(0.5).clamp(0.0, 1.0)
+}
+
+/// One render pass: every surface pixel samples level 1, refines by colour entropy, and is
+/// estimated by `method`. Returns the image and the refinement mask.
+pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bool>) {
+    let (w, h) = (sc.pixels.width, sc.pixels.height);
+    let dirs = plans.bmc_const.directions();
+    let criterion = ColorEntropy::new(plans.threshold).expect("threshold in [0, 1]");
+    let out: Vec<(DVec3, bool)> = par_pixels(w, h, None, |x, y| {
+        let k = y * w + x;
+        let s = match &sc.pixels.pixels[k] {
+            Pixel::Background { dir } => return (sc.map.lookup(*dir), false),
+            Pixel::Surface(s) => s,
+        };
+        let pf = pixel_frame(sc.scene, s, k, sc.seed);
+        let frame = match &pf {
+            PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => *f,
+        };
+        let mut world: Vec<DVec3> = Vec::with_capacity(plans.n);
+        let mut values: Vec<DVec3> = Vec::with_capacity(plans.n);
+        for &d in &dirs[..plans.n1] {
+            let wd = frame.to_world(d);
+            world.push(wd);
+            values.push(sc.map.lookup(wd));
+        }
+        let info_est = Estimate {
+            mean: DVec3::ZERO,
+            variance: DVec3::ZERO,
+        };
+        let refine = criterion.should_refine(&LevelInfo {
+            level: 1,
+            values: &values,
+            estimate: info_est,
+            scaled_std: None,
+        });
+        if refine {
+            for &d in &dirs[plans.n1..plans.n] {
+                let wd = frame.to_world(d);
+                world.push(wd);
+                values.push(sc.map.lookup(wd));
+            }
+        }
+        let sg = matches!(method, Method::AbmcSgPrior | Method::AqmcSgCv);
+        // The SG-mixture prior mean (or control variate) in this pixel's frame.
+        let (mean_integral, residual) = if sg {
+            let local = sc.mixture.transformed(|d| frame.to_local(d));
+            let m = match &pf {
+                PixelFrame::Diffuse(_, albedo) => SgMeasure::diffuse(*albedo).expect("albedo"),
+                PixelFrame::Glossy(_, cos, mi) => {
+                    let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                    zero.material()
+                        .measure(*cos)
+                        .expect("measure")
+                        .with_route(Route::Fast)
+                }
+            };
+            let r: Vec<DVec3> = values
+                .iter()
+                .zip(&world)
+                .map(|(v, &wd)| *v - sc.mixture.value(wd))
+                .collect();
+            (local.integral(&m), r)
+        } else {
+            (DVec3::ZERO, Vec::new())
+        };
+        let est = match (&pf, method) {
+            (PixelFrame::Diffuse(..), Method::Abmc) => {
+                plans.bmc_const.estimate_rgb(&values).map(|e| e.mean)
+            }
+            (PixelFrame::Diffuse(..), Method::Aqmc) => {
+                plans.qmc.estimate_rgb(&values).map(|e| e.mean)
+            }
+            (PixelFrame::Diffuse(..), Method::AbmcSgPrior) => plans
+                .bmc_zero
+                .estimate_rgb(&residual)
+                .map(|e| mean_integral + e.mean),
+            (PixelFrame::Diffuse(..), Method::AqmcSgCv) => plans
+                .qmc
+                .estimate_rgb(&residual)
+                .map(|e| mean_integral + e.mean),
+            (PixelFrame::Glossy(_, cos, mi), Method::Abmc) => {
+                let (p, _) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                p.estimate_local(GlossyMode::Tabulated, *cos, &values)
+                    .map(|e| e.mean)
+            }
+            (PixelFrame::Glossy(_, cos, mi), Method::AbmcSgPrior) => {
+                let (_, p) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                p.estimate_local(GlossyMode::Tabulated, *cos, &residual)
+                    .map(|e| mean_integral + e.mean)
+            }
+            (PixelFrame::Glossy(..), Method::Aqmc | Method::AqmcSgCv) => {
+                let material = sc.scene.material(s);
+                let r = s.mirror();
+                let ys = if sg { &residual } else { &values };
+                let nn = ys.len() as f64;
+                let sum: DVec3 = ys
+                    .iter()
+                    .zip(&world)
+                    .zip(&plans.inv_pdf)
+                    .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
+                    .sum();
+                Ok(mean_integral + sum / nn)
+            }
+        };
+        (est.expect("finite samples"), refine)
+    });
+    let mut img = HdrImage::new(w, h);
+    let mut mask = vec![false; w * h];
+    for (k, (c, r)) in out.into_iter().enumerate() {
+        img.pixels[k] = c;
+        mask[k] = r;
+    }
+    (img, mask)
+}
+
+/// MIS (env-map importance sampling + BRDF sampling, power heuristic) with `n_lo` samples per
+/// pixel, or `n_hi` where `mask` is set.
+pub fn render_mis(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -> HdrImage {
+    let (w, h) = (sc.pixels.width, sc.pixels.height);
+    let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {
+        let k = y * w + x;
+        match &sc.pixels.pixels[k] {
+            Pixel::Background { dir } => sc.map.lookup(*dir),
+            Pixel::Surface(s) => {
+                let mut rng = SplitMix64::new(hash_seed(sc.seed ^ 0x6d15, k as u64));
+                let spp = if mask[k] { n_hi } else { n_lo };
+                mis_estimate(
+                    s,
+                    sc.scene.material(s),
+                    sc.map,
+                    sc.sampler,
+                    spp,
+                    1,
+                    &mut rng,
+                )
+                .mean
+            }
+        }
+    });
+    let mut img = HdrImage::new(w, h);
+    img.pixels = px;
+    img
+}
