@@ -34,7 +34,7 @@ use common::hdrimage::{HdrImage, Rect};
 use common::image_out::{
     exposure_for_mean, sampling_map, side_by_side, write_exr, write_png, write_rgb8_png,
 };
-use common::metrics::{mask_fraction, percent_higher, rmse};
+use common::metrics::{percent_higher, rmse};
 use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series};
 use common::reference::{load_or_render, ReferenceParams};
 use common::scene::Scene;
@@ -287,7 +287,8 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         ..ReferenceParams::default()
     };
     let t = Instant::now();
-    let (reference, path) = load_or_render(&args.out.join("cache"), &scene, &frame, &map, &params)?;
+    let (reference, _cache_file) =
+        load_or_render(&args.out.join("cache"), &scene, &frame, &map, &params)?;
     eprintln!(
         "{name}: reference {} spp ({}, {:.1} s), estimated RMS error {:.3e} on the spheres",
         reference.spp,
@@ -299,7 +300,6 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         t.elapsed().as_secs_f64(),
         reference.rms_stderr(Some(&surface)),
     );
-    let _ = path;
     let t = Instant::now();
     let env_fit = fit_sg_mixture(|d| map.lookup(d), &EnvFitOptions::default())?;
     eprintln!(
@@ -338,12 +338,7 @@ impl MapContext {
 
 /// Fits the hyperparameters by the crate's default rule (held-out integrals on Fibonacci
 /// training normals, `docs/hyperparameters.md`) for a mean model, on the union of the levels.
-fn fit(
-    ctx: &MapContext,
-    training: &TrainingSet,
-    mean: MeanModel,
-) -> adaptive_bmc::Result<FittedHyper> {
-    let _ = ctx;
+fn fit(training: &TrainingSet, mean: MeanModel) -> adaptive_bmc::Result<FittedHyper> {
     hyper::fit(
         training,
         &FitOptions {
@@ -365,12 +360,8 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
         Some(&ctx.env_fit.mixture),
         f,
     )?;
-    let h_const = fit(ctx, &training, MeanModel::Constant(ctx.average))?;
-    let h_mix = fit(
-        ctx,
-        &training,
-        MeanModel::Mixture(ctx.env_fit.mixture.clone()),
-    )?;
+    let h_const = fit(&training, MeanModel::Constant(ctx.average))?;
+    let h_mix = fit(&training, MeanModel::Mixture(ctx.env_fit.mixture.clone()))?;
     let mut plans = Plans::new(
         &ctx.scene,
         &cfg.levels,
@@ -444,7 +435,7 @@ fn write_images(
         &sampling_map(w, h, mask, Some(&ctx.surface)),
     )?;
     // The window (a quarter of the height, 3:2) with the most oversampled pixels.
-    let ch = (h / 4).max(4);
+    let ch = (h / 4).max(4).min(h);
     let cw = (ch * 3 / 2).min(w);
     let mut best = (0, 0, 0usize);
     for y in (0..=h - ch).step_by(2) {
@@ -473,7 +464,6 @@ fn write_images(
         DVec3::ONE,
     );
     write_png(out.join("closeup_reference_abmc_aqmc.png"), &side, exposure)?;
-    let _ = mask_fraction(mask);
     Ok(())
 }
 

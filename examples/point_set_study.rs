@@ -182,7 +182,7 @@ impl MapCtx<'_> {
 
     fn mean_mixture(&self, m: Mean) -> SgMixture {
         match m {
-            Mean::Avg => constant_mixture(self.avg),
+            Mean::Avg => constant_mixture(self.avg).expect("finite map average"),
             Mean::Mix | Mean::MixSobolBound => self.mixture.clone(),
         }
     }
@@ -353,6 +353,12 @@ fn spearman(a: &[f64], b: &[f64]) -> f64 {
 
 fn frac_within(z: &[f64], k: f64) -> f64 {
     z.iter().filter(|&&v| v <= k).count() as f64 / z.len() as f64
+}
+
+fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 fn med(v: &[f64]) -> f64 {
@@ -779,22 +785,26 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
             c.spearman
         );
     }
-    println!("\n| pooled over maps | n | mean | plan σ: within 1σ | within 2σ | median abs(e)/σ | ML σ: within 1σ | within 2σ | median abs(e)/σ |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("\n| pooled over maps | n | mean | plan σ: within 1σ | within 2σ | median abs(e)/σ | 68th / 95th pct of abs(e)/σ | ML σ: within 1σ | within 2σ | median abs(e)/σ | 68th / 95th pct of abs(e)/σ |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for m in [Mean::Avg, Mean::Mix] {
         for n in SIZES {
             let sel: Vec<&Calib> = calib.iter().filter(|c| c.mean == m && c.n == n).collect();
             let plan: Vec<f64> = sel.iter().flat_map(|c| c.plan.iter().copied()).collect();
             let ml: Vec<f64> = sel.iter().flat_map(|c| c.ml.iter().copied()).collect();
             println!(
-                "| all | {n} | {} | {:.1}% | {:.1}% | {:.2} | {:.1}% | {:.1}% | {:.2} |",
+                "| all | {n} | {} | {:.1}% | {:.1}% | {:.2} | {:.2} / {:.2} | {:.1}% | {:.1}% | {:.2} | {:.2} / {:.2} |",
                 m.name(),
                 100.0 * frac_within(&plan, 1.0),
                 100.0 * frac_within(&plan, 2.0),
                 med(&plan),
+                quantile(&plan, 0.6827),
+                quantile(&plan, 0.9545),
                 100.0 * frac_within(&ml, 1.0),
                 100.0 * frac_within(&ml, 2.0),
-                med(&ml)
+                med(&ml),
+                quantile(&ml, 0.6827),
+                quantile(&ml, 0.9545)
             );
         }
     }

@@ -1585,9 +1585,32 @@ fn cholesky_solve(m: &mut [f64], b: &mut [f64], n: usize) -> bool {
 /// assert_eq!(ggx.key(), Brdf::microfacet(Distribution::Ggx, 0.2, 0.04)?.key());
 /// # Ok::<(), adaptive_bmc::Error>(())
 /// ```
+impl Brdf {
+    /// The view `cos θ` of the first fitted [`SgLobes`] model in this BRDF, if any.
+    fn fitted_view_cos(&self) -> Option<f64> {
+        match self {
+            Brdf::SgSum(l) => Some(l.view_cos()),
+            Brdf::Sum(parts) => parts.iter().find_map(Brdf::fitted_view_cos),
+            _ => None,
+        }
+    }
+}
+
 impl crate::quadrature::ViewMeasure for Brdf {
+    /// # Errors
+    /// As [`Brdf::to_measure`]; [`Error::InvalidParameter`] for a fitted [`Brdf::SgSum`] asked for
+    /// another view elevation than it was fitted at (its lobes only rotate with the azimuth).
     fn measure(&self, cos_theta_view: f64) -> Result<SgMeasure> {
         let c = cos_theta_view.clamp(1e-6, 1.0);
+        if let Some(view_cos) = self.fitted_view_cos() {
+            if (view_cos - c).abs() > 1e-6 {
+                return Err(Error::InvalidParameter {
+                    name: "cos_theta_view",
+                    value: c,
+                    reason: "a fitted SG model holds for the view elevation it was fitted at only",
+                });
+            }
+        }
         self.to_measure(DVec3::new(-(1.0 - c * c).max(0.0).sqrt(), 0.0, c))
     }
 

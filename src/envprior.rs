@@ -465,12 +465,47 @@ pub fn fit_sg_mixture(f: impl Fn(DVec3) -> DVec3, options: &EnvFitOptions) -> Re
         });
     }
     let grid = SphereGrid::sample(f, options.width, options.height, options.supersample)?;
-    Ok(fit_on_grid(&grid, options))
+    fit_on_grid(&grid, options)
 }
 
 /// [`fit_sg_mixture`] on an already sampled grid.
-#[must_use]
-pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> EnvFit {
+///
+/// # Errors
+/// As [`fit_sg_mixture`] for the options; [`Error::LengthMismatch`] if the grid's vectors do not
+/// all have `width · height` entries; [`Error::NonFiniteSample`] for a non-finite value or solid
+/// angle.
+pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> Result<EnvFit> {
+    if options.lobes < 2 || options.narrow_lobes >= options.lobes {
+        return Err(Error::InvalidParameter {
+            name: "lobes",
+            value: options.lobes as f64,
+            reason: "need lobes >= 2 and narrow_lobes < lobes",
+        });
+    }
+    let cells = grid.width * grid.height;
+    for (what, len) in [
+        ("grid directions", grid.directions.len()),
+        ("grid solid angles", grid.solid_angles.len()),
+        ("grid values", grid.values.len()),
+    ] {
+        if len != cells || cells == 0 {
+            return Err(Error::LengthMismatch {
+                what,
+                expected: cells,
+                found: len,
+            });
+        }
+    }
+    if let Some((index, v)) = grid
+        .values
+        .iter()
+        .zip(&grid.solid_angles)
+        .enumerate()
+        .find(|(_, (v, w))| !v.is_finite() || !w.is_finite())
+        .map(|(i, (v, w))| (i, v.x + v.y + v.z + w))
+    {
+        return Err(Error::NonFiniteSample { index, value: v });
+    }
     let total_sq: f64 = grid
         .values
         .iter()
@@ -590,13 +625,13 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> EnvFit {
         .sum();
     let average = grid.average();
     let f_integral = luminance(average) * 4.0 * std::f64::consts::PI;
-    EnvFit {
+    Ok(EnvFit {
         mixture: SgMixture::new(lobes).expect("NNLS amplitudes are finite"),
         relative_l2: (sse / total_sq.max(1e-300)).sqrt(),
         integral_error: (mix_integral - f_integral) / f_integral.abs().max(1e-300),
         narrow_lobes: narrow,
         average,
-    }
+    })
 }
 
 /// A quadrature `Q` applied to the residual `f − mix` of an SG mixture (world frame), plus the
@@ -824,7 +859,8 @@ impl EnvironmentPrior {
     pub fn mixture(&self) -> SgMixture {
         match self.mean_kind {
             MeanKind::Mixture => self.env_fit.mixture.clone(),
-            _ => constant_mixture(self.env_fit.average),
+            _ => constant_mixture(self.env_fit.average)
+                .expect("the fitted average is finite (checked by the grid sampling)"),
         }
     }
 
@@ -865,11 +901,12 @@ impl EnvironmentPrior {
 }
 
 /// A constant as a one-lobe mixture (sharpness 0).
-#[must_use]
-pub fn constant_mixture(c: DVec3) -> SgMixture {
+///
+/// # Errors
+/// [`Error::InvalidParameter`] if `c` is not finite.
+pub fn constant_mixture(c: DVec3) -> Result<SgMixture> {
     SgMixture::new(vec![RgbLobe {
         shape: SphericalGaussian::from_normalized(DVec3::Z, 0.0, 1.0),
         color: c,
     }])
-    .expect("finite constant")
 }

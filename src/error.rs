@@ -1,8 +1,10 @@
 //! The crate's error type.
 //!
 //! Every fallible constructor, builder and apply call returns [`Result<T>`](crate::Result) with
-//! an [`Error`] that names the offending parameter or index. Nothing in the crate panics on user
-//! input; remaining preconditions are `debug_assert!`s documented under `# Panics`.
+//! an [`Error`] that names the offending parameter or index. Invalid parameters, directions and
+//! sample values never panic; the few index accessors that take a position (e.g.
+//! `Quadrature::level_end`, `Estimate::channel`) document it under `# Panics`, and hot-path
+//! preconditions (unit axes in `SphericalGaussian::from_normalized`) are `debug_assert!`s.
 
 /// Errors returned by the crate.
 ///

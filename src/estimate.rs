@@ -35,7 +35,10 @@ impl Estimate<DVec3> {
         self.variance.max(DVec3::ZERO).map(f64::sqrt)
     }
 
-    /// The red channel, as a scalar estimate.
+    /// Channel `c` (0 = R, 1 = G, 2 = B) as a scalar estimate.
+    ///
+    /// # Panics
+    /// If `c > 2`.
     pub fn channel(&self, c: usize) -> Estimate<f64> {
         Estimate {
             mean: self.mean[c],

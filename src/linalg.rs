@@ -154,7 +154,6 @@ impl LowerFactor {
         }
     }
 
-    #[allow(dead_code)] // used by the hyperparameter fit
     /// `log det` of the leading `m × m` block of `Q = L Lᵀ`.
     pub(crate) fn log_det(&self, m: usize) -> f64 {
         (0..m).map(|i| 2.0 * self.data[i * self.n + i].ln()).sum()

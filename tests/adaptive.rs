@@ -92,6 +92,8 @@ fn levels_for(kind: usize, sizes: &[usize]) -> Vec<PointSet> {
 fn two_level_equals_paper_formulas_and_union() {
     let env = SgMixture::random(21, 5, (1.0, 10.0));
     let mut worst: f64 = 0.0;
+    let mut worst_raw: f64 = 0.0;
+    let mut worst_cond: f64 = 0.0;
     let mut case = 0;
     for &n1 in &[5, 10, 40, 70] {
         for &n2 in &[5, 10, 40, 70] {
@@ -139,16 +141,21 @@ fn two_level_equals_paper_formulas_and_union() {
                 for (j, &e) in errs.iter().enumerate() {
                     assert!(e <= tol, "{mname} n1={n1} n2={n2} ell={ell} kind={kind}: check {j} err {e:e} > {tol:e} (cond {c:e})");
                     worst = worst.max(e / tol * 1e-9);
+                    worst_raw = worst_raw.max(e);
+                    worst_cond = worst_cond.max(c);
                 }
             }
         }
     }
-    println!("two-level identity: worst error (normalised to a 1e-9 tolerance) {worst:.2e}");
+    println!(
+        "two-level identity: worst relative error {worst_raw:.2e} (cond(Q) up to {worst_cond:.1e}; normalised to a 1e-9 tolerance {worst:.2e})"
+    );
 }
 
 #[test]
 fn many_levels_equal_one_level_on_the_union() {
     let env = SgMixture::random(4, 6, (1.0, 10.0));
+    let (mut worst_mean, mut worst_var): (f64, f64) = (0.0, 0.0);
     for (case, sizes) in [
         vec![5, 10, 40],
         vec![10, 5, 20, 12],
@@ -177,6 +184,8 @@ fn many_levels_equal_one_level_on_the_union() {
                 let ys: Vec<f64> = xs.iter().map(|&d| env.value(d).z).collect();
                 let e = plan.estimate(&ys).unwrap();
                 let (iu, vu, c) = dense_union(&k, noise, 0.1, &m, &xs, &ys);
+                worst_mean = worst_mean.max((e.mean - iu).abs() / iu.abs());
+                worst_var = worst_var.max((e.variance - vu).abs() / vu.abs().max(1e-9 * v_prev));
                 let tol = 1e-9f64.max(c * 5e-15);
                 assert!(
                     (e.mean - iu).abs() <= tol * iu.abs(),
@@ -199,6 +208,7 @@ fn many_levels_equal_one_level_on_the_union() {
             }
         }
     }
+    println!("L = 3, 4 levels vs one level on the union: worst relative error mean {worst_mean:.2e}, variance {worst_var:.2e}");
 }
 
 #[test]
@@ -413,6 +423,22 @@ fn view_state_misuse_is_a_typed_error() {
         Err(Error::Missing { .. })
     ));
     plan.begin_view(&glossy(), &mut st).unwrap();
+    // A state begun by another plan is refused, not misread.
+    let other = BmcQuadrature::builder(
+        GpPrior::new(SeKernel::new(0.5, 1.0).unwrap(), ConstantMean::ZERO),
+        SgMeasure::diffuse(1.0).unwrap(),
+    )
+    .levels(Sobol::new(HemisphereMap::Uniform).levels(&[8, 8]).unwrap())
+    .build()
+    .unwrap();
+    assert!(matches!(
+        other.refine_view(&mut st),
+        Err(Error::PlanMismatch { .. })
+    ));
+    assert!(matches!(
+        other.estimate_view(&mut st, &[DVec3::ONE; 8]),
+        Err(Error::PlanMismatch { .. })
+    ));
     assert!(matches!(
         plan.estimate_view(&mut st, &[DVec3::ONE; 8]),
         Err(Error::LengthMismatch {

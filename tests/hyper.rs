@@ -301,7 +301,7 @@ fn control_variate_is_exact_for_the_mixture_itself_and_gls_weights_integrate_con
             assert!((e - exact).abs().max_element() < 1e-12 * (1.0 + exact.max_element()));
         }
         // A constant mixture over a zero-mean plan is BMC with that constant prior mean.
-        let c = adaptive_bmc::envprior::constant_mixture(DVec3::splat(0.2));
+        let c = adaptive_bmc::envprior::constant_mixture(DVec3::splat(0.2)).unwrap();
         let shifted = MixtureControlVariate::new(plan.clone(), c, measure.clone());
         let e = shifted
             .integrate_level(&fr, 1, |d| env.value(d))
@@ -328,6 +328,26 @@ fn control_variate_is_exact_for_the_mixture_itself_and_gls_weights_integrate_con
 
 #[test]
 fn typed_errors_on_bad_input() {
+    use adaptive_bmc::envprior::{constant_mixture, fit_on_grid, EnvFitOptions, SphereGrid};
+    assert!(matches!(
+        constant_mixture(DVec3::new(f64::NAN, 0.0, 0.0)),
+        Err(Error::InvalidParameter { .. })
+    ));
+    let grid = SphereGrid::sample(|_| DVec3::ONE, 16, 8, 1).unwrap();
+    let zero_lobes = EnvFitOptions {
+        lobes: 0,
+        ..EnvFitOptions::default()
+    };
+    assert!(matches!(
+        fit_on_grid(&grid, &zero_lobes),
+        Err(Error::InvalidParameter { name: "lobes", .. })
+    ));
+    let mut short = grid.clone();
+    short.values.pop();
+    assert!(matches!(
+        fit_on_grid(&short, &EnvFitOptions::default()),
+        Err(Error::LengthMismatch { .. })
+    ));
     let pts = Sobol::new(HemisphereMap::Cosine).generate(8).unwrap();
     assert!(matches!(
         TrainingSet::from_fn(&pts, &[], |_| DVec3::ONE),

@@ -400,6 +400,18 @@ fn bad_input_gives_typed_errors() {
         .build()
         .unwrap();
     assert!(plan.jitter() > 0.0 && plan.jitter() <= 1e-4);
+    // A prior mean that is not finite.
+    let nan_prior = GpPrior::new(kernel, ConstantMean(DVec3::new(f64::NAN, 0.0, 0.0)));
+    let r = BmcQuadrature::builder(nan_prior, SgMeasure::diffuse(1.0).unwrap())
+        .level(sobol(4))
+        .build();
+    assert!(matches!(
+        r,
+        Err(Error::InvalidParameter {
+            name: "prior mean",
+            ..
+        })
+    ));
     let bad = JitterPolicy {
         initial: 1e-10,
         max: 1e-4,

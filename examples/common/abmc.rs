@@ -123,11 +123,19 @@ impl Plans {
         prior_const: GpPrior<SeKernel, ConstantMean>,
         prior_zero: GpPrior<SeKernel, ConstantMean>,
     ) -> adaptive_bmc::Result<Plans> {
-        let albedo = scene
-            .materials
-            .iter()
-            .find_map(|m| matches!(m, MaterialKind::Diffuse { .. }).then(|| m.albedo()))
-            .unwrap_or(1.0);
+        // One diffuse plan serves every diffuse sphere, so they must share the albedo.
+        let mut albedos = scene.materials.iter().filter_map(|m| match *m {
+            MaterialKind::Diffuse { albedo } => Some(albedo),
+            MaterialKind::Glossy { .. } => None,
+        });
+        let albedo = albedos.next().unwrap_or(1.0);
+        if let Some(other) = albedos.find(|&a| a != albedo) {
+            return Err(adaptive_bmc::Error::InvalidParameter {
+                name: "albedo",
+                value: other,
+                reason: "the renderer's diffuse plan assumes one diffuse albedo per scene",
+            });
+        }
         let diffuse = SgMeasure::diffuse(albedo)?;
         let build = |prior: GpPrior<SeKernel, ConstantMean>| {
             BmcQuadrature::builder(prior, diffuse.clone())

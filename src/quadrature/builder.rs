@@ -85,7 +85,7 @@ where
     ///   non-empty by construction);
     /// * [`Error::DuplicateDirection`] if two directions of the union coincide (e.g. a level-2
     ///   point on a level-1 point);
-    /// * [`Error::InvalidParameter`] for a bad jitter policy;
+    /// * [`Error::InvalidParameter`] for a bad jitter policy or a prior mean that is not finite;
     /// * [`Error::NotPositiveDefinite`] if `Q` does not factor even at the maximum jitter.
     pub fn build(self) -> Result<BmcQuadrature<K, M, F>> {
         if self.levels.is_empty() {
@@ -128,6 +128,17 @@ where
             .map(|&x| self.prior.mean().value(x))
             .collect();
         let mean_integral = self.prior.mean().integral(&self.measure);
+        if let Some(m) = mean_at_points
+            .iter()
+            .chain(std::iter::once(&mean_integral))
+            .find(|m| !m.is_finite())
+        {
+            return Err(Error::InvalidParameter {
+                name: "prior mean",
+                value: m.x + m.y + m.z,
+                reason: "the prior mean must be finite at every sample direction and in integral",
+            });
+        }
         let weights = super::LevelWeights::compute(&factor, &level_ends, &z, prior_variance);
         let offsets = weights
             .iter()

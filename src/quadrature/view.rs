@@ -53,6 +53,8 @@ pub struct ViewState<M = crate::measure::SgMeasure> {
     pub(super) mean_integral: DVec3,
     with_variance: bool,
     prior_variance: Option<f64>,
+    /// Checksum of the plan that began this state: a state is only valid with that plan.
+    plan: u64,
 }
 
 impl<M> Default for ViewState<M> {
@@ -65,6 +67,10 @@ impl<M> Default for ViewState<M> {
 impl<M> ViewState<M> {
     /// An empty state; `with_variance` makes estimates carry the posterior variance, which costs
     /// one double integral `V0` per shading point (skip it unless the variance is used).
+    ///
+    /// The variance `V_l = V0 − |ẑ|²` is a difference of nearly equal numbers, so it needs the
+    /// measure's [`Route::Exact`](crate::hemisphere::Route::Exact): with the fast route its
+    /// relative error can reach tens of percent once `V_l ≪ V0` (the estimate itself is fine).
     #[must_use]
     pub fn new(with_variance: bool) -> Self {
         Self {
@@ -76,6 +82,7 @@ impl<M> ViewState<M> {
             mean_integral: DVec3::ZERO,
             with_variance,
             prior_variance: None,
+            plan: 0,
         }
     }
 
@@ -123,7 +130,30 @@ where
             None
         };
         state.measure = Some(measure);
+        state.plan = self.checksum();
         self.refine_view(state)
+    }
+
+    /// The state's measure, if the state was begun by this plan.
+    fn view_measure<'s>(&self, state: &'s ViewState<M>) -> Result<&'s M> {
+        let m = state.measure.as_ref().ok_or(Error::Missing {
+            what: "a view measure (call begin_view first)",
+        })?;
+        if state.plan != self.checksum() {
+            return Err(Error::PlanMismatch {
+                reason: "the view state was begun by another plan".to_owned(),
+            });
+        }
+        Ok(m)
+    }
+
+    /// `w = L_{≤l}⁻ᵀ ẑ_{≤l}` into the state's scratch.
+    fn solve_view_weights(&self, state: &mut ViewState<M>) -> usize {
+        let n = self.level_end(state.level);
+        state.w.clear();
+        state.w.extend_from_slice(&state.zhat[..n]);
+        self.factor().backward(&mut state.w);
+        n
     }
 
     /// Extends the state by the next level: `n_l` new embeddings, and only the new rows of the
@@ -131,11 +161,10 @@ where
     ///
     /// # Errors
     /// [`Error::LevelOutOfRange`] if every level is already computed; [`Error::Missing`] if
-    /// [`begin_view`](Self::begin_view) was not called.
+    /// [`begin_view`](Self::begin_view) was not called; [`Error::PlanMismatch`] if another plan
+    /// began the state.
     pub fn refine_view(&self, state: &mut ViewState<M>) -> Result<()> {
-        let measure = state.measure.as_ref().ok_or(Error::Missing {
-            what: "a view measure (call begin_view first)",
-        })?;
+        self.view_measure(state)?;
         let levels = self.level_ends().len();
         if state.level >= levels {
             return Err(Error::LevelOutOfRange {
@@ -146,10 +175,14 @@ where
         let start = self.level_end(state.level);
         let end = self.level_end(state.level + 1);
         let kernel = self.prior().kernel();
+        let ViewState {
+            measure, z, zhat, ..
+        } = state;
+        let measure = measure.as_ref().expect("checked by view_measure");
         for &x in &self.directions()[start..end] {
             let zi = kernel.kernel_mean(measure, x);
-            state.z.push(zi);
-            state.zhat.push(zi);
+            z.push(zi);
+            zhat.push(zi);
         }
         self.factor().forward_from(&mut state.zhat, start);
         state.level += 1;
@@ -161,7 +194,8 @@ where
     /// scratch and returned. An estimate is `Ī + Σ_i w_i (Y_i − f̄(x_i))`.
     ///
     /// # Errors
-    /// [`Error::Missing`] without [`begin_view`](Self::begin_view).
+    /// [`Error::Missing`] without [`begin_view`](Self::begin_view); [`Error::PlanMismatch`] if
+    /// another plan began the state.
     ///
     /// # Example
     /// ```
@@ -178,15 +212,8 @@ where
     /// # Ok::<(), adaptive_bmc::Error>(())
     /// ```
     pub fn view_weights<'s>(&self, state: &'s mut ViewState<M>) -> Result<&'s [f64]> {
-        if state.measure.is_none() {
-            return Err(Error::Missing {
-                what: "a view measure (call begin_view first)",
-            });
-        }
-        let n = self.level_end(state.level);
-        state.w.clear();
-        state.w.extend_from_slice(&state.zhat[..n]);
-        self.factor().backward(&mut state.w);
+        self.view_measure(state)?;
+        self.solve_view_weights(state);
         Ok(&state.w)
     }
 
@@ -194,17 +221,14 @@ where
     ///
     /// # Errors
     /// [`Error::LengthMismatch`] if the values do not match the state's level;
-    /// [`Error::NonFiniteSample`] for NaN/inf values; [`Error::Missing`] without `begin_view`.
+    /// [`Error::NonFiniteSample`] for NaN/inf values; [`Error::Missing`] without `begin_view`;
+    /// [`Error::PlanMismatch`] if another plan began the state.
     pub fn estimate_view(
         &self,
         state: &mut ViewState<M>,
         values: &[DVec3],
     ) -> Result<Estimate<DVec3>> {
-        if state.measure.is_none() {
-            return Err(Error::Missing {
-                what: "a view measure (call begin_view first)",
-            });
-        }
+        self.view_measure(state)?;
         let n = self.level_end(state.level);
         if values.len() != n {
             return Err(Error::LengthMismatch {
@@ -214,9 +238,7 @@ where
             });
         }
         debug_assert_eq!(level_for_len(self.level_ends(), n).ok(), Some(state.level));
-        state.w.clear();
-        state.w.extend_from_slice(&state.zhat[..n]);
-        self.factor().backward(&mut state.w);
+        self.solve_view_weights(state);
         let mut acc = state.mean_integral;
         for ((&wi, &y), &m) in state.w.iter().zip(values).zip(self.mean_at_points()) {
             acc += wi * (y - m);
