@@ -43,7 +43,7 @@ use crate::warp::HemisphereMap;
 #[must_use]
 #[inline]
 pub fn luminance(c: DVec3) -> f64 {
-    0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z
+    c.dot(crate::refine::LUMINANCE)
 }
 
 /// `n` deterministic, nearly uniform unit normals on the whole sphere (spherical Fibonacci,

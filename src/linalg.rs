@@ -1,7 +1,10 @@
 //! Private dense linear algebra: the jittered Cholesky factor of the noisy kernel matrix and the
 //! triangular solves the quadrature needs. nalgebra stays inside this module.
 
+use glam::DVec3;
+
 use crate::error::{Error, Result};
+use crate::kernel::Kernel;
 
 /// How the builder regularises a numerically singular `Q = K + σn² I`.
 ///
@@ -163,6 +166,20 @@ impl LowerFactor {
     pub(crate) fn bytes(&self) -> usize {
         self.data.len() * std::mem::size_of::<f64>()
     }
+}
+
+/// The kernel (Gram) matrix `K_ij = k(x_i, x_j)` of `directions`, row-major and symmetric.
+pub(crate) fn gram_matrix<K: Kernel + ?Sized>(kernel: &K, directions: &[DVec3]) -> Vec<f64> {
+    let n = directions.len();
+    let mut gram = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let k = kernel.eval(directions[i], directions[j]);
+            gram[i * n + j] = k;
+            gram[j * n + i] = k;
+        }
+    }
+    gram
 }
 
 /// The 2-norm condition number of a symmetric positive-definite matrix (row-major), from its

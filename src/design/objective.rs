@@ -9,7 +9,7 @@ use crate::hemisphere::{
     hemisphere_integral_dc, Route,
 };
 use crate::kernel::{Kernel, SeKernel};
-use crate::linalg::{JitterPolicy, LowerFactor};
+use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
 use crate::measure::{KernelEmbedding, SgMeasure};
 use crate::prior::GpPrior;
 
@@ -170,14 +170,7 @@ impl DesignObjective {
 
     fn factor(&self, points: &[DVec3]) -> Result<(LowerFactor, Vec<f64>)> {
         let n = points.len();
-        let mut gram = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let k = self.kernel.eval(points[i], points[j]);
-                gram[i * n + j] = k;
-                gram[j * n + i] = k;
-            }
-        }
+        let gram = gram_matrix(&self.kernel, points);
         let (factor, _) = LowerFactor::factor(
             &gram,
             n,

@@ -6,7 +6,7 @@ use glam::DVec3;
 use super::BmcQuadrature;
 use crate::error::{Error, Result};
 use crate::kernel::SeKernel;
-use crate::linalg::{JitterPolicy, LowerFactor};
+use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
 use crate::measure::{KernelEmbedding, Measure, SgMeasure};
 use crate::points::PointSet;
 use crate::prior::{ConstantMean, GpPrior, PriorMean};
@@ -103,14 +103,7 @@ where
         let directions: Vec<DVec3> = union.directions().to_vec();
         let n = directions.len();
         let kernel = self.prior.kernel();
-        let mut gram = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let k = kernel.eval(directions[i], directions[j]);
-                gram[i * n + j] = k;
-                gram[j * n + i] = k;
-            }
-        }
+        let gram = gram_matrix(kernel, &directions);
         let scale = kernel.variance();
         let (factor, extra) =
             LowerFactor::factor(&gram, n, self.prior.noise_variance(), scale, &self.jitter)?;

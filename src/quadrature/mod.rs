@@ -42,7 +42,7 @@ use glam::DVec3;
 use crate::error::{Error, Result};
 use crate::estimate::{find_non_finite, level_for_len, Estimate, Quadrature};
 use crate::kernel::{Kernel, SeKernel};
-use crate::linalg::{condition_number, LowerFactor};
+use crate::linalg::{condition_number, gram_matrix, LowerFactor};
 use crate::measure::{KernelEmbedding, Measure, SgMeasure};
 use crate::prior::{ConstantMean, GpPrior, PriorMean};
 
@@ -228,12 +228,9 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         let n = self.level_ends[self.check_level(level)?];
         let kernel = self.prior.kernel();
         let diag = self.prior.noise_variance() + self.jitter * kernel.variance();
-        let mut gram = vec![0.0; n * n];
+        let mut gram = gram_matrix(kernel, &self.directions[..n]);
         for i in 0..n {
-            for j in 0..n {
-                gram[i * n + j] = kernel.eval(self.directions[i], self.directions[j])
-                    + if i == j { diag } else { 0.0 };
-            }
+            gram[i * n + i] += diag;
         }
         Ok(condition_number(&gram, n))
     }

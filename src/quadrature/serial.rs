@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use super::{measure_key, prior_key, BmcQuadrature, LevelWeights};
 use crate::error::{Error, Result};
 use crate::kernel::{Kernel, SeKernel};
-use crate::linalg::{JitterPolicy, LowerFactor};
+use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
 use crate::measure::SgMeasure;
 use crate::points::PointSet;
 use crate::prior::{ConstantMean, GpPrior};
@@ -243,14 +243,7 @@ impl BmcQuadrature {
         // Recompute the factor from the expected parameters and the stored diagonal.
         let diagonal = f64::from_bits(plan.diagonal);
         let kernel = prior.kernel();
-        let mut gram = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let k = kernel.eval(directions[i], directions[j]);
-                gram[i * n + j] = k;
-                gram[j * n + i] = k;
-            }
-        }
+        let gram = gram_matrix(kernel, &directions);
         let (factor, _) =
             LowerFactor::factor(&gram, n, diagonal, kernel.variance(), &JitterPolicy::none())
                 .map_err(|_| {
