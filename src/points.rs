@@ -275,6 +275,35 @@ impl PointSet {
         ))
     }
 
+    /// The union of adaptive levels in level order, with the cumulative level ends
+    /// `N_l = n_1 + … + n_l` (the layout every multi-level plan uses).
+    ///
+    /// # Errors
+    /// [`Error::Empty`] if `levels` is empty; [`Error::DuplicateDirection`] if two levels share a
+    /// direction (indices in the union).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::points::{PointGenerator, PointSet, Sobol};
+    /// use adaptive_bmc::warp::HemisphereMap;
+    /// let levels = Sobol::new(HemisphereMap::Uniform).levels(&[4, 8])?;
+    /// let (union, ends) = PointSet::union_of_levels(&levels)?;
+    /// assert_eq!((union.len(), ends), (12, vec![4, 12]));
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn union_of_levels(levels: &[PointSet]) -> Result<(PointSet, Vec<usize>)> {
+        let (first, rest) = levels
+            .split_first()
+            .ok_or(Error::Empty { what: "levels" })?;
+        let mut union = first.clone();
+        let mut ends = vec![union.len()];
+        for l in rest {
+            union = union.concat(l)?;
+            ends.push(union.len());
+        }
+        Ok((union, ends))
+    }
+
     /// The directions of `self` followed by those of `other`.
     ///
     /// The density is kept if both agree, else [`SampleDensity::Unknown`]; the union is nested if

@@ -39,17 +39,12 @@ impl QmcQuadrature {
     /// # Errors
     /// [`Error::Missing`] if `levels` is empty; [`Error::DuplicateDirection`] if levels overlap.
     pub fn new<M: Measure + ?Sized>(measure: &M, levels: Vec<PointSet>) -> Result<Self> {
-        let Some(first) = levels.first() else {
+        if levels.is_empty() {
             return Err(Error::Missing {
                 what: "at least one level of points",
             });
-        };
-        let mut union = first.clone();
-        let mut level_ends = vec![union.len()];
-        for l in &levels[1..] {
-            union = union.concat(l)?;
-            level_ends.push(union.len());
         }
+        let (union, level_ends) = PointSet::union_of_levels(&levels)?;
         // Per-direction p/pdf, with each direction's own level's density.
         let mut ratio = Vec::with_capacity(union.len());
         for set in &levels {

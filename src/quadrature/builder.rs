@@ -94,12 +94,7 @@ where
             });
         }
         self.jitter.validate()?;
-        let mut union = self.levels[0].clone();
-        let mut level_ends = vec![union.len()];
-        for l in &self.levels[1..] {
-            union = union.concat(l)?;
-            level_ends.push(union.len());
-        }
+        let (union, level_ends) = PointSet::union_of_levels(&self.levels)?;
         let directions: Vec<DVec3> = union.directions().to_vec();
         let n = directions.len();
         let kernel = self.prior.kernel();
