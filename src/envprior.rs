@@ -22,6 +22,7 @@ use crate::error::{Error, Result};
 use crate::estimate::{Estimate, Quadrature};
 use crate::frame::Frame;
 use crate::hemisphere::sphere_integral;
+use crate::hemisphere::Route;
 use crate::hyper::{
     self, fibonacci_sphere, luminance, FitOptions, FittedHyper, MeanModel, TrainingSet,
 };
@@ -653,7 +654,10 @@ pub struct MixtureControlVariate<Q> {
 pub type ControlVariateQmc = MixtureControlVariate<QmcQuadrature>;
 
 impl<Q: Quadrature> MixtureControlVariate<Q> {
-    /// Wraps `base` (built for `measure`) with the world-frame `mixture`.
+    /// Wraps `base` (built for `measure`) with the world-frame `mixture`. The mixture's integral
+    /// is computed per shading frame by `measure`'s route: pass
+    /// `measure.with_route(Route::Fast)` for render time (one table lookup per lobe instead of an
+    /// exact quadrature; error ≤ 1e-5 of each lobe's full-sphere integral).
     #[must_use]
     pub fn new(base: Q, mixture: SgMixture, measure: SgMeasure) -> Self {
         Self {
@@ -676,11 +680,10 @@ impl<Q: Quadrature> MixtureControlVariate<Q> {
     /// The quadrature at one shading frame (computes `∫_H mix p` there once); it implements
     /// [`Quadrature`] with sample values taken in that frame.
     pub fn at(&self, frame: &Frame) -> AtFrame<'_, Q> {
-        let local = self.mixture.transformed(|d| frame.to_local(d));
         AtFrame {
             cv: self,
             frame: *frame,
-            mean_integral: local.integral(&self.measure),
+            mean_integral: self.mixture.integral_in(frame, &self.measure),
         }
     }
 
@@ -896,7 +899,11 @@ impl EnvironmentPrior {
         let plan = BmcQuadrature::builder(self.zero_mean_prior()?, measure.clone())
             .levels(levels)
             .build()?;
-        Ok(MixtureControlVariate::new(plan, self.mixture(), measure))
+        Ok(MixtureControlVariate::new(
+            plan,
+            self.mixture(),
+            measure.with_route(Route::Fast),
+        ))
     }
 }
 

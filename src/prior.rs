@@ -165,6 +165,40 @@ impl SgMixture {
     }
 }
 
+impl SgMixture {
+    /// `∫_H f̄ p` with the mixture given in world space and `measure` in the local frame of
+    /// `frame`: the same as `self.transformed(|d| frame.to_local(d)).integral(measure)`, without
+    /// building the transformed mixture (one SG integral per lobe, by the measure's route — use
+    /// [`Route::Fast`](crate::hemisphere::Route::Fast) at render time).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use glam::DVec3;
+    /// let env = SgMixture::random(3, 5, (1.0, 20.0));
+    /// let frame = Frame::from_normal(DVec3::new(0.0, 0.6, 0.8))?;
+    /// let m = SgMeasure::diffuse(1.0)?;
+    /// let a = env.integral_in(&frame, &m);
+    /// let b = env.transformed(|d| frame.to_local(d)).integral(&m);
+    /// assert!((a - b).abs().max_element() < 1e-14);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    #[must_use]
+    pub fn integral_in(&self, frame: &crate::frame::Frame, measure: &SgMeasure) -> DVec3 {
+        self.lobes
+            .iter()
+            .map(|l| {
+                let shape = SphericalGaussian::from_normalized(
+                    frame.to_local(l.shape.axis()).normalize(),
+                    l.shape.sharpness(),
+                    l.shape.amplitude(),
+                );
+                l.color * measure.sg_integral(&shape)
+            })
+            .sum()
+    }
+}
+
 impl PriorMean<SgMeasure> for SgMixture {
     fn value(&self, w: DVec3) -> DVec3 {
         self.lobes.iter().map(|l| l.color * l.shape.eval(w)).sum()

@@ -293,9 +293,12 @@ pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bo
         let sg = matches!(method, Method::AbmcSgPrior | Method::AqmcSgCv);
         // The SG-mixture prior mean (or control variate) in this pixel's frame.
         let (mean_integral, residual) = if sg {
-            let local = sc.mixture.transformed(|d| frame.to_local(d));
+            // Render time: the mixture's integral by the fast SG route (the same for both
+            // SG variants, so the comparison stays fair).
             let m = match &pf {
-                PixelFrame::Diffuse(_, albedo) => SgMeasure::diffuse(*albedo).expect("albedo"),
+                PixelFrame::Diffuse(_, albedo) => SgMeasure::diffuse(*albedo)
+                    .expect("albedo")
+                    .with_route(Route::Fast),
                 PixelFrame::Glossy(_, cos, mi) => {
                     let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
                     zero.material()
@@ -309,7 +312,7 @@ pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bo
                 .zip(&world)
                 .map(|(v, &wd)| *v - sc.mixture.value(wd))
                 .collect();
-            (local.integral(&m), r)
+            (sc.mixture.integral_in(&frame, &m), r)
         } else {
             (DVec3::ZERO, Vec::new())
         };
