@@ -987,32 +987,35 @@ impl GlossyPlan {
     ) -> Result<Estimate<DVec3>> {
         let q = &*self.quadrature;
         let level = crate::estimate::level_for_len(q.level_ends(), values.len())?;
-        let w = self.weights_by(mode, cos_theta, level)?;
-        let mean_integral = match mode {
+        let acc = match mode {
             GlossyMode::Tabulated => {
+                // Linear in the node quantities: Σ_k c_k (offset_k + w_kᵀ Y), no allocation.
                 let nodes = self.resolve(self.table()?, theta_of(cos_theta))?;
-                let off: DVec3 = nodes
-                    .iter()
-                    .filter_map(|(n, c)| n.map(|n| n.levels[level - 1].offset * *c))
-                    .sum();
-                // offset = Ī − w·F̄ ⇒ Ī = offset + w·F̄ (with the interpolated w).
-                off + w
-                    .iter()
-                    .zip(q.mean_at_points())
-                    .map(|(&a, &m)| a * m)
-                    .sum::<DVec3>()
+                let mut acc = DVec3::ZERO;
+                for (n, c) in &nodes {
+                    if let Some(n) = n {
+                        let nl = &n.levels[level - 1];
+                        let dot: DVec3 = nl.w.iter().zip(values).map(|(&w, &y)| w * y).sum();
+                        acc += (nl.offset + dot) * *c;
+                    }
+                }
+                acc
             }
-            GlossyMode::OnTheFly => q.prior().mean().integral(
-                &self
-                    .material
-                    .measure(clamp_cos(cos_theta))?
-                    .with_route(self.route),
-            ),
+            GlossyMode::OnTheFly => {
+                let w = self.weights_by(mode, cos_theta, level)?;
+                let mean_integral = q.prior().mean().integral(
+                    &self
+                        .material
+                        .measure(clamp_cos(cos_theta))?
+                        .with_route(self.route),
+                );
+                let mut acc = mean_integral;
+                for ((&wi, &y), &m) in w.iter().zip(values).zip(q.mean_at_points()) {
+                    acc += wi * (y - m);
+                }
+                acc
+            }
         };
-        let mut acc = mean_integral;
-        for ((&wi, &y), &m) in w.iter().zip(values).zip(q.mean_at_points()) {
-            acc += wi * (y - m);
-        }
         if !acc.is_finite() {
             return Err(crate::estimate::find_non_finite(values.iter().copied()));
         }
