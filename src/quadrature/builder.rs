@@ -69,8 +69,8 @@ where
     }
 
     /// Whether to compute the initial variance `V0` and the posterior variances (default `true`).
-    /// Without it the build skips the double integral and [`BmcQuadrature::variance`] returns
-    /// `NaN`-free `Err`; estimates report a variance of 0.
+    /// Without it the build skips the double integral, [`BmcQuadrature::variance`] returns
+    /// [`Error::Missing`], and estimates report a variance of 0.
     pub fn with_variance(mut self, yes: bool) -> Self {
         self.with_variance = yes;
         self

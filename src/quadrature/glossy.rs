@@ -515,7 +515,10 @@ impl GlossyPlanBuilder {
 
     /// Whether estimates carry the posterior variance (default `false`). Variances need the
     /// double integral `V0` per table node (computed lazily, ~10–100 ms each); in on-the-fly mode
-    /// `V0` is interpolated from the table too (which then gets built).
+    /// `V0` is interpolated from the table too (which then gets built). `V_l = V0 − |ẑ|²` cancels
+    /// strongly once `V_l ≪ V0`, so build variance-bearing plans with
+    /// [`route(Route::Exact)`](Self::route): with the fast route the variance (not the estimate)
+    /// can be off by tens of percent.
     pub fn with_variance(mut self, yes: bool) -> Self {
         self.with_variance = yes;
         self
