@@ -19,6 +19,7 @@ use adaptive_bmc::hyper::{
 use adaptive_bmc::prelude::*;
 use common::envmap::EnvMap;
 use common::metrics::{median_abs_error, rmse};
+use common::study::pixel_references;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -52,31 +53,6 @@ fn args() -> Args {
 }
 
 /// Per-pixel reference `Σ texel · p(local dir) · Ω` for every normal.
-fn references(map: &EnvMap, frames: &[Frame], measure: &SgMeasure) -> Vec<DVec3> {
-    let mut px = Vec::with_capacity(map.width * map.height);
-    for i in 0..map.height {
-        let om = map.pixel_solid_angle(i);
-        for j in 0..map.width {
-            let t = map.texel(i, j) * om;
-            if t.max_element() > 0.0 {
-                px.push((map.pixel_center_dir(i, j), t));
-            }
-        }
-    }
-    frames
-        .par_iter()
-        .map(|fr| {
-            let mut acc = DVec3::ZERO;
-            for (d, t) in &px {
-                let l = fr.to_local(*d);
-                if l.z > 0.0 {
-                    acc += *t * measure.density(l);
-                }
-            }
-            acc
-        })
-        .collect()
-}
 
 #[derive(Clone, Copy, PartialEq)]
 enum Mean {
@@ -194,8 +170,8 @@ fn main() {
         let t0 = Instant::now();
         let map = EnvMap::load(file).expect("load map");
         let f = |d: DVec3| map.lookup(d);
-        let refs_d = references(&map, &frames, &diffuse);
-        let refs_g = references(&map, &frames, &glossy);
+        let mut refs = pixel_references(&map, &frames, &[&diffuse, &glossy]).into_iter();
+        let (refs_d, refs_g) = (refs.next().unwrap(), refs.next().unwrap());
         let env = fit_sg_mixture(f, &EnvFitOptions::default()).unwrap();
         let mix = env.mixture.clone();
         let avg = env.average;

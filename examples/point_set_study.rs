@@ -31,6 +31,7 @@ use adaptive_bmc::hyper::{
 use adaptive_bmc::prelude::*;
 use common::envmap::EnvMap;
 use common::metrics::{median, median_abs_error, rmse};
+use common::study::pixel_references;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -68,37 +69,6 @@ fn args() -> Args {
 }
 
 /// Per-pixel references `Σ texel · p(local dir) · Ω` for every normal, for two measures at once.
-fn references(
-    map: &EnvMap,
-    frames: &[Frame],
-    a: &SgMeasure,
-    b: &SgMeasure,
-) -> (Vec<DVec3>, Vec<DVec3>) {
-    let mut px = Vec::with_capacity(map.width * map.height);
-    for i in 0..map.height {
-        let om = map.pixel_solid_angle(i);
-        for j in 0..map.width {
-            let t = map.texel(i, j) * om;
-            if t.max_element() > 0.0 {
-                px.push((map.pixel_center_dir(i, j), t));
-            }
-        }
-    }
-    frames
-        .par_iter()
-        .map(|fr| {
-            let (mut ra, mut rb) = (DVec3::ZERO, DVec3::ZERO);
-            for (d, t) in &px {
-                let l = fr.to_local(*d);
-                if l.z > 0.0 {
-                    ra += *t * a.density(l);
-                    rb += *t * b.density(l);
-                }
-            }
-            (ra, rb)
-        })
-        .unzip()
-}
 
 #[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
 enum Mean {
@@ -418,7 +388,8 @@ fn main() {
     for file in &files {
         let t0 = Instant::now();
         let map = EnvMap::load(file).expect("load map");
-        let (rd, rg) = references(&map, &frames, &diffuse, &glossy);
+        let mut refs = pixel_references(&map, &frames, &[&diffuse, &glossy]).into_iter();
+        let (rd, rg) = (refs.next().unwrap(), refs.next().unwrap());
         let env = fit_sg_mixture(|d| map.lookup(d), &EnvFitOptions::default()).unwrap();
         let mixture = env.mixture.clone();
         let mix_int = |m: &SgMeasure| -> Vec<DVec3> {

@@ -3,8 +3,9 @@
 //! small sphere scene, a multiple-importance-sampled reference render, image
 //! output, error metrics, plots and CSV tables.
 //!
-//! Only `abmc.rs` uses the `adaptive_bmc` library (the estimators of the
-//! paper example); everything else shares only `glam` types. Each example that does `mod common;` compiles all of this, hence the
+//! Only `abmc.rs` (the estimators of the paper example) and `study.rs` (references
+//! for the map studies) use the `adaptive_bmc` library; everything else shares only
+//! `glam` types. Each example that does `mod common;` compiles all of this, hence the
 //! `dead_code` allowance.
 //!
 //! World frame: right-handed, **z up**. A direction's polar angle θ is measured
@@ -39,3 +40,4 @@ pub mod reference;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod study;
