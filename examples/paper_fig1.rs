@@ -26,7 +26,7 @@ use adaptive_bmc::hyper::{
 };
 use adaptive_bmc::prelude::*;
 use clap::Parser;
-use common::abmc::{auto_threshold, render, render_mis, Method, Plans, Scenario};
+use common::abmc::{auto_threshold, render, render_mis, Method, Plans, Scenario, VmfMaterial};
 use common::csvout::{print_table, write_csv, ResultRow};
 use common::envmap::{load_map, EnvMap};
 use common::envsampling::EnvSampler;
@@ -37,7 +37,7 @@ use common::image_out::{
 use common::metrics::{percent_higher, rmse};
 use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series};
 use common::reference::{load_or_render, ReferenceParams};
-use common::scene::Scene;
+use common::scene::{MaterialKind, Scene};
 use glam::DVec3;
 
 type AnyResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -338,11 +338,16 @@ impl MapContext {
 
 /// Fits the hyperparameters by the crate's default rule (held-out integrals on Fibonacci
 /// training normals, `docs/hyperparameters.md`) for a mean model, on the union of the levels.
-fn fit(training: &TrainingSet, mean: MeanModel) -> adaptive_bmc::Result<FittedHyper> {
+fn fit(
+    training: &TrainingSet,
+    measure: &SgMeasure,
+    mean: MeanModel,
+) -> adaptive_bmc::Result<FittedHyper> {
     hyper::fit(
         training,
         &FitOptions {
             mean,
+            measure: measure.clone(),
             ..FitOptions::default()
         },
     )
@@ -353,35 +358,53 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
     let union = cfg.levels[0].concat(&cfg.levels[1])?;
     let f = |d: DVec3| ctx.map.lookup(d);
     let normals = fibonacci_sphere(256, 0.5);
-    let diffuse_unit = SgMeasure::diffuse(1.0)?;
-    let training = TrainingSet::from_fn(&union, &normals, f)?.with_references(
-        &diffuse_unit,
-        4096,
-        Some(&ctx.env_fit.mixture),
-        f,
-    )?;
-    let h_const = fit(&training, MeanModel::Constant(ctx.average))?;
-    let h_mix = fit(&training, MeanModel::Mixture(ctx.env_fit.mixture.clone()))?;
-    let mut plans = Plans::new(
-        &ctx.scene,
-        &cfg.levels,
-        h_const.prior(ConstantMean(ctx.average))?,
-        h_mix.prior(ConstantMean::ZERO)?,
-    )?;
+    // The held-out rule scores integrals of each material's own measure (a glossy lobe 45°
+    // off the normal for the glossy spheres), so every material gets its hyperparameters.
+    let samples = TrainingSet::from_fn(&union, &normals, f)?;
+    let mut priors = Vec::new();
+    let mut fitted = Vec::new();
+    for m in &ctx.scene.materials {
+        let measure = match *m {
+            MaterialKind::Diffuse { .. } => SgMeasure::diffuse(1.0)?,
+            MaterialKind::Glossy { sharpness, albedo } => {
+                VmfMaterial { sharpness, albedo }.measure(std::f64::consts::FRAC_1_SQRT_2)?
+            }
+        };
+        let training =
+            samples
+                .clone()
+                .with_references(&measure, 4096, Some(&ctx.env_fit.mixture), f)?;
+        let h_const = fit(&training, &measure, MeanModel::Constant(ctx.average))?;
+        let h_mix = fit(
+            &training,
+            &measure,
+            MeanModel::Mixture(ctx.env_fit.mixture.clone()),
+        )?;
+        priors.push((
+            h_const.prior(ConstantMean(ctx.average))?,
+            h_mix.prior(ConstantMean::ZERO)?,
+        ));
+        fitted.push(format!(
+            "{} ℓ {:.3}/{:.3} η {:.0e}/{:.0e}",
+            m.label(),
+            h_const.length_scale,
+            h_mix.length_scale,
+            h_const.noise_ratio,
+            h_mix.noise_ratio
+        ));
+    }
+    let mut plans = Plans::new(&ctx.scene, &cfg.levels, &priors)?;
     plans.threshold = match args.threshold {
         Some(t) => ColorEntropy::new(t)?.threshold(),
         None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
     };
     eprintln!(
-        "{}: {} {}+{}: ℓ = {:.3} (η = {:.0e}) constant mean, ℓ = {:.3} (η = {:.0e}) SG-mixture mean; threshold {:.4}; plans {:.1} s",
+        "{}: {} {}+{}: constant/SG-mixture mean: {}; threshold {:.4}; plans {:.1} s",
         ctx.name,
         cfg.point_set,
         cfg.n1,
         cfg.n2,
-        h_const.length_scale,
-        h_const.noise_ratio,
-        h_mix.length_scale,
-        h_mix.noise_ratio,
+        fitted.join(", "),
         plans.threshold,
         t.elapsed().as_secs_f64()
     );

@@ -76,13 +76,9 @@ fn abmc_and_aqmc_land_near_the_exact_radiance() {
     };
     let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
     let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
-    let mut plans = Plans::new(
-        &scene,
-        &levels,
-        prior(ConstantMean::grey(0.5)),
-        prior(ConstantMean::ZERO),
-    )
-    .unwrap();
+    let pair = (prior(ConstantMean::grey(0.5)), prior(ConstantMean::ZERO));
+    let priors = vec![pair; scene.materials.len()];
+    let mut plans = Plans::new(&scene, &levels, &priors).unwrap();
     // The renderer's documented rule: oversample the half of the pixels with the most contrast.
     plans.threshold = auto_threshold(&sc, &plans, 0.5);
     let want = exact(&scene, &pixels, &mix);

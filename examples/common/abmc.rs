@@ -109,9 +109,9 @@ impl Method {
 }
 
 impl Plans {
-    /// Builds every plan of one configuration: `prior_const` (constant mean, the paper's model)
-    /// and `prior_zero` (zero mean, with the hyperparameters fitted to the residual of the
-    /// SG mixture), the QMC baseline, one pair of tabulated glossy plans per glossy material
+    /// Builds every plan of one configuration from one prior pair per material (index as in
+    /// `scene.materials`): constant mean (the paper's model) and zero mean (hyperparameters
+    /// fitted to the residual of the SG mixture), the QMC baseline, one pair of tabulated glossy plans per glossy material
     /// (their tables filled now, so render passes time the per-pixel cost only), and the QMC
     /// weights `1/pdf` of the directions.
     ///
@@ -120,9 +120,18 @@ impl Plans {
     pub fn new(
         scene: &Scene,
         levels: &[PointSet],
-        prior_const: GpPrior<SeKernel, ConstantMean>,
-        prior_zero: GpPrior<SeKernel, ConstantMean>,
+        priors: &[(
+            GpPrior<SeKernel, ConstantMean>,
+            GpPrior<SeKernel, ConstantMean>,
+        )],
     ) -> adaptive_bmc::Result<Plans> {
+        if priors.len() != scene.materials.len() {
+            return Err(adaptive_bmc::Error::LengthMismatch {
+                what: "priors (one pair per material)",
+                expected: scene.materials.len(),
+                found: priors.len(),
+            });
+        }
         // One diffuse plan serves every diffuse sphere, so they must share the albedo.
         let mut albedos = scene.materials.iter().filter_map(|m| match *m {
             MaterialKind::Diffuse { albedo } => Some(albedo),
@@ -144,17 +153,24 @@ impl Plans {
                 .build()
                 .map(Arc::new)
         };
-        let bmc_const = build(prior_const)?;
-        let bmc_zero = build(prior_zero)?;
+        let diffuse_index = scene
+            .materials
+            .iter()
+            .position(|m| matches!(m, MaterialKind::Diffuse { .. }))
+            .unwrap_or(0);
+        let bmc_const = build(priors[diffuse_index].0.clone())?;
+        let bmc_zero = build(priors[diffuse_index].1.clone())?;
         let qmc = QmcQuadrature::new(&diffuse, levels.to_vec())?;
         let glossy = scene
             .materials
             .iter()
-            .map(|m| match *m {
+            .zip(priors)
+            .map(|(m, (pc, pz))| match *m {
                 MaterialKind::Glossy { sharpness, albedo } => {
                     let mat: Arc<dyn ViewMeasure> = Arc::new(VmfMaterial { sharpness, albedo });
-                    let a = GlossyPlan::builder(bmc_const.clone(), mat.clone()).build();
-                    let b = GlossyPlan::builder(bmc_zero.clone(), mat).build();
+                    let a =
+                        build(pc.clone()).and_then(|q| GlossyPlan::builder(q, mat.clone()).build());
+                    let b = build(pz.clone()).and_then(|q| GlossyPlan::builder(q, mat).build());
                     Some(a.and_then(|a| b.map(|b| (a, b))))
                 }
                 MaterialKind::Diffuse { .. } => None,
