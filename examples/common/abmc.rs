@@ -64,6 +64,12 @@ impl ViewMeasure for VmfMaterial {
     }
 }
 
+/// The (constant-mean, zero-mean) priors of one material.
+pub type PriorPair = (
+    GpPrior<SeKernel, ConstantMean>,
+    GpPrior<SeKernel, ConstantMean>,
+);
+
 /// Everything a render pass needs for one configuration.
 pub struct Plans {
     /// Constant-mean BMC (the paper's model), diffuse measure per albedo.
@@ -120,10 +126,7 @@ impl Plans {
     pub fn new(
         scene: &Scene,
         levels: &[PointSet],
-        priors: &[(
-            GpPrior<SeKernel, ConstantMean>,
-            GpPrior<SeKernel, ConstantMean>,
-        )],
+        priors: &[PriorPair],
     ) -> adaptive_bmc::Result<Plans> {
         if priors.len() != scene.materials.len() {
             return Err(adaptive_bmc::Error::LengthMismatch {
