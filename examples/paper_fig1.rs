@@ -79,6 +79,11 @@ struct Args {
     /// Samples per pixel of the MIS reference.
     #[arg(long, default_value_t = 4096)]
     ref_spp: usize,
+    /// Fit the hyperparameters per material, with the held-out integrals of each material's own
+    /// measure (glossy: view 45° off the normal), instead of once with the diffuse measure and
+    /// shared by all spheres (see docs/reproduction.md for how the two compare).
+    #[arg(long)]
+    fit_per_material: bool,
 }
 
 /// One point-set configuration of the study.
@@ -358,18 +363,26 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
     let union = cfg.levels[0].concat(&cfg.levels[1])?;
     let f = |d: DVec3| ctx.map.lookup(d);
     let normals = fibonacci_sphere(256, 0.5);
-    // The held-out rule scores integrals of each material's own measure (a glossy lobe 45°
-    // off the normal for the glossy spheres), so every material gets its hyperparameters.
+    // The held-out rule scores integrals of a measure: by default the diffuse one, and the
+    // fitted prior is shared by every sphere (the GP models the radiance, not the BRDF); with
+    // --fit-per-material each material is fitted with its own measure (a glossy lobe 45° off
+    // the normal for the glossy spheres).
     let samples = TrainingSet::from_fn(&union, &normals, f)?;
-    let mut priors = Vec::new();
+    let mut priors: Vec<common::abmc::PriorPair> = Vec::new();
     let mut fitted = Vec::new();
     for m in &ctx.scene.materials {
         let measure = match *m {
-            MaterialKind::Diffuse { .. } => SgMeasure::diffuse(1.0)?,
-            MaterialKind::Glossy { sharpness, albedo } => {
+            MaterialKind::Glossy { sharpness, albedo } if args.fit_per_material => {
                 VmfMaterial { sharpness, albedo }.measure(std::f64::consts::FRAC_1_SQRT_2)?
             }
+            _ => SgMeasure::diffuse(1.0)?,
         };
+        if !args.fit_per_material {
+            if let Some(first) = priors.first().cloned() {
+                priors.push(first);
+                continue;
+            }
+        }
         let training =
             samples
                 .clone()
@@ -386,7 +399,11 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
         ));
         fitted.push(format!(
             "{} ℓ {:.3}/{:.3} η {:.0e}/{:.0e}",
-            m.label(),
+            if args.fit_per_material {
+                m.label()
+            } else {
+                "all materials".to_owned()
+            },
             h_const.length_scale,
             h_mix.length_scale,
             h_const.noise_ratio,
