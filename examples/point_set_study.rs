@@ -31,7 +31,7 @@ use adaptive_bmc::hyper::{
 use adaptive_bmc::prelude::*;
 use common::envmap::EnvMap;
 use common::metrics::{median, median_abs_error, rmse};
-use common::study::pixel_references;
+use common::study::{pixel_references, study_frames, study_glossy};
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -366,21 +366,10 @@ fn main() {
         a.maps.display(),
         a.normals
     );
-    let normals = fibonacci_sphere(a.normals, 0.0);
-    let frames: Vec<Frame> = normals
-        .iter()
-        .map(|&n| Frame::from_normal(n).unwrap())
-        .collect();
+    let frames = study_frames(a.normals);
     let train_normals = fibonacci_sphere(256, 0.5);
     let diffuse = SgMeasure::diffuse(1.0).unwrap();
-    // Glossy: SG lobe of sharpness 20 tilted 30° from the normal (a fixed view), times the cosine.
-    let glossy_lobe = SphericalGaussian::new(
-        DVec3::new(0.5, 0.0, 0.75f64.sqrt()),
-        20.0,
-        20.0 / std::f64::consts::TAU,
-    )
-    .unwrap();
-    let glossy = SgMeasure::glossy(glossy_lobe);
+    let glossy = study_glossy();
     let mut rows: Vec<Row> = Vec::new();
     let mut qmc_rows: Vec<QmcRow> = Vec::new();
     let mut calib: Vec<Calib> = Vec::new();

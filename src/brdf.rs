@@ -1133,12 +1133,7 @@ where
             break;
         }
         // Next lobe at the maximum of the weighted residual.
-        let norm2: f64 = rule
-            .weights
-            .iter()
-            .zip(&values)
-            .map(|(w, t)| w * t * t)
-            .sum();
+        let norm2 = weighted_norm2(&rule, &values);
         let cost = objective(&lobes, &rule, &values);
         if !(cost > 1e-18 * norm2) {
             break;
@@ -1159,12 +1154,7 @@ where
         lobes.push(init_lobe(&residual, at));
     }
 
-    let norm2: f64 = rule
-        .weights
-        .iter()
-        .zip(&values)
-        .map(|(w, t)| w * t * t)
-        .sum();
+    let norm2 = weighted_norm2(&rule, &values);
     let cost = objective(&lobes, &rule, &values);
     let relative_l2_error = if norm2 > 0.0 {
         (cost / norm2).sqrt()
@@ -1409,6 +1399,15 @@ impl Rule {
         }
         Rule { nodes, weights }
     }
+}
+
+/// `Σ w_i t_i²`: the squared weighted L2 norm of the target on the rule's nodes.
+fn weighted_norm2(rule: &Rule, values: &[f64]) -> f64 {
+    rule.weights
+        .iter()
+        .zip(values)
+        .map(|(w, t)| w * t * t)
+        .sum()
 }
 
 fn objective(lobes: &[Lobe], rule: &Rule, values: &[f64]) -> f64 {

@@ -45,3 +45,23 @@ pub fn pixel_references(
         .map(|m| per_frame.iter().map(|v| v[m]).collect())
         .collect()
 }
+
+/// The shading frames of a study: `n` Fibonacci normals over the whole sphere.
+pub fn study_frames(n: usize) -> Vec<Frame> {
+    adaptive_bmc::hyper::fibonacci_sphere(n, 0.0)
+        .iter()
+        .map(|&n| Frame::from_normal(n).expect("Fibonacci normals are unit"))
+        .collect()
+}
+
+/// The studies' glossy measure: an SG lobe of sharpness 20 tilted 30° from the normal (a fixed
+/// view), normalised to albedo ≈ 1, times the clamped cosine.
+pub fn study_glossy() -> SgMeasure {
+    let lobe = SphericalGaussian::new(
+        DVec3::new(0.5, 0.0, 0.75f64.sqrt()),
+        20.0,
+        20.0 / std::f64::consts::TAU,
+    )
+    .expect("a valid lobe");
+    SgMeasure::glossy(lobe)
+}
