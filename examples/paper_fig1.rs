@@ -26,15 +26,18 @@ use adaptive_bmc::hyper::{
 };
 use adaptive_bmc::prelude::*;
 use clap::Parser;
-use common::abmc::{auto_threshold, render, render_mis, Method, Plans, Scenario, VmfMaterial};
+use common::abmc::{
+    auto_threshold, render, render_mis, render_mis_pbrt, Method, Plans, Scenario, VmfMaterial,
+};
 use common::csvout::{print_table, write_csv, ResultRow};
 use common::envmap::{load_map, EnvMap};
 use common::envsampling::EnvSampler;
 use common::hdrimage::{HdrImage, Rect};
+use common::heatmap::{write_heat_map, HeatScale};
 use common::image_out::{
     exposure_for_mean, sampling_map, side_by_side, write_exr, write_png, write_rgb8_png,
 };
-use common::metrics::{percent_higher, rmse};
+use common::metrics::{percent_higher, relative_error_map, ErrorStats};
 use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series};
 use common::reference::{load_or_render, ReferenceParams};
 use common::scene::{MaterialKind, Scene};
@@ -99,6 +102,7 @@ struct MapContext {
     name: String,
     map: EnvMap,
     sampler: EnvSampler,
+    light: EnvSampler,
     scene: Scene,
     frame: common::scene::Frame,
     surface: Vec<bool>,
@@ -208,25 +212,28 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
                 debug_assert_eq!(mask, refined, "same samples, same criterion");
             }
             rows.push(row(&ctx, method.name(), cfg, &img, &mask, seconds));
-            images.push((method, img));
+            images.push((method.name(), img));
         }
-        // MIS at the same sample counts per pixel (n1, or n1 + n2 where ABMC/AQMC refined).
-        let t = Instant::now();
-        let mis = render_mis(&ctx.scenario(args.seed), &mask, cfg.n1, cfg.n1 + cfg.n2);
-        rows.push(row(
-            &ctx,
-            "mis",
-            cfg,
-            &mis,
-            &mask,
-            t.elapsed().as_secs_f64(),
-        ));
+        // MIS at the same sample counts per pixel (n1, or n1 + n2 where ABMC/AQMC refined):
+        // pbrt-grade (`mis`) and today's random MIS with a uniform floor (`mis_basic`).
+        let (lo, hi) = (cfg.n1, cfg.n1 + cfg.n2);
+        let sc = ctx.scenario(args.seed);
+        let mis_rows: [(&str, &dyn Fn() -> HdrImage); 2] = [
+            ("mis", &|| render_mis_pbrt(&sc, &mask, lo, hi)),
+            ("mis_basic", &|| render_mis(&sc, &mask, lo, hi)),
+        ];
+        for (name, draw) in mis_rows {
+            let t = Instant::now();
+            let img = draw();
+            rows.push(row(&ctx, name, cfg, &img, &mask, t.elapsed().as_secs_f64()));
+            images.push((name, img));
+        }
 
         if cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
             write_images(&out, &ctx, &images, &mask)?;
         }
         if cfg.n1 == 10 {
-            for r in rows.iter().rev().take(5) {
+            for r in rows.iter().rev().take(images.len()) {
                 let key = format!("{} {}", r.method, r.point_set);
                 let pt = ((r.n1 + r.n2) as f64, r.rmse_oversampled);
                 match curves.iter_mut().find(|(k, _)| *k == key) {
@@ -317,6 +324,7 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
     let average = env_fit.average;
     Ok(MapContext {
         sampler: EnvSampler::new(&map),
+        light: EnvSampler::compensated(&map),
         reference: reference.radiance,
         name,
         map,
@@ -333,6 +341,7 @@ impl MapContext {
         Scenario {
             map: &self.map,
             sampler: &self.sampler,
+            light: &self.light,
             scene: &self.scene,
             pixels: &self.frame,
             mixture: &self.env_fit.mixture,
@@ -436,40 +445,63 @@ fn row(
     mask: &[bool],
     seconds: f64,
 ) -> ResultRow {
-    let over: Vec<bool> = mask
-        .iter()
-        .zip(&ctx.surface)
-        .map(|(a, b)| *a && *b)
-        .collect();
+    let over = ctx.oversampled(mask);
+    let o = ErrorStats::of(&img.pixels, &ctx.reference.pixels, Some(&over));
+    let a = ErrorStats::of(&img.pixels, &ctx.reference.pixels, Some(&ctx.surface));
     ResultRow {
         map: ctx.name.clone(),
         method: method.to_owned(),
         point_set: cfg.point_set.to_owned(),
         n1: cfg.n1,
         n2: cfg.n2,
-        rmse_oversampled: rmse(&img.pixels, &ctx.reference.pixels, Some(&over)),
-        rmse_all: rmse(&img.pixels, &ctx.reference.pixels, Some(&ctx.surface)),
+        rmse_oversampled: o.rmse,
+        rmse_all: a.rmse,
         oversampled_fraction: over.iter().filter(|&&b| b).count() as f64
             / ctx.surface.iter().filter(|&&b| b).count().max(1) as f64,
         seconds,
+        relmse_oversampled: o.relmse,
+        relmse_all: a.relmse,
+        median_rel_oversampled: o.median_rel,
+        median_rel_all: a.median_rel,
+        p99_rel_all: a.p99_rel,
     }
 }
 
-/// Fig. 1(a)–(c): reference, ABMC, AQMC, sampling map, close-ups of the most oversampled zone.
+impl MapContext {
+    /// The oversampled surface pixels.
+    fn oversampled(&self, mask: &[bool]) -> Vec<bool> {
+        mask.iter()
+            .zip(&self.surface)
+            .map(|(a, b)| *a && *b)
+            .collect()
+    }
+}
+
+/// Fig. 1(a)–(c): reference, every method's image with its relative-error heat map (one colour
+/// scale for all), the sampling map, close-ups of the most oversampled zone.
 fn write_images(
     out: &Path,
     ctx: &MapContext,
-    images: &[(Method, HdrImage)],
+    images: &[(&str, HdrImage)],
     mask: &[bool],
 ) -> AnyResult<()> {
     let exposure = exposure_for_mean(&ctx.reference, Some(&ctx.surface), 0.18);
     write_png(out.join("reference.png"), &ctx.reference, exposure)?;
     write_exr(out.join("reference.exr"), &ctx.reference)?;
-    for (m, img) in images {
-        write_png(out.join(format!("{}.png", m.name())), img, exposure)?;
-        write_exr(out.join(format!("{}.exr", m.name())), img)?;
-    }
     let (w, h) = (ctx.frame.width, ctx.frame.height);
+    for (name, img) in images {
+        write_png(out.join(format!("{name}.png")), img, exposure)?;
+        write_exr(out.join(format!("{name}.exr")), img)?;
+        let errors = relative_error_map(&img.pixels, &ctx.reference.pixels, Some(&ctx.surface));
+        write_heat_map(
+            out.join(format!("{name}_relerr.png")),
+            w,
+            h,
+            &errors,
+            HeatScale::default(),
+            &format!("{name}: |Y - Yref| / Yref"),
+        )?;
+    }
     write_rgb8_png(
         out.join("sampling_map.png"),
         &sampling_map(w, h, mask, Some(&ctx.surface)),
@@ -495,7 +527,13 @@ fn write_images(
         width: cw,
         height: ch,
     };
-    let get = |m: Method| &images.iter().find(|(mm, _)| *mm == m).expect("rendered").1;
+    let get = |m: Method| {
+        &images
+            .iter()
+            .find(|(name, _)| *name == m.name())
+            .expect("rendered")
+            .1
+    };
     let side = side_by_side(
         &[&ctx.reference, get(Method::Abmc), get(Method::Aqmc)],
         Some(crop),

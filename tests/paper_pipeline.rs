@@ -66,9 +66,11 @@ fn abmc_and_aqmc_land_near_the_exact_radiance() {
     let (map, scene, mix) = setup();
     let pixels = scene.trace();
     let sampler = EnvSampler::new(&map);
+    let light = EnvSampler::compensated(&map);
     let sc = Scenario {
         map: &map,
         sampler: &sampler,
+        light: &light,
         scene: &scene,
         pixels: &pixels,
         mixture: &mix,

@@ -753,6 +753,11 @@ fn images_plots_and_tables_are_written() {
             rmse_all: 0.01,
             oversampled_fraction: 0.25,
             seconds: 1.5,
+            relmse_oversampled: 0.5,
+            relmse_all: 0.25,
+            median_rel_oversampled: 0.125,
+            median_rel_all: 0.0625,
+            p99_rel_all: 2.0,
         },
         csvout::ResultRow {
             map: "a,b".into(),
@@ -764,6 +769,11 @@ fn images_plots_and_tables_are_written() {
             rmse_all: 0.011,
             oversampled_fraction: 0.5,
             seconds: 12.25,
+            relmse_oversampled: 0.5,
+            relmse_all: 0.25,
+            median_rel_oversampled: 0.125,
+            median_rel_all: 0.0625,
+            p99_rel_all: 2.0,
         },
     ];
     csvout::write_csv(dir.join("results.csv"), &rows).unwrap();
@@ -771,8 +781,10 @@ fn images_plots_and_tables_are_written() {
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(
         lines[0],
-        "map,method,point_set,n1,n2,rmse_oversampled,rmse_all,oversampled_fraction,seconds"
+        "map,method,point_set,n1,n2,rmse_oversampled,rmse_all,oversampled_fraction,seconds,\
+         relmse_oversampled,relmse_all,median_rel_oversampled,median_rel_all,p99_rel_all"
     );
+    assert!(lines[1].ends_with(",1.500,5.0000e-1,2.5000e-1,1.2500e-1,6.2500e-2,2.0000e0"));
     assert_eq!(lines.len(), 3);
     assert!(lines[1].starts_with("potsdamer_platz_1k,ABMC,sobol,10,30,1.230000e-2,"));
     assert!(lines[2].starts_with("\"a,b\",AQMC,fibonacci,10,70,"));

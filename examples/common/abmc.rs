@@ -16,6 +16,7 @@ use rayon::prelude::*;
 use super::envmap::EnvMap;
 use super::envsampling::EnvSampler;
 use super::hdrimage::HdrImage;
+use super::mis;
 use super::reference::mis_estimate;
 use super::render::par_pixels;
 use super::rng::{hash_seed, SplitMix64};
@@ -25,8 +26,10 @@ use super::scene::{Frame as Pixels, MaterialKind, Pixel, Scene, Shading};
 pub struct Scenario<'a> {
     /// The environment (radiance = bilinear lookup).
     pub map: &'a EnvMap,
-    /// Its importance sampler (MIS rows).
+    /// Its importance sampler with a 10 % uniform floor (the `mis_basic` row).
     pub sampler: &'a EnvSampler,
+    /// Its MIS-compensated sampler (the pbrt-grade `mis` row, [`EnvSampler::compensated`]).
+    pub light: &'a EnvSampler,
     /// The scene (materials).
     pub scene: &'a Scene,
     /// The traced primary hits.
@@ -385,8 +388,29 @@ pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bo
     (img, mask)
 }
 
-/// MIS (env-map importance sampling + BRDF sampling, power heuristic) with `n_lo` samples per
-/// pixel, or `n_hi` where `mask` is set.
+/// The pbrt-grade MIS row `mis` ([`super::mis`]: MIS-compensated environment sampling + BRDF
+/// sampling, power heuristic, per-pixel Owen-scrambled Sobol streams) with `n_lo` samples per
+/// pixel, or `n_hi` where `mask` is set (the first `n_lo` of the stream's draws are the same).
+pub fn render_mis_pbrt(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -> HdrImage {
+    let (w, h) = (sc.pixels.width, sc.pixels.height);
+    let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {
+        let k = y * w + x;
+        match &sc.pixels.pixels[k] {
+            Pixel::Background { dir } => sc.map.lookup(*dir),
+            Pixel::Surface(s) => {
+                let lobe = mis::MaterialLobe::new(sc.scene.material(s), s.normal, s.mirror());
+                let stream = mis::SobolStream::for_pixel(sc.seed, k as u64);
+                let n = if mask[k] { n_hi } else { n_lo };
+                mis::estimate(sc.light, &lobe, &stream, n, |d| sc.map.lookup(d))
+            }
+        }
+    });
+    HdrImage::from_pixels(w, h, px)
+}
+
+/// Today's random MIS, the `mis_basic` row: env-map importance sampling with a 10 % uniform floor
+/// (no compensation) + BRDF sampling, power heuristic, jittered independent uniforms, with `n_lo`
+/// samples per pixel, or `n_hi` where `mask` is set.
 pub fn render_mis(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -> HdrImage {
     let (w, h) = (sc.pixels.width, sc.pixels.height);
     let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {

@@ -5,7 +5,7 @@ use std::io;
 use std::path::Path;
 
 /// CSV header (column order of [`ResultRow`]).
-pub const HEADER: [&str; 9] = [
+pub const HEADER: [&str; 14] = [
     "map",
     "method",
     "point_set",
@@ -15,6 +15,11 @@ pub const HEADER: [&str; 9] = [
     "rmse_all",
     "oversampled_fraction",
     "seconds",
+    "relmse_oversampled",
+    "relmse_all",
+    "median_rel_oversampled",
+    "median_rel_all",
+    "p99_rel_all",
 ];
 
 /// One (map, method, point set, n1, n2) measurement.
@@ -38,11 +43,21 @@ pub struct ResultRow {
     pub oversampled_fraction: f64,
     /// Wall-clock seconds of the render.
     pub seconds: f64,
+    /// relMSE (luminance, ε = 1e-2 · mean(r)²) over the oversampled pixels.
+    pub relmse_oversampled: f64,
+    /// relMSE over all surface pixels.
+    pub relmse_all: f64,
+    /// Median relative luminance error |x − r| / r over the oversampled pixels.
+    pub median_rel_oversampled: f64,
+    /// Median relative luminance error over all surface pixels.
+    pub median_rel_all: f64,
+    /// 99th percentile of the relative luminance error over all surface pixels.
+    pub p99_rel_all: f64,
 }
 
 impl ResultRow {
     /// The row's fields as strings, in [`HEADER`] order.
-    pub fn fields(&self) -> [String; 9] {
+    pub fn fields(&self) -> [String; 14] {
         [
             self.map.clone(),
             self.method.clone(),
@@ -53,6 +68,11 @@ impl ResultRow {
             format!("{:.6e}", self.rmse_all),
             format!("{:.4}", self.oversampled_fraction),
             format!("{:.3}", self.seconds),
+            format!("{:.4e}", self.relmse_oversampled),
+            format!("{:.4e}", self.relmse_all),
+            format!("{:.4e}", self.median_rel_oversampled),
+            format!("{:.4e}", self.median_rel_all),
+            format!("{:.4e}", self.p99_rel_all),
         ]
     }
 }
@@ -86,7 +106,7 @@ pub fn write_csv(path: impl AsRef<Path>, rows: &[ResultRow]) -> io::Result<()> {
 /// The rows as an aligned plain-text table (text columns left-aligned,
 /// numbers right-aligned).
 pub fn format_table(rows: &[ResultRow]) -> String {
-    let cells: Vec<[String; 9]> = rows.iter().map(ResultRow::fields).collect();
+    let cells: Vec<[String; 14]> = rows.iter().map(ResultRow::fields).collect();
     let mut widths: Vec<usize> = HEADER.iter().map(|h| h.len()).collect();
     for row in &cells {
         for (w, c) in widths.iter_mut().zip(row) {

@@ -56,9 +56,40 @@ impl EnvSampler {
             (0.0..=1.0).contains(&uniform_fraction),
             "uniform_fraction must be in [0, 1]"
         );
+        Self::from_weights(map, &pixel_mean_luminance(map), uniform_fraction)
+    }
+
+    /// The MIS-compensated sampler of pbrt-v4's image infinite light (Karlík et al. 2019): per
+    /// solid angle ∝ max(Ȳ_ij − Ȳ, 0), with Ȳ_ij the pixel's bilinear-mean luminance (as in
+    /// [`Self::new`]) and Ȳ the map's solid-angle-weighted mean of Ȳ_ij; no uniform floor (the
+    /// BRDF strategy of the MIS combination covers the dim part). If no pixel is above the mean
+    /// (a constant map) the density is uniform. Only for use together with a strategy whose pdf
+    /// is positive wherever the integrand is.
+    pub fn compensated(map: &EnvMap) -> Self {
+        let y = pixel_mean_luminance(map);
         let (w, h) = (map.width, map.height);
+        let (mut sum, mut area) = (0.0, 0.0);
+        for i in 0..h {
+            let om = map.pixel_solid_angle(i);
+            sum += y[i * w..(i + 1) * w].iter().sum::<f64>() * om;
+            area += om * w as f64;
+        }
+        let mean = sum / area;
+        let weights: Vec<f64> = y.iter().map(|&v| (v - mean).max(0.0)).collect();
+        Self::from_weights(map, &weights, 0.0)
+    }
+
+    /// A sampler whose map part is ∝ `weight[i·W + j]` per solid angle in pixel (i, j) (weights
+    /// ≥ 0, row-major), mixed with `uniform_fraction` of the uniform sphere; all-zero (or
+    /// non-finite) weights give the uniform density.
+    pub fn from_weights(map: &EnvMap, weight: &[f64], uniform_fraction: f64) -> Self {
+        assert!(
+            (0.0..=1.0).contains(&uniform_fraction),
+            "uniform_fraction must be in [0, 1]"
+        );
+        let (w, h) = (map.width, map.height);
+        assert_eq!(weight.len(), w * h, "one weight per pixel");
         let cos_edges: Vec<f64> = (0..=h).map(|i| (i as f64 * PI / h as f64).cos()).collect();
-        let weight = pixel_mean_luminance(map);
         let mut conditional_cdf = vec![0.0; h * (w + 1)];
         let mut row_weight = vec![0.0; h];
         for i in 0..h {

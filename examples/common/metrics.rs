@@ -4,6 +4,7 @@
 //! mask (`true` = pixel counted). Errors are pooled over the three channels:
 //! RMSE = sqrt(mean over counted pixels and channels of (a − b)²).
 
+use super::envmap::luminance;
 use glam::DVec3;
 
 /// Whether pixel `k` is counted under an optional mask.
@@ -96,4 +97,103 @@ pub fn mask_fraction(mask: &[bool]) -> f64 {
 /// "RMSE of QMC is 6.83% higher than that of BMC").
 pub fn percent_higher(a: f64, b: f64) -> f64 {
     100.0 * (a / b - 1.0)
+}
+
+/// The per-pixel error summary every study reports (THEORY §11.1), over the counted pixels, on
+/// luminance `Y` (Rec. 709) except RMSE, which stays pooled over RGB for continuity with the paper:
+///
+/// - `rmse`: [`rmse`] over linear RGB;
+/// - `relmse`: mean of (Y(x) − Y(r))² / (Y(r)² + ε) with ε = [`RELMSE_EPS_FACTOR`] · mean(Y(r))²
+///   (the mean over the same pixels), so the value does not depend on the map's exposure;
+/// - `median_rel`, `p99_rel`: the median and 99th percentile of |Y(x) − Y(r)| / Y(r) (a pixel whose
+///   reference is black counts as 0 if the estimate is black too, else as +∞ — none of the studies'
+///   maps has one).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ErrorStats {
+    /// RMSE over linear RGB.
+    pub rmse: f64,
+    /// relMSE on luminance.
+    pub relmse: f64,
+    /// Median of the relative luminance error.
+    pub median_rel: f64,
+    /// 99th percentile of the relative luminance error.
+    pub p99_rel: f64,
+}
+
+/// ε of relMSE as a multiple of the squared mean reference luminance.
+pub const RELMSE_EPS_FACTOR: f64 = 1e-2;
+
+impl ErrorStats {
+    /// The summary of `a` against `reference` over the counted pixels (all zero if none).
+    pub fn of(a: &[DVec3], reference: &[DVec3], mask: Option<&[bool]>) -> Self {
+        check(a, reference, mask);
+        let ys: Vec<(f64, f64)> = a
+            .iter()
+            .zip(reference)
+            .enumerate()
+            .filter(|(k, _)| in_mask(mask, *k))
+            .map(|(_, (x, r))| (luminance(*x), luminance(*r)))
+            .collect();
+        if ys.is_empty() {
+            return Self::default();
+        }
+        let n = ys.len() as f64;
+        let mean_r = ys.iter().map(|p| p.1).sum::<f64>() / n;
+        let eps = RELMSE_EPS_FACTOR * mean_r * mean_r;
+        let relmse = ys
+            .iter()
+            .map(|&(x, r)| (x - r) * (x - r) / (r * r + eps))
+            .sum::<f64>()
+            / n;
+        let mut rel: Vec<f64> = ys.iter().map(|&(x, r)| relative_error(x, r)).collect();
+        rel.sort_by(f64::total_cmp);
+        Self {
+            rmse: rmse(a, reference, mask),
+            relmse,
+            median_rel: quantile_sorted(&rel, 0.5),
+            p99_rel: quantile_sorted(&rel, 0.99),
+        }
+    }
+}
+
+/// |x − r| / r (0 when both are 0, +∞ when only r is).
+pub fn relative_error(x: f64, r: f64) -> f64 {
+    let d = (x - r).abs();
+    if d == 0.0 {
+        0.0
+    } else if r > 0.0 {
+        d / r
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Per-pixel |Y(x) − Y(r)| / Y(r) on luminance (the heat maps' quantity); `None` outside the mask.
+pub fn relative_error_map(
+    a: &[DVec3],
+    reference: &[DVec3],
+    mask: Option<&[bool]>,
+) -> Vec<Option<f64>> {
+    check(a, reference, mask);
+    a.iter()
+        .zip(reference)
+        .enumerate()
+        .map(|(k, (x, r))| in_mask(mask, k).then(|| relative_error(luminance(*x), luminance(*r))))
+        .collect()
+}
+
+/// The `q`-quantile (q ∈ [0, 1]) of sorted values, linear interpolation between order statistics
+/// (0 for an empty slice).
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let t = pos - lo as f64;
+    if t == 0.0 || sorted[lo] == sorted[hi] {
+        sorted[lo]
+    } else {
+        sorted[lo] + t * (sorted[hi] - sorted[lo])
+    }
 }
