@@ -14,6 +14,10 @@
 //! * Time per shading point: the wall time of the apply loop (radiance lookups + estimate) over
 //!   all normals, divided by their number, best of 3 repetitions; plans are built beforehand.
 //!
+//! Besides the relative RMSE (of the channel mean), every estimator reports the image metrics of
+//! `examples/common/metrics.rs` over the shading points: relMSE on luminance (ε = 1e-2·mean(r)²)
+//! and the median / 99th percentile of the relative luminance error |x − r|/r.
+//!
 //! Prints the tables, the sample count and time BMC (Sobol) needs to match QMC (Sobol) at 40 and
 //! 80 samples (log–log interpolation of RMSE vs n), and writes `out/error_vs_time_<env>_{n,t}.png`.
 //!
@@ -25,6 +29,7 @@ use std::time::Instant;
 
 use adaptive_bmc::envprior::{EnvPriorOptions, EnvironmentPrior};
 use adaptive_bmc::prelude::*;
+use common::metrics::ErrorStats;
 use common::plot::{write_plot, PlotSpec, Series};
 use glam::DVec3;
 
@@ -45,6 +50,8 @@ struct Curve {
     name: String,
     /// (n, rmse, seconds per shading point)
     points: Vec<(usize, f64, f64)>,
+    /// The per-shading-point error summary at each n (same order as `points`).
+    stats: Vec<ErrorStats>,
 }
 
 fn measure_curve(
@@ -52,7 +59,7 @@ fn measure_curve(
     frames: &[Frame],
     exact: &[DVec3],
     f: &dyn Fn(DVec3) -> DVec3,
-) -> (f64, f64) {
+) -> (f64, f64, ErrorStats) {
     let mut best = f64::INFINITY;
     let mut out = vec![DVec3::ZERO; frames.len()];
     for _ in 0..3 {
@@ -71,7 +78,7 @@ fn measure_curve(
         scale += x.dot(DVec3::ONE) / 3.0;
     }
     let rmse = (se / frames.len() as f64).sqrt() / (scale / frames.len() as f64);
-    (rmse, best)
+    (rmse, best, ErrorStats::of(&out, exact, None))
 }
 
 fn estimators<'a>(
@@ -185,6 +192,22 @@ fn report(env_name: &str, curves: &[Curve]) {
         }
         println!();
     }
+    println!("\n## {env_name}: relMSE / median relative error / p99 relative error (luminance)");
+    print!("{:<14}", "n");
+    for n in BUDGETS {
+        print!(" {:>26}", n);
+    }
+    println!();
+    for c in curves {
+        print!("{:<14}", c.name);
+        for s in &c.stats {
+            print!(
+                " {:>8.2e}/{:>8.2e}/{:>8.2e}",
+                s.relmse, s.median_rel, s.p99_rel
+            );
+        }
+        println!();
+    }
     let find = |name: &str| curves.iter().find(|c| c.name == name).unwrap();
     let (q, b) = (find("QMC Sobol"), find("BMC Sobol"));
     for nq in [40.0, 80.0] {
@@ -260,14 +283,16 @@ fn run_env(
     let mut curves: Vec<Curve> = Vec::new();
     for n in BUDGETS {
         for (i, (label, est)) in estimators(n, &measure, bmc_prior).into_iter().enumerate() {
-            let (rmse, t) = measure_curve(&est, frames, exact, f);
+            let (rmse, t, stats) = measure_curve(&est, frames, exact, f);
             if curves.len() <= i {
                 curves.push(Curve {
                     name: label.to_owned(),
                     points: Vec::new(),
+                    stats: Vec::new(),
                 });
             }
             curves[i].points.push((n, rmse, t));
+            curves[i].stats.push(stats);
         }
     }
     report(name, &curves);

@@ -18,7 +18,7 @@ use adaptive_bmc::hyper::{
 };
 use adaptive_bmc::prelude::*;
 use common::envmap::EnvMap;
-use common::metrics::{median_abs_error, rmse};
+use common::metrics::{median_abs_error, rmse, ErrorStats};
 use common::study::{pixel_references, study_frames, study_glossy};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -251,34 +251,50 @@ fn main() {
                     .collect();
                 let (q_rmse, q_med) = (rmse(&q, refs, None), median_abs_error(&q, refs, None));
                 let (c_rmse, c_med) = (rmse(&qcv, refs, None), median_abs_error(&qcv, refs, None));
+                let (q_st, c_st) = (
+                    ErrorStats::of(&q, refs, None),
+                    ErrorStats::of(&qcv, refs, None),
+                );
                 println!(
                     "\n### {} {mname} n = {n}   (ref. RMS {:.4})",
                     map.name,
                     common::metrics::rms(refs, None)
                 );
-                println!("| method | ℓ | η | RMSE | median | RMSE / QMC | RMSE / QMC-CV |");
-                println!("|---|---|---|---|---|---|---|");
+                println!("| method | ℓ | η | RMSE | median | RMSE / QMC | RMSE / QMC-CV | relMSE | median rel | p99 rel | relMSE / QMC |");
+                println!("|---|---|---|---|---|---|---|---|---|---|---|");
                 println!(
-                    "| QMC | | | {q_rmse:.4e} | {q_med:.3e} | 1.000 | {:.3} |",
-                    q_rmse / c_rmse
+                    "| QMC | | | {q_rmse:.4e} | {q_med:.3e} | 1.000 | {:.3} | {:.3e} | {:.3e} | {:.3e} | 1.000 |",
+                    q_rmse / c_rmse,
+                    q_st.relmse,
+                    q_st.median_rel,
+                    q_st.p99_rel
                 );
                 println!(
-                    "| QMC + SG-mix CV | | | {c_rmse:.4e} | {c_med:.3e} | {:.3} | 1.000 |",
-                    c_rmse / q_rmse
+                    "| QMC + SG-mix CV | | | {c_rmse:.4e} | {c_med:.3e} | {:.3} | 1.000 | {:.3e} | {:.3e} | {:.3e} | {:.3} |",
+                    c_rmse / q_rmse,
+                    c_st.relmse,
+                    c_st.median_rel,
+                    c_st.p99_rel,
+                    c_st.relmse / q_st.relmse
                 );
                 for (&(m, r), fit) in configs.iter().zip(&fits) {
                     let est =
                         bmc_estimates(&ctx, m, fit.length_scale, fit.noise_ratio, measure, mi);
                     let (e_rmse, e_med) =
                         (rmse(&est, refs, None), median_abs_error(&est, refs, None));
+                    let e_st = ErrorStats::of(&est, refs, None);
                     println!(
-                        "| BMC {} {} | {:.3} | {:.0e} | {e_rmse:.4e} | {e_med:.3e} | {:.3} | {:.3} |",
+                        "| BMC {} {} | {:.3} | {:.0e} | {e_rmse:.4e} | {e_med:.3e} | {:.3} | {:.3} | {:.3e} | {:.3e} | {:.3e} | {:.3} |",
                         m.name(),
                         rule_name(r),
                         fit.length_scale,
                         fit.noise_ratio,
                         e_rmse / q_rmse,
-                        e_rmse / c_rmse
+                        e_rmse / c_rmse,
+                        e_st.relmse,
+                        e_st.median_rel,
+                        e_st.p99_rel,
+                        e_st.relmse / q_st.relmse
                     );
                     summary.push((
                         map.name.clone(),
@@ -291,6 +307,8 @@ fn main() {
                         e_med / q_med,
                         e_med / c_med,
                         fit.length_scale,
+                        e_st.relmse / q_st.relmse,
+                        e_st.median_rel / q_st.median_rel,
                     ));
                 }
                 // Sensitivity of the held-out fits to ℓ.
@@ -322,12 +340,12 @@ fn main() {
         println!("\n(map done in {:.1}s)", t0.elapsed().as_secs_f64());
     }
     println!("\n## Summary: worst / median RMSE ratio per (measure, mean, rule) over maps and n");
-    println!("| measure | mean | rule | worst RMSE/QMC | median RMSE/QMC | worst RMSE/QMC-CV | median RMSE/QMC-CV | maps×n better than QMC | median-err/QMC (median) |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| measure | mean | rule | worst RMSE/QMC | median RMSE/QMC | worst RMSE/QMC-CV | median RMSE/QMC-CV | maps×n better than QMC | median-err/QMC (median) | worst relMSE/QMC | worst median-rel/QMC |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for mname in ["diffuse", "glossy"] {
         for m in means {
             for r in rules {
-                let mut rows: Vec<_> = summary
+                let rows: Vec<_> = summary
                     .iter()
                     .filter(|s| s.1 == mname && s.3 == m.name() && s.4 == rule_name(r))
                     .collect();
@@ -343,9 +361,10 @@ fn main() {
                 let mut c: Vec<f64> = rows.iter().map(|s| s.7).collect();
                 let better = a.iter().filter(|&&x| x < 1.0).count();
                 let total = a.len();
-                rows.clear();
+                let worst_rel = rows.iter().map(|s| s.10).fold(0.0, f64::max);
+                let worst_medrel = rows.iter().map(|s| s.11).fold(0.0, f64::max);
                 println!(
-                    "| {mname} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {better}/{total} | {:.3} |",
+                    "| {mname} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {better}/{total} | {:.3} | {worst_rel:.3} | {worst_medrel:.3} |",
                     m.name(),
                     rule_name(r),
                     a.iter().cloned().fold(0.0, f64::max),

@@ -30,7 +30,7 @@ use adaptive_bmc::hyper::{
 };
 use adaptive_bmc::prelude::*;
 use common::envmap::EnvMap;
-use common::metrics::{median, median_abs_error, rmse};
+use common::metrics::{median, median_abs_error, rmse, ErrorStats};
 use common::study::{pixel_references, study_frames, study_glossy};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -215,7 +215,7 @@ impl MapCtx<'_> {
     }
 
     /// BMC estimates (last level) for both measures at every frame; returns (RMSE, median) each.
-    fn evaluate(&self, levels: &[PointSet], fit: &FittedHyper, m: Mean) -> [(f64, f64); 2] {
+    fn evaluate(&self, levels: &[PointSet], fit: &FittedHyper, m: Mean) -> [Errs; 2] {
         let union: Vec<DVec3> = levels
             .iter()
             .flat_map(|l| l.directions().iter().copied())
@@ -234,7 +234,7 @@ impl MapCtx<'_> {
                 })
                 .collect(),
         };
-        let mut out = [(0.0, 0.0); 2];
+        let mut out = [(0.0, 0.0, ErrorStats::default()); 2];
         for (k, measure) in self.measures.iter().enumerate() {
             let plan =
                 BmcQuadrature::builder(fit.prior(ConstantMean::ZERO).unwrap(), (*measure).clone())
@@ -260,6 +260,7 @@ impl MapCtx<'_> {
             out[k] = (
                 rmse(&est, &self.refs[k], None),
                 median_abs_error(&est, &self.refs[k], None),
+                ErrorStats::of(&est, &self.refs[k], None),
             );
         }
         out
@@ -278,12 +279,15 @@ struct Row {
     eta: f64,
     /// ℓ of the shipped optimised table used (optimised kinds only).
     table: Option<f64>,
-    /// (RMSE, median abs. error) for diffuse and glossy.
-    err: [(f64, f64); 2],
+    /// (RMSE, median abs. error, image metrics) for diffuse and glossy.
+    err: [Errs; 2],
 }
 
+/// (RMSE, median abs. error, the image metrics) of one estimator over the shading points.
+type Errs = (f64, f64, ErrorStats);
+
 /// QMC-Sobol baseline: (map, n, (RMSE, median abs. error) for diffuse and glossy).
-type QmcRow = (String, usize, [(f64, f64); 2]);
+type QmcRow = (String, usize, [Errs; 2]);
 
 /// Calibration counts for one (map, n, mean): (within 1σ, within 2σ, |e|/σ values) for the plan
 /// std and the ML-rescaled std.
@@ -404,7 +408,7 @@ fn main() {
         for n in SIZES {
             let pts = Sobol::new(HemisphereMap::Cosine).generate(n).unwrap();
             let ys = ctx.samples(pts.directions());
-            let mut e = [(0.0, 0.0); 2];
+            let mut e = [(0.0, 0.0, ErrorStats::default()); 2];
             for (k, m) in ctx.measures.iter().enumerate() {
                 let qmc = QmcQuadrature::new(*m, vec![pts.clone()]).unwrap();
                 let q: Vec<DVec3> = ys
@@ -414,6 +418,7 @@ fn main() {
                 e[k] = (
                     rmse(&q, &ctx.refs[k], None),
                     median_abs_error(&q, &ctx.refs[k], None),
+                    ErrorStats::of(&q, &ctx.refs[k], None),
                 );
             }
             qmc_rows.push((map.name.clone(), n, e));
@@ -597,7 +602,7 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
         v.dedup();
         v
     };
-    let qmc_of = |map: &str, n: usize| -> [(f64, f64); 2] {
+    let qmc_of = |map: &str, n: usize| -> [Errs; 2] {
         qmc.iter().find(|q| q.0 == map && q.1 == n).unwrap().2
     };
     let find = |map: &str, m: Mean, n1: usize, n2: usize, k: Kind| -> &Row {
@@ -616,7 +621,7 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
                 (&configs_pair, &PAIR_KINDS, "two levels (union)"),
             ] {
                 println!(
-                    "\n### {pn}, {} mean, {label}: RMSE / QMC-Sobol (median abs. error / QMC-Sobol)\n",
+                    "\n### {pn}, {} mean, {label}: RMSE / QMC-Sobol (median abs. error / QMC-Sobol; relMSE / QMC-Sobol)\n",
                     m.name()
                 );
                 let head: Vec<&str> = kinds.iter().map(|k| k.name()).collect();
@@ -629,7 +634,12 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
                             .iter()
                             .map(|&k| {
                                 let e = find(map, m, n1, n2, k).err[p];
-                                let s = format!("{:.3} ({:.2})", e.0 / q.0, e.1 / q.1);
+                                let s = format!(
+                                    "{:.3} ({:.2}; {:.2})",
+                                    e.0 / q.0,
+                                    e.1 / q.1,
+                                    e.2.relmse / q.2.relmse
+                                );
                                 if e.0 < q.0 {
                                     format!("**{s}**")
                                 } else {
@@ -651,8 +661,8 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
     }
     // Summary.
     println!("\n### Summary over the 6 maps (cases = maps × configurations)\n");
-    println!("| p | mean | configs | set | beats QMC (RMSE) | median RMSE/QMC | worst RMSE/QMC | median (median-err/QMC) | beats BMC-Sobol (RMSE) | median RMSE/BMC-Sobol |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("| p | mean | configs | set | beats QMC (RMSE) | median RMSE/QMC | worst RMSE/QMC | median (median-err/QMC) | beats BMC-Sobol (RMSE) | median RMSE/BMC-Sobol | beats QMC (relMSE) | median relMSE/QMC | median (median-rel/QMC) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (p, pn) in pname.iter().enumerate() {
         for m in [Mean::Mix, Mean::MixSobolBound, Mean::Avg] {
             for (configs, kinds, label, sobol_kind) in [
@@ -663,6 +673,8 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
                     let mut r_q = Vec::new();
                     let mut r_med = Vec::new();
                     let mut r_s = Vec::new();
+                    let mut r_rel = Vec::new();
+                    let mut r_medrel = Vec::new();
                     for map in &maps {
                         for &(n1, n2) in configs.iter() {
                             let q = qmc_of(map, n1 + n2)[p];
@@ -671,6 +683,8 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
                             r_q.push(e.0 / q.0);
                             r_med.push(e.1 / q.1);
                             r_s.push(e.0 / s.0);
+                            r_rel.push(e.2.relmse / q.2.relmse);
+                            r_medrel.push(e.2.median_rel / q.2.median_rel);
                         }
                     }
                     let beats = r_q.iter().filter(|&&x| x < 1.0).count();
@@ -681,14 +695,18 @@ fn report(rows: &[Row], qmc: &[QmcRow], calib: &[Calib]) {
                         format!("{beats_s}/{}", r_s.len())
                     };
                     println!(
-                        "| {pn} | {} | {label} | {} | {beats}/{} | {:.3} | {:.3} | {:.3} | {sob} | {:.3} |",
+                        "| {pn} | {} | {label} | {} | {beats}/{} | {:.3} | {:.3} | {:.3} | {sob} | {:.3} | {}/{} | {:.3} | {:.3} |",
                         m.name(),
                         k.name(),
                         r_q.len(),
                         med(&r_q),
                         r_q.iter().cloned().fold(0.0, f64::max),
                         med(&r_med),
-                        med(&r_s)
+                        med(&r_s),
+                        r_rel.iter().filter(|&&x| x < 1.0).count(),
+                        r_rel.len(),
+                        med(&r_rel),
+                        med(&r_medrel)
                     );
                 }
             }
