@@ -14,7 +14,8 @@
 //!   exact `∫ mix p`: with a zero-mean BMC plan it *is* BMC with the mixture as prior mean, with a
 //!   QMC plan it is QMC with the mixture as control variate ([`ControlVariateQmc`]).
 //! * [`EnvironmentPrior::from_fn`] — the mean fit, the training set around Fibonacci normals,
-//!   references and the hyperparameter rule in one call.
+//!   references and the hyperparameter rule in one call; [`EnvironmentPrior::from_split`] does
+//!   the same on the bounded remainder of a compact-light split ([`crate::lights`]).
 
 use glam::DVec3;
 
@@ -27,6 +28,7 @@ use crate::hyper::{
     self, fibonacci_sphere, luminance, FitOptions, FittedHyper, MeanModel, TrainingSet,
 };
 use crate::kernel::SeKernel;
+use crate::lights::LightSplit;
 use crate::measure::SgMeasure;
 use crate::points::PointSet;
 use crate::prior::{ConstantMean, GpPrior, PriorMean, RgbLobe, SgMixture};
@@ -854,6 +856,38 @@ impl EnvironmentPrior {
             env_fit,
             mean_kind: options.mean,
         })
+    }
+
+    /// [`from_fn`](Self::from_fn) on the **remainder** `R = L · min(1, t/Y)` of a light split
+    /// ([`crate::lights`]): the SG mixture, the training values and the held-out references all
+    /// see the bounded remainder, in the split's reconstruction. The lights' part is then added
+    /// exactly at render time ([`LightSplit::integrate_measure`] and friends), so the estimate of
+    /// `∫ L p` is `∫ R p` (estimated) `+ ∫ S p` (exact).
+    ///
+    /// # Errors
+    /// As [`from_fn`](Self::from_fn).
+    ///
+    /// # Example
+    /// ```no_run
+    /// use adaptive_bmc::envprior::{EnvPriorOptions, EnvironmentPrior};
+    /// use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
+    /// use adaptive_bmc::prelude::*;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// # let map = LatLongMap::new(4, 2, vec![[1.0; 3]; 8])?;
+    /// let split = LightSplit::new(&map, &SplitOptions::default())?;
+    /// let points = Sobol::new(HemisphereMap::Uniform).generate(40)?;
+    /// let prior = EnvironmentPrior::from_split(&split, &points, &EnvPriorOptions::default())?;
+    /// # Ok(())
+    /// # }
+    /// ```
+    ///
+    /// [`LightSplit::integrate_measure`]: crate::lights::LightSplit::integrate_measure
+    pub fn from_split(
+        split: &LightSplit,
+        points: &PointSet,
+        options: &EnvPriorOptions,
+    ) -> Result<Self> {
+        Self::from_fn(|d| split.remainder_radiance(d), points, options)
     }
 
     /// The mixture used as prior mean: the fitted SG mixture for [`MeanKind::Mixture`], else the

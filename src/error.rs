@@ -94,6 +94,15 @@ pub enum Error {
         /// The offending value (one channel).
         value: f64,
     },
+    /// A texel of an environment map has a NaN, infinite or negative channel
+    /// ([`LatLongMap::new`](crate::lights::LatLongMap::new)).
+    #[error("texel {index} (row-major) is {value:?}: channels must be finite and >= 0")]
+    InvalidTexel {
+        /// Row-major index of the texel.
+        index: usize,
+        /// Its channels.
+        value: [f64; 3],
+    },
     /// A level index is out of range, or a level was requested before the one it refines.
     #[error("level {level} requested, but the plan has {levels} level(s)")]
     LevelOutOfRange {

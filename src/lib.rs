@@ -57,6 +57,7 @@ pub mod frame;
 pub mod hemisphere;
 pub mod hyper;
 pub mod kernel;
+pub mod lights;
 pub(crate) mod linalg;
 pub mod measure;
 pub mod points;
@@ -81,6 +82,9 @@ pub mod prelude {
     pub use crate::frame::Frame;
     pub use crate::hemisphere::Route;
     pub use crate::kernel::{Kernel, SeKernel};
+    pub use crate::lights::{
+        Clamp, ClampRule, LatLongMap, Light, LightSample, LightSplit, Reconstruction, SplitOptions,
+    };
     pub use crate::linalg::JitterPolicy;
     pub use crate::measure::{KernelEmbedding, Measure, SgMeasure};
     pub use crate::points::{
