@@ -101,5 +101,5 @@ pub mod prelude {
         SampleVariance,
     };
     pub use crate::sg::SphericalGaussian;
-    pub use crate::warp::HemisphereMap;
+    pub use crate::warp::{HemisphereMap, LobeWarp};
 }
