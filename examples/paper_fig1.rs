@@ -27,7 +27,7 @@ use adaptive_bmc::hyper::{
 use adaptive_bmc::prelude::*;
 use clap::Parser;
 use common::abmc::{
-    auto_threshold, render, render_mis, render_mis_pbrt, Method, Plans, Scenario, VmfMaterial,
+    auto_threshold, render_mis, render_mis_pbrt, render_with, Method, Plans, Scenario, VmfMaterial,
 };
 use common::csvout::{print_table, write_csv, ResultRow};
 use common::envmap::{load_map, EnvMap};
@@ -87,6 +87,9 @@ struct Args {
     /// shared by all spheres (see docs/reproduction.md for how the two compare).
     #[arg(long)]
     fit_per_material: bool,
+    /// Only these point sets (comma-separated: sobol, fibonacci, optimized); default all.
+    #[arg(long, value_delimiter = ',')]
+    point_sets: Option<Vec<String>>,
 }
 
 /// One point-set configuration of the study.
@@ -172,6 +175,11 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
     let mut configs = Vec::new();
     let pairs = [(args.n1, args.n2), (10, 10), (10, 30), (10, 70)];
     for (point_set, gen) in generators() {
+        if let Some(only) = &args.point_sets {
+            if !only.iter().any(|p| p == point_set) {
+                continue;
+            }
+        }
         for &(n1, n2) in &pairs {
             if configs
                 .iter()
@@ -202,9 +210,14 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             Method::Aqmc,
             Method::AbmcSgPrior,
             Method::AqmcSgCv,
+            Method::AbmcLobe,
+            Method::AqmcLobe,
         ] {
+            // The lobe-adapted rows sample other directions: they take the paper rows' sample
+            // allocation (as the MIS rows do), so every row has the same samples per pixel.
+            let allocation = method.lobe_adapted().then_some(mask.as_slice());
             let t = Instant::now();
-            let (img, refined) = render(&ctx.scenario(args.seed), &plans, method);
+            let (img, refined) = render_with(&ctx.scenario(args.seed), &plans, method, allocation);
             let seconds = t.elapsed().as_secs_f64();
             if method == Method::Abmc {
                 mask = refined;
@@ -419,20 +432,22 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
             h_mix.noise_ratio
         ));
     }
+    let fit_seconds = t.elapsed().as_secs_f64();
     let mut plans = Plans::new(&ctx.scene, &cfg.levels, &priors)?;
     plans.threshold = match args.threshold {
         Some(t) => ColorEntropy::new(t)?.threshold(),
         None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
     };
     eprintln!(
-        "{}: {} {}+{}: constant/SG-mixture mean: {}; threshold {:.4}; plans {:.1} s",
+        "{}: {} {}+{}: constant/SG-mixture mean: {}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
         ctx.name,
         cfg.point_set,
         cfg.n1,
         cfg.n2,
         fitted.join(", "),
         plans.threshold,
-        t.elapsed().as_secs_f64()
+        fit_seconds,
+        t.elapsed().as_secs_f64() - fit_seconds
     );
     Ok(plans)
 }

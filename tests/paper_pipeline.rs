@@ -120,4 +120,55 @@ fn abmc_and_aqmc_land_near_the_exact_radiance() {
         eb < eq,
         "ABMC {eb} should beat AQMC {eq} on a smooth environment"
     );
+    // Lobe-adapted rows on the paper rows' allocation: same sample counts, far better QMC on the
+    // glossy spheres, and BMC on the same directions better still.
+    let (bl, mask_bl) = common::abmc::render_with(&sc, &plans, Method::AbmcLobe, Some(&mask_b));
+    let (ql, mask_ql) = common::abmc::render_with(&sc, &plans, Method::AqmcLobe, Some(&mask_b));
+    assert_eq!(mask_bl, mask_b);
+    assert_eq!(mask_ql, mask_b);
+    let (ebl, eql) = (rel_rmse(&bl), rel_rmse(&ql));
+    println!("lobe-adapted: ABMC {ebl:.3e}, AQMC {eql:.3e}");
+    assert!(
+        eql < 0.5 * eq,
+        "AQMC on lobe directions {eql} vs cosine {eq}"
+    );
+    assert!(ebl < eql, "ABMC-lobe {ebl} vs AQMC-lobe {eql}");
+    // The pbrt-grade MIS at the same allocation lands near the exact radiance too.
+    let mis = common::abmc::render_mis_pbrt(&sc, &mask_b, 20, 40);
+    let em = rel_rmse(&mis);
+    println!("pbrt-grade MIS {em:.3e}");
+    assert!(em < 0.2, "MIS relative RMSE {em}");
+}
+
+/// The folded vMF warp's pdf is a density on the hemisphere, and the warped set's QMC estimate of
+/// ∫ p (the lobe's mass) is close to the closed form.
+#[test]
+fn folded_lobe_warp_is_exact() {
+    use common::lobe::{folded_vmf, unit_square_points};
+    let set = Sobol::new(HemisphereMap::Cosine).generate(4096).unwrap();
+    let sq = unit_square_points(&set);
+    for (lambda, theta) in [(20.0, 0.3f64), (150.0, 1.2), (1000.0, 1.5)] {
+        let r = DVec3::new(theta.sin(), 0.0, theta.cos());
+        let m = VmfMaterial {
+            sharpness: lambda,
+            albedo: 1.0,
+        }
+        .measure(theta.cos())
+        .unwrap();
+        let p = |w: DVec3| common::scene::vmf_pdf(r, lambda, w) * w.z.max(0.0);
+        let est: f64 = sq
+            .iter()
+            .map(|&u| {
+                let (w, pdf) = folded_vmf(r, lambda, u);
+                assert!(w.z >= 0.0 && pdf > 0.0);
+                p(w) / pdf
+            })
+            .sum::<f64>()
+            / sq.len() as f64;
+        let exact = m.mass();
+        assert!(
+            (est - exact).abs() < 2e-3 * exact,
+            "λ {lambda}, θ {theta}: {est} vs {exact}"
+        );
+    }
 }

@@ -16,6 +16,7 @@ use rayon::prelude::*;
 use super::envmap::EnvMap;
 use super::envsampling::EnvSampler;
 use super::hdrimage::HdrImage;
+use super::lobe::LobePlans;
 use super::mis;
 use super::reference::mis_estimate;
 use super::render::par_pixels;
@@ -85,6 +86,8 @@ pub struct Plans {
     pub glossy: Vec<Option<(GlossyPlan, GlossyPlan)>>,
     /// 1 / pdf of each direction (QMC weights of the glossy spheres).
     pub inv_pdf: Vec<f64>,
+    /// Per material index: the lobe-adapted directions and plans (glossy materials only).
+    pub lobes: Vec<Option<LobePlans>>,
     /// Colour-entropy threshold (one for every method).
     pub threshold: f64,
     /// Level-1 size.
@@ -103,6 +106,11 @@ pub enum Method {
     AbmcSgPrior,
     /// AQMC with the SG mixture as control variate.
     AqmcSgCv,
+    /// ABMC on lobe-adapted fixed directions (glossy: the set warped into the vMF lobe per view
+    /// bin, [`super::lobe`]; diffuse: the cosine set, i.e. [`Method::Abmc`]).
+    AbmcLobe,
+    /// AQMC on the same lobe-adapted directions, `(1/N) Σ f p / pdf` with the warp's exact pdf.
+    AqmcLobe,
 }
 
 impl Method {
@@ -113,7 +121,14 @@ impl Method {
             Method::Aqmc => "aqmc",
             Method::AbmcSgPrior => "abmc_sgprior",
             Method::AqmcSgCv => "aqmc_sgcv",
+            Method::AbmcLobe => "abmc_lobe",
+            Method::AqmcLobe => "aqmc_lobe",
         }
+    }
+
+    /// Whether the method samples the lobe-adapted directions.
+    pub fn lobe_adapted(self) -> bool {
+        matches!(self, Method::AbmcLobe | Method::AqmcLobe)
     }
 }
 
@@ -207,7 +222,19 @@ impl Plans {
                 })
             })
             .collect();
+        let lobes = scene
+            .materials
+            .iter()
+            .zip(priors)
+            .map(|(m, pair)| match *m {
+                MaterialKind::Glossy { sharpness, albedo } => {
+                    LobePlans::new(&VmfMaterial { sharpness, albedo }, levels, pair).map(Some)
+                }
+                MaterialKind::Diffuse { .. } => Ok(None),
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
         Ok(Plans {
+            lobes,
             n1: levels[0].len(),
             n: bmc_const.directions().len(),
             bmc_const,
@@ -275,8 +302,20 @@ pub fn auto_threshold(sc: &Scenario, plans: &Plans, fraction: f64) -> f64 {
 /// One render pass: every surface pixel samples level 1, refines by colour entropy, and is
 /// estimated by `method`. Returns the image and the refinement mask.
 pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bool>) {
+    render_with(sc, plans, method, None)
+}
+
+/// [`render`] with an optional given sample allocation: where `allocation` is `Some`, a pixel
+/// takes level 2 exactly where it is set (so rows on other directions get the same sample count
+/// per pixel as the paper's rows); otherwise by its own level-1 colour entropy.
+pub fn render_with(
+    sc: &Scenario,
+    plans: &Plans,
+    method: Method,
+    allocation: Option<&[bool]>,
+) -> (HdrImage, Vec<bool>) {
     let (w, h) = (sc.pixels.width, sc.pixels.height);
-    let dirs = plans.bmc_const.directions();
+    let paper_dirs = plans.bmc_const.directions();
     let criterion = ColorEntropy::new(plans.threshold).expect("threshold in [0, 1]");
     let out: Vec<(DVec3, bool)> = par_pixels(w, h, None, |x, y| {
         let k = y * w + x;
@@ -288,6 +327,13 @@ pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bo
         let frame = match &pf {
             PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => *f,
         };
+        let lobe_bin = match (&pf, method.lobe_adapted()) {
+            (PixelFrame::Glossy(_, cos, mi), true) => {
+                plans.lobes[*mi].as_ref().map(|l| l.bin(*cos))
+            }
+            _ => None,
+        };
+        let dirs: &[DVec3] = lobe_bin.map_or(paper_dirs, |b| &b.directions);
         let mut world: Vec<DVec3> = Vec::with_capacity(plans.n);
         let mut values: Vec<DVec3> = Vec::with_capacity(plans.n);
         for &d in &dirs[..plans.n1] {
@@ -299,12 +345,15 @@ pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bo
             mean: DVec3::ZERO,
             variance: DVec3::ZERO,
         };
-        let refine = criterion.should_refine(&LevelInfo {
-            level: 1,
-            values: &values,
-            estimate: info_est,
-            scaled_std: None,
-        });
+        let refine = match allocation {
+            Some(a) => a[k],
+            None => criterion.should_refine(&LevelInfo {
+                level: 1,
+                values: &values,
+                estimate: info_est,
+                scaled_std: None,
+            }),
+        };
         if refine {
             for &d in &dirs[plans.n1..plans.n] {
                 let wd = frame.to_world(d);
@@ -339,10 +388,25 @@ pub fn render(sc: &Scenario, plans: &Plans, method: Method) -> (HdrImage, Vec<bo
             (DVec3::ZERO, Vec::new())
         };
         let est = match (&pf, method) {
-            (PixelFrame::Diffuse(..), Method::Abmc) => {
+            (PixelFrame::Glossy(_, cos, _), Method::AbmcLobe) => lobe_bin
+                .expect("lobe plans of a glossy material")
+                .estimate(false, *cos, &values),
+            (PixelFrame::Glossy(..), Method::AqmcLobe) => {
+                let bin = lobe_bin.expect("lobe plans of a glossy material");
+                let material = sc.scene.material(s);
+                let r = s.mirror();
+                let sum: DVec3 = values
+                    .iter()
+                    .zip(&world)
+                    .zip(&bin.inv_pdf)
+                    .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
+                    .sum();
+                Ok(sum / values.len() as f64)
+            }
+            (PixelFrame::Diffuse(..), Method::Abmc | Method::AbmcLobe) => {
                 plans.bmc_const.estimate_rgb(&values).map(|e| e.mean)
             }
-            (PixelFrame::Diffuse(..), Method::Aqmc) => {
+            (PixelFrame::Diffuse(..), Method::Aqmc | Method::AqmcLobe) => {
                 plans.qmc.estimate_rgb(&values).map(|e| e.mean)
             }
             (PixelFrame::Diffuse(..), Method::AbmcSgPrior) => plans

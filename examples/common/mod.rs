@@ -35,6 +35,7 @@ pub mod font5x7;
 pub mod hdrimage;
 pub mod heatmap;
 pub mod image_out;
+pub mod lobe;
 pub mod metrics;
 pub mod mis;
 pub mod plot;

@@ -1,0 +1,170 @@
+//! Lobe-adapted fixed directions for the glossy spheres (THEORY §11.6): the renderer's fixed
+//! point set pushed through the material lobe's sampling warp in the canonical view frame, one
+//! direction set per view-angle bin, with the exact pdf (for QMC, `aqmc_lobe`) and a BMC plan per
+//! bin (`abmc_lobe`), all precomputed.
+//!
+//! - **2D points**: each level's directions are mapped back to `[0, 1)²` by the inverse of the map
+//!   they were drawn with (cosine for cosine sets, the uniform-area map otherwise), so the warp
+//!   sees the set's own stratification.
+//! - **Warp**: the exact vMF sampler about the bin's mirror direction `r_b = (sin θ_b, 0, cos θ_b)`
+//!   (`scene::sample_lobe`), and a direction that lands below the surface is reflected to the
+//!   upper hemisphere (z → −z). The folded warp's pdf is `vMF(ω; r_b) + vMF(ω'; r_b)` (ω' the
+//!   reflected direction): exact, and no sample is wasted below the horizon.
+//! - **Bins**: uniform in θ_view over [0, π/2], of width at most `1 / (2 √λ)` (half the lobe's
+//!   angular width; the mirror direction moves by twice the bin width), at least 8.
+//!   QMC stays unbiased for every pixel of a bin (the pdf is the bin's). BMC has one plan per
+//!   bin edge on the bin's directions and interpolates the two estimates linearly in θ_view, so
+//!   the weights follow the pixel's own measure to second order in the bin width (with the
+//!   bin centre's weights alone, relMSE over the surface rose 15–45 % at 4× finer bins on
+//!   potsdamer_platz; with the interpolation, 4× finer bins change it by < 6 %).
+
+use std::f64::consts::FRAC_PI_2;
+use std::sync::Arc;
+
+use adaptive_bmc::prelude::*;
+use glam::DVec3;
+use rayon::prelude::*;
+
+use super::abmc::VmfMaterial;
+use super::scene::{sample_lobe, vmf_pdf};
+
+/// One view-angle bin: the lobe-warped directions of every level, their pdfs, the plans.
+pub struct LobeBin {
+    /// All levels' directions in the canonical frame (level 1 first).
+    pub directions: Vec<DVec3>,
+    /// 1 / pdf of each direction under the folded warp.
+    pub inv_pdf: Vec<f64>,
+    /// θ_view at the bin's edges.
+    pub theta: [f64; 2],
+    /// Constant-mean BMC plans on these directions, for the measures at the two edges.
+    pub bmc_const: [Arc<BmcQuadrature>; 2],
+    /// Zero-mean BMC plans (residual of a prior mean), likewise.
+    pub bmc_zero: [Arc<BmcQuadrature>; 2],
+}
+
+impl LobeBin {
+    /// The BMC estimate for a pixel at cos θ_view = `cos` from `values` at the first
+    /// `values.len()` directions (level 1, or both levels): the two edge plans' estimates
+    /// interpolated linearly in θ_view. `zero_mean` picks the zero-mean plans.
+    ///
+    /// # Errors
+    /// The plans' estimate errors (length mismatch, non-finite values).
+    pub fn estimate(
+        &self,
+        zero_mean: bool,
+        cos: f64,
+        values: &[DVec3],
+    ) -> adaptive_bmc::Result<DVec3> {
+        let plans = if zero_mean {
+            &self.bmc_zero
+        } else {
+            &self.bmc_const
+        };
+        let theta = cos.clamp(0.0, 1.0).acos();
+        let t = ((theta - self.theta[0]) / (self.theta[1] - self.theta[0])).clamp(0.0, 1.0);
+        let a = plans[0].estimate_rgb(values)?.mean;
+        let b = plans[1].estimate_rgb(values)?.mean;
+        Ok(a + (b - a) * t)
+    }
+}
+
+/// The lobe-adapted direction sets and plans of one glossy material.
+pub struct LobePlans {
+    /// The bins, by θ_view.
+    pub bins: Vec<LobeBin>,
+}
+
+/// The number of view bins for a lobe of sharpness λ: θ-width ≤ 1/(2√λ), at least 8.
+pub fn bin_count(sharpness: f64) -> usize {
+    ((FRAC_PI_2 * 2.0 * sharpness.max(1.0).sqrt()).ceil() as usize).max(8)
+}
+
+/// The 2D points of a level: the inverse of the map its directions were drawn with.
+pub fn unit_square_points(set: &PointSet) -> Vec<[f64; 2]> {
+    let map = match set.density() {
+        SampleDensity::Cosine => HemisphereMap::Cosine,
+        SampleDensity::Uniform | SampleDensity::Unknown => HemisphereMap::Uniform,
+    };
+    set.directions()
+        .iter()
+        .map(|&d| {
+            let u = map.invert(d);
+            // The warp's u₀ = 0 is the antipode of the lobe axis (pdf ≈ 0): keep u inside (0, 1).
+            [u[0].clamp(1e-9, 1.0 - 1e-9), u[1].clamp(0.0, 1.0 - 1e-12)]
+        })
+        .collect()
+}
+
+/// The folded vMF warp about `r`: (direction with z ≥ 0, its exact pdf).
+pub fn folded_vmf(r: DVec3, sharpness: f64, u: [f64; 2]) -> (DVec3, f64) {
+    let (mut w, _) = sample_lobe(r, sharpness, u);
+    if w.z < 0.0 {
+        w.z = -w.z;
+    }
+    let w = w.normalize();
+    let mirror = DVec3::new(w.x, w.y, -w.z);
+    (w, vmf_pdf(r, sharpness, w) + vmf_pdf(r, sharpness, mirror))
+}
+
+impl LobePlans {
+    /// Builds the bins of a vMF material for the given levels and (constant-mean, zero-mean)
+    /// priors.
+    ///
+    /// # Errors
+    /// The library's build errors (a degenerate warped set, a singular matrix).
+    pub fn new(
+        material: &VmfMaterial,
+        levels: &[PointSet],
+        priors: &(
+            GpPrior<SeKernel, ConstantMean>,
+            GpPrior<SeKernel, ConstantMean>,
+        ),
+    ) -> adaptive_bmc::Result<LobePlans> {
+        let squares: Vec<Vec<[f64; 2]>> = levels.iter().map(unit_square_points).collect();
+        let count = bin_count(material.sharpness);
+        let bins = (0..count)
+            .into_par_iter()
+            .map(|b| {
+                let edge = |k: usize| k as f64 / count as f64 * FRAC_PI_2;
+                let theta = (b as f64 + 0.5) / count as f64 * FRAC_PI_2;
+                let r = DVec3::new(theta.sin(), 0.0, theta.cos());
+                let mut directions = Vec::new();
+                let mut inv_pdf = Vec::new();
+                let mut sets = Vec::new();
+                for sq in &squares {
+                    let mut dirs = Vec::with_capacity(sq.len());
+                    for &u in sq {
+                        let (w, pdf) = folded_vmf(r, material.sharpness, u);
+                        dirs.push(w);
+                        inv_pdf.push(1.0 / pdf);
+                    }
+                    directions.extend_from_slice(&dirs);
+                    sets.push(PointSet::from_directions(dirs, SampleDensity::Unknown)?);
+                }
+                let theta = [edge(b), edge(b + 1)];
+                let build = |prior: &GpPrior<SeKernel, ConstantMean>, th: f64| {
+                    BmcQuadrature::builder(prior.clone(), material.measure(th.cos())?)
+                        .levels(sets.iter().cloned())
+                        .with_variance(false)
+                        .build()
+                        .map(Arc::new)
+                };
+                Ok(LobeBin {
+                    directions,
+                    inv_pdf,
+                    theta,
+                    bmc_const: [build(&priors.0, theta[0])?, build(&priors.0, theta[1])?],
+                    bmc_zero: [build(&priors.1, theta[0])?, build(&priors.1, theta[1])?],
+                })
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        Ok(LobePlans { bins })
+    }
+
+    /// The bin of a pixel whose view is at cos θ_view = `cos`.
+    pub fn bin(&self, cos: f64) -> &LobeBin {
+        let theta = cos.clamp(0.0, 1.0).acos();
+        let b = ((theta / FRAC_PI_2) * self.bins.len() as f64) as usize;
+        &self.bins[b.min(self.bins.len() - 1)]
+    }
+}
