@@ -659,7 +659,7 @@ impl<Q: Quadrature> MixtureControlVariate<Q> {
     /// Wraps `base` (built for `measure`) with the world-frame `mixture`. The mixture's integral
     /// is computed per shading frame by `measure`'s route: pass
     /// `measure.with_route(Route::Fast)` for render time (one table lookup per lobe instead of an
-    /// exact quadrature; error ≤ 1e-5 of each lobe's full-sphere integral).
+    /// exact quadrature; error ≤ 1e-12 of each lobe's full-sphere integral).
     #[must_use]
     pub fn new(base: Q, mixture: SgMixture, measure: SgMeasure) -> Self {
         Self {

@@ -15,8 +15,9 @@
 //! * [`Route::Exact`] — the reduction to a 1D integral with the exponentially scaled Bessel
 //!   function `I0e` (THEORY §1.4), integrated by 16-point Gauss–Legendre on panels graded towards
 //!   the peak. Accurate to ≈ 1e-15 relative (≤ 1e-13 even for values near underflow).
-//! * [`Route::Fast`] — a residual table on top of Tokuyoshi's (2022) closed-form approximation
-//!   (THEORY §1.5), for render time. Error ≤ 1e-5 of `S(λ)`; ≈ 60 ns per call instead of 4–12 µs.
+//! * [`Route::Fast`] — a piecewise Chebyshev table (degree 11 × 11, f64) of the residual of
+//!   Tokuyoshi's (2022) closed-form approximation (THEORY §1.5), for render time. Error ≤ 1e-12
+//!   relative (measured worst 4.7e-13); ≈ 900 instructions per call instead of ≈ 66 000.
 //!
 //! Both routes accept any `λ ≥ 0` (including `0`, where the lobe is the constant 1, and `+∞`,
 //! where every integral is 0) and clamp `c` to `[−1, 1]`. Values never overflow; they underflow
@@ -41,10 +42,10 @@
 //! // λ = 0: the lobe is the constant 1.
 //! assert_eq!(hemisphere_integral(0.0, c, Route::Exact), 2.0 * PI);
 //! assert_eq!(hemisphere_cosine_integral(0.0, c, Route::Fast), PI);
-//! // The fast route agrees with the exact one to ~1e-5 of S(λ).
+//! // The fast route agrees with the exact one to 1e-12.
 //! let fast = hemisphere_cosine_integral(lambda, c, Route::Fast);
 //! let exact = hemisphere_cosine_integral(lambda, c, Route::Exact);
-//! assert!((fast - exact).abs() < 1e-5 * sphere_integral(lambda));
+//! assert!((fast - exact).abs() < 1e-12 * exact);
 //! ```
 
 use std::f64::consts::{FRAC_PI_4, PI, TAU};
@@ -82,48 +83,53 @@ pub enum Route {
     /// Cost ≈ 4 µs per call for λ ≤ 1 (2–3 panels), ≈ 12 µs for λ ≥ 100.
     #[default]
     Exact,
-    /// Render-time approximation: a residual table on top of Tokuyoshi's closed-form
-    /// approximation (THEORY §1.5–1.6). One call costs one `erf` (two for λ < 72), one `expm1`,
-    /// one `log10`, two square roots and a 4×4 bicubic (Catmull-Rom) lookup, without
-    /// allocation: ≈ 60 ns per call, ≈ 150–200× cheaper than the exact route.
+    /// Render-time evaluation: a piecewise Chebyshev table of the residual of Tokuyoshi's
+    /// closed-form approximation (THEORY §1.5–1.6), accurate to 1e-12. One call costs one `erf`
+    /// (two for λ < 72), one `expm1`, one `log10`, two square roots and a 12 × 12 Chebyshev
+    /// sum, without allocation: ≈ 900 instructions (callgrind), ≈ 70× fewer than the exact route.
     ///
     /// **Method.** Both integrals are normalised by their closed-form pole values,
     /// `R = H/H(λ,1)` and `Rc = Hcos/Hcos(λ,1)`, and split into a base plus a tabulated residual:
     ///
     /// ```text
     /// t(c) = ½ + ½ erf(sT c)/erf(sT)                  (Tokuyoshi's sigmoid, sT(λ) as in THEORY §1.5)
-    /// R  ≈ e^{−λ} + (1 − e^{−λ}) t(c)          + D_H(log10 λ, v)
-    /// Rc ≈ c t(c) + Rc(λ,−1) (1 − t(c))        + D_C(log10 λ, v)
+    /// R  = e^{−λ} + (1 − e^{−λ}) t(c)          + D_H(log10 λ, v)
+    /// Rc = c t(c) + Rc(λ,−1) (1 − t(c))        + D_C(log10 λ, v)
     /// Rc(λ,−1) = e^{−λ} (1 − e^{−λ} − λe^{−λ}) / (λ − 1 + e^{−λ})   (closed form)
     /// ```
     ///
-    /// Both bases are exact at `c = ±1`. The table coordinate is the algebraic sigmoid
-    /// `v = (z/√(6 + z²)) / (sT/√(6 + sT²))`, `z = sT c`, which concentrates nodes in the
-    /// transition `|c| ≲ 1/√λ` without starving the tails.
+    /// The table coordinate is the algebraic sigmoid `v = (z/√(6 + z²)) / (sT/√(6 + sT²))`,
+    /// `z = sT c`, which concentrates resolution in the transition `|c| ≲ 1/√λ`. The residuals
+    /// are entire functions of `(λ, c)`, smooth in `(log10 λ, v)`, and are interpolated by
+    /// tensor-product Chebyshev polynomials of degree 11 in each variable on
+    /// 44 × 16 cells (`log10 λ ∈ [−3, 8]` in quarter decades × 16 equal cells in `v ∈ [−1, 1]`),
+    /// f64 coefficients, 1152 bytes per cell and table. Each cell is computed from the exact
+    /// route at its 144 Chebyshev–Gauss nodes the first time a call lands in it (a `OnceLock`
+    /// per cell; ≈ 1–3 ms in an optimised build), so a scene pays for the sharpness range it
+    /// uses: one shading point touches a few cells (its λ are close). [`prepare_fast_route`]
+    /// computes all 2 × 704 cells (1.6 MB, ≈ 1–2 s). Outside the table (`λ < 1e-3` or
+    /// `λ ≥ 1e8`) the fast route *is* the exact route.
     ///
-    /// **Table.** `log10 λ ∈ [−3, 6]` at 16 nodes per decade (145) × 65 nodes in `v ∈ [−1, 1]`,
-    /// plus one ghost node on every side: 2 tables × 147 × 67 `f32` = 78 792 bytes (77 KiB).
-    /// Built from the exact route the first time the fast route is used (a `OnceLock`;
-    /// ≈ 19 700 exact evaluations, ≈ 0.3 s in an optimised build, ≈ 1 s in an unoptimised
-    /// one). Outside the table: for `λ < 1e-3` the second-order Taylor series in λ
-    /// (relative error < 1e-9); for `λ > 1e6` the residual at `λ = 1e6` scaled by `√(1e6/λ)` (it
-    /// decays like `λ^{−1/2}`), whose measured error keeps shrinking (below).
+    /// **Accuracy of the integrals**, measured against [`Route::Exact`] on 1201 log-spaced
+    /// `λ ∈ [1e-3, 1e8]` × 402 axis elevations (`tests/sg_integrals.rs` runs a 161 × 181 and a
+    /// 33 × 61 grid and a comparison with an independent 2D brute-force quadrature):
+    /// worst absolute error 4.7e-13 of `S(λ)` (`H`) and 1.5e-13 (`Hcos`); relative error for
+    /// `c ≥ 0` 4.7e-13 (`H`) and 3.4e-13 (`Hcos`). The tests assert 1e-12 for all four (2e-12
+    /// against the brute-force reference). Below the horizon the absolute bound holds; values
+    /// that are tiny compared to `S(λ)` (a sharp lobe far below the horizon) are not relatively
+    /// accurate. Every kernel embedding of a measure whose lobes lie above the horizon has
+    /// `c ≥ 0` (the product of two SGs with axes above the horizon has its axis above it).
     ///
-    /// **Accuracy**, measured against [`Route::Exact`] on 321 log-spaced `λ ∈ [1e-4, 1e4]` ×
-    /// 361 axis elevations from −90° to 90° (0.5° steps):
-    ///
-    /// | integral | worst absolute error / `S(λ)` | worst relative error for `c ≥ 0` |
-    /// |----------|--------------------------------|----------------------------------|
-    /// | `H`      | 4.3e-6 (at λ ≈ 5)              | 4.6e-6                           |
-    /// | `Hcos`   | 7.1e-6 (at λ ≈ 3)              | 3.4e-5 (at λ ≈ 3, `c = 0`)       |
-    ///
-    /// For `λ ∈ [1e4, 1e8]` the worst errors are 1.4e-9 (`H`) and 1.2e-7 (`Hcos`) of `S(λ)`;
-    /// relative for `c ≥ 0`: 1.4e-9 and 1.2e-5 (`Hcos` at `c ≈ 0`, where it is smallest).
-    /// `tests/sg_integrals.rs` asserts `|error| ≤ 1e-5 S(λ)` and relative errors (for `c ≥ 0`)
-    /// ≤ 1e-5 (`H`) and 5e-5 (`Hcos`). Below the horizon only the absolute error is controlled:
-    /// values that are tiny compared to `S(λ)` (lobe far below the horizon) are not relatively
-    /// accurate; use [`Route::Exact`] if they matter. Results are clamped to
-    /// `[0, H(λ,1)]` and `[0, Hcos(λ,1)]`.
+    /// **Accuracy of the estimates.** BMC weights `w = Q⁻¹ z` amplify an error `δz` of the
+    /// embeddings: to first order `Î_fast − Î_exact = δzᵀ Q⁻¹ (Y − F̄) + δĪ`, so with
+    /// `|δz_i| ≤ ε z_i` (ε = 1e-12, `c ≥ 0`) the estimate moves by at most
+    /// `ε (Σ_i |z_i α_i| + |Ī|)`, `α = Q⁻¹ (Y − F̄)`. Measured (`tests/fast_route_estimates.rs`:
+    /// 160 plans over ℓ ∈ {0.2, 0.35, 0.797, 2.46}, σn ∈ {1e-3, 1e-2} σf, Sobol/Fibonacci sets
+    /// of 16, 40, 80 and 10 + 70 points, cond Q up to 7.3e7, diffuse, an unnormalised glossy
+    /// SG and Phong m = 10…1000 up to 85° views; plus the on-the-fly glossy path over both levels
+    /// and views to grazing): the estimate with the fast route differs from the exact route's
+    /// by at most **4.1e-9** relative (plans) and **1.2e-8** (on-the-fly glossy); the tests
+    /// assert 1e-6. Variances `V_l = V0 − |ẑ|²` agree to 4e-10 relative at `V_l/V0 ≈ 1e-6`.
     Fast,
 }
 
@@ -219,6 +225,24 @@ pub fn hemisphere_cosine_integral(lambda: f64, c: f64, route: Route) -> f64 {
         Route::Exact => exact(lambda, c, Kernel::Cosine),
         Route::Fast => fast(lambda, c, true),
     }
+}
+
+/// Computes every cell of the [`Route::Fast`] tables now (≈ 1–2 s once per process in an
+/// optimised build, ≈ 20 s unoptimised) instead of on first use; later calls return at once.
+/// Thread-safe. Without it each cell (≈ 1–3 ms) is computed when a call first needs it, so
+/// a renderer pays only for the cells its sharpness range touches.
+///
+/// # Example
+///
+/// ```
+/// use adaptive_bmc::hemisphere::{hemisphere_integral, prepare_fast_route, Route};
+/// prepare_fast_route();
+/// assert!(hemisphere_integral(3.0, 0.5, Route::Fast) > 0.0);
+/// ```
+pub fn prepare_fast_route() {
+    let t = fast_tables();
+    t.h.fill();
+    t.hcos.fill();
 }
 
 /// `∂H/∂c (λ, c)` in closed form: `2π λ e^{−λ(1 − s)} I1e(λ s)/(λ s)`, `s = √(1 − c²)`.
@@ -412,26 +436,22 @@ const TOK_A: f64 = 0.651_732_882_690_705_6;
 const TOK_B: f64 = 1.341_828_003_314_128_8;
 const TOK_C: f64 = 7.221_668_779_895_671;
 
-/// Below this sharpness the fast route uses the second-order Taylor series in λ.
-const FAST_LAMBDA_MIN: f64 = 1e-3;
-/// Table range in `log10 λ`.
+/// Table range in `log10 λ`; outside it the fast route evaluates the exact route.
 const TABLE_L_MIN: f64 = -3.0;
-const TABLE_L_MAX: f64 = 6.0;
-const TABLE_LAMBDA_MAX: f64 = 1e6;
-/// Nodes per decade of λ.
-const TABLE_PER_DECADE: usize = 16;
-/// Nodes along the `v` axis (`v ∈ [−1, 1]`).
-const TABLE_NV: usize = 65;
+const TABLE_L_MAX: f64 = 8.0;
+/// Chebyshev cells per decade of λ.
+const CELLS_PER_DECADE: usize = 4;
+/// Chebyshev cells along the `v` axis (`v ∈ [−1, 1]`).
+const V_CELLS: usize = 16;
+/// Chebyshev nodes per axis and cell (polynomial degree + 1).
+const NODES: usize = 12;
 /// Shape of the `v` coordinate, `v ∝ z / √(κ + z²)`, `z = sT c`.
 const KAPPA: f64 = 6.0;
 /// `sT` above which `erf(sT) = 1` in double precision.
 const ERF_SATURATED: f64 = 6.0;
 
-const TABLE_NL: usize = ((TABLE_L_MAX - TABLE_L_MIN) as usize) * TABLE_PER_DECADE + 1;
-const TABLE_DL: f64 = 1.0 / TABLE_PER_DECADE as f64;
-const TABLE_DV: f64 = 2.0 / (TABLE_NV - 1) as f64;
-const TABLE_STRIDE: usize = TABLE_NV + 2;
-const TABLE_ROWS: usize = TABLE_NL + 2;
+const L_CELLS: usize = ((TABLE_L_MAX - TABLE_L_MIN) as usize) * CELLS_PER_DECADE;
+const CELL_LEN: usize = NODES * NODES;
 
 /// Tokuyoshi's scale `sT(λ) = λ √((λ/2 + A)/(λ² + Bλ + C))`, overflow-free.
 #[inline]
@@ -444,7 +464,7 @@ fn tokuyoshi_scale(lambda: f64) -> f64 {
     }
 }
 
-/// Per-λ quantities of the fast route (λ ≥ [`FAST_LAMBDA_MIN`], finite).
+/// Per-λ quantities of the fast route (λ inside the table range).
 #[derive(Clone, Copy, Debug)]
 struct FastLambda {
     lambda: f64,
@@ -479,7 +499,7 @@ impl FastLambda {
     #[inline]
     fn v_of_c(&self, c: f64) -> f64 {
         let z = self.st * c;
-        (c * ((KAPPA + self.st2) / z.mul_add(z, KAPPA)).sqrt()).clamp(-1.0, 1.0)
+        (c * ((KAPPA + self.st2) / (z * z + KAPPA)).sqrt()).clamp(-1.0, 1.0)
     }
 
     /// Inverse of [`Self::v_of_c`].
@@ -522,10 +542,14 @@ impl FastLambda {
     }
 }
 
-/// A bicubic Catmull-Rom table over `(log10 λ, v)`, padded with one ghost node on every side.
+/// One Chebyshev cell: `NODES × NODES` coefficients, row = the `log10 λ` degree.
+type Cell = [f64; CELL_LEN];
+
+/// A tensor-product Chebyshev table over `(log10 λ, v)`: `L_CELLS × V_CELLS` cells, each
+/// computed from the exact route on first use.
 struct Table {
-    /// Row-major `TABLE_ROWS × TABLE_STRIDE` values, row = λ node.
-    data: Vec<f32>,
+    kernel: Kernel,
+    cells: Vec<OnceLock<Box<Cell>>>,
 }
 
 /// Both residual tables of the fast route.
@@ -536,93 +560,129 @@ struct FastTables {
 
 fn fast_tables() -> &'static FastTables {
     static TABLES: OnceLock<FastTables> = OnceLock::new();
-    TABLES.get_or_init(build_tables)
+    TABLES.get_or_init(|| {
+        let empty = |kernel| Table {
+            kernel,
+            cells: (0..L_CELLS * V_CELLS).map(|_| OnceLock::new()).collect(),
+        };
+        FastTables {
+            h: empty(Kernel::Plain),
+            hcos: empty(Kernel::Cosine),
+        }
+    })
 }
 
-/// Builds both tables from the exact route (≈ 19 000 exact evaluations, ≈ 0.1 s optimised).
-fn build_tables() -> FastTables {
-    let mut dh = vec![0.0f64; TABLE_STRIDE];
-    let mut dc = vec![0.0f64; TABLE_STRIDE];
-    let mut h = Vec::with_capacity(TABLE_ROWS * TABLE_STRIDE);
-    let mut hcos = Vec::with_capacity(TABLE_ROWS * TABLE_STRIDE);
-    for i in 0..TABLE_ROWS {
-        let l = TABLE_L_MIN + (i as f64 - 1.0) * TABLE_DL;
+/// `cos(π a (k + ½)/NODES)` for `a, k < NODES`: the Chebyshev polynomials at the Chebyshev–Gauss
+/// nodes `x_k = cos(π (k + ½)/NODES)` (`x_k` itself is row 1).
+fn chebyshev_matrix() -> &'static [[f64; NODES]; NODES] {
+    static M: OnceLock<[[f64; NODES]; NODES]> = OnceLock::new();
+    M.get_or_init(|| {
+        let mut m = [[0.0; NODES]; NODES];
+        for (a, row) in m.iter_mut().enumerate() {
+            for (k, x) in row.iter_mut().enumerate() {
+                *x = (PI * a as f64 * (k as f64 + 0.5) / NODES as f64).cos();
+            }
+        }
+        m
+    })
+}
+
+/// The coefficients of cell `(il, iv)` of the residual of `kernel` ([`Kernel::Plain`] or
+/// [`Kernel::Cosine`]): `NODES²` exact evaluations at the Chebyshev–Gauss nodes, then the
+/// discrete Chebyshev transform in both variables.
+fn build_cell(kernel: Kernel, il: usize, iv: usize) -> Box<Cell> {
+    let t = chebyshev_matrix();
+    let dl = 1.0 / CELLS_PER_DECADE as f64;
+    let dv = 2.0 / V_CELLS as f64;
+    let mut r = [[0.0; NODES]; NODES];
+    for (k, &xl) in t[1].iter().enumerate() {
+        let l = TABLE_L_MIN + dl * (il as f64 + 0.5 + 0.5 * xl);
         let fl = FastLambda::new(10f64.powf(l));
-        let (hp, hcp) = (fl.h_pole(), fl.hcos_pole());
-        for j in 1..=TABLE_NV {
-            let v = -1.0 + (j as f64 - 1.0) * TABLE_DV;
+        for (j, &xv) in t[1].iter().enumerate() {
+            let v = -1.0 + dv * (iv as f64 + 0.5 + 0.5 * xv);
             let c = fl.c_of_v(v);
-            let t = fl.sigmoid(c);
-            dh[j] = exact(fl.lambda, c, Kernel::Plain) / hp - fl.base_h(t);
-            dc[j] = exact(fl.lambda, c, Kernel::Cosine) / hcp - fl.base_hcos(c, t);
+            let s = fl.sigmoid(c);
+            r[k][j] = if kernel == Kernel::Cosine {
+                exact(fl.lambda, c, kernel) / fl.hcos_pole() - fl.base_hcos(c, s)
+            } else {
+                exact(fl.lambda, c, kernel) / fl.h_pole() - fl.base_h(s)
+            };
         }
-        for d in [&mut dh, &mut dc] {
-            // Quadratic extrapolation into the ghost columns.
-            d[0] = 3.0 * d[1] - 3.0 * d[2] + d[3];
-            let e = TABLE_NV + 1;
-            d[e] = 3.0 * d[e - 1] - 3.0 * d[e - 2] + d[e - 3];
+    }
+    // Rows first: u[k][b] = Σ_j r[k][j] T_b(x_j); then C[a][b] = Σ_k T_a(x_k) u[k][b].
+    let mut u = [[0.0; NODES]; NODES];
+    for (uk, rk) in u.iter_mut().zip(&r) {
+        for (b, ub) in uk.iter_mut().enumerate() {
+            *ub = rk.iter().zip(&t[b]).map(|(x, y)| x * y).sum();
         }
-        h.extend(dh.iter().map(|&x| x as f32));
-        hcos.extend(dc.iter().map(|&x| x as f32));
     }
-    FastTables {
-        h: Table { data: h },
-        hcos: Table { data: hcos },
+    let mut cell = Box::new([0.0; CELL_LEN]);
+    let scale = 1.0 / (NODES * NODES) as f64;
+    for a in 0..NODES {
+        for b in 0..NODES {
+            let sum: f64 = (0..NODES).map(|k| t[a][k] * u[k][b]).sum();
+            let fa = if a == 0 { 1.0 } else { 2.0 };
+            let fb = if b == 0 { 1.0 } else { 2.0 };
+            cell[a * NODES + b] = sum * fa * fb * scale;
+        }
     }
-}
-
-/// Catmull-Rom weights for the fractional position `t ∈ [0, 1]` between nodes 1 and 2 of a
-/// 4-node stencil.
-#[inline]
-fn catmull_rom(t: f64) -> [f64; 4] {
-    let t2 = t * t;
-    let t3 = t2 * t;
-    [
-        0.5 * (-t3 + 2.0 * t2 - t),
-        0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
-        0.5 * (-3.0 * t3 + 4.0 * t2 + t),
-        0.5 * (t3 - t2),
-    ]
+    cell
 }
 
 impl Table {
-    /// Interpolated value at `(l, v)`, `l` and `v` clamped to the table range.
-    #[inline]
-    fn lookup(&self, l: f64, v: f64) -> f64 {
-        let fl = ((l - TABLE_L_MIN) * TABLE_PER_DECADE as f64).clamp(0.0, (TABLE_NL - 1) as f64);
-        let il = (fl as usize).min(TABLE_NL - 2);
-        let tl = fl - il as f64;
-        let fv = ((v + 1.0) * (0.5 * (TABLE_NV - 1) as f64)).clamp(0.0, (TABLE_NV - 1) as f64);
-        let iv = (fv as usize).min(TABLE_NV - 2);
-        let tv = fv - iv as f64;
-        let wl = catmull_rom(tl);
-        let wv = catmull_rom(tv);
-        // Unpadded node (il, iv) is padded (il + 1, iv + 1): the stencil starts at padded (il, iv).
-        let mut acc = 0.0;
-        for (a, wa) in wl.iter().enumerate() {
-            let start = (il + a) * TABLE_STRIDE + iv;
-            let row = &self.data[start..start + 4];
-            let r = wv[0] * f64::from(row[0])
-                + wv[1] * f64::from(row[1])
-                + wv[2] * f64::from(row[2])
-                + wv[3] * f64::from(row[3]);
-            acc += wa * r;
+    fn cell(&self, il: usize, iv: usize) -> &Cell {
+        self.cells[il * V_CELLS + iv].get_or_init(|| build_cell(self.kernel, il, iv))
+    }
+
+    /// Computes every cell now.
+    fn fill(&self) {
+        for il in 0..L_CELLS {
+            for iv in 0..V_CELLS {
+                let _ = self.cell(il, iv);
+            }
         }
-        acc
     }
 }
 
-/// Second-order Taylor series of `H` and `Hcos` in λ (used by the fast route for λ < 1e-3;
-/// relative error < 3e-9 there).
+/// `T_0(x) … T_{NODES−1}(x)`.
 #[inline]
-fn small_lambda_series(lambda: f64, c: f64, cosine: bool) -> f64 {
-    if cosine {
-        // π − λ(π − 2πc/3) + λ²/2 (5π/4 + πc²/4 − 4πc/3)
-        PI * (1.0 - lambda * (1.0 - 2.0 * c / 3.0)
-            + 0.5 * lambda * lambda * (1.25 + 0.25 * c * c - 4.0 * c / 3.0))
-    } else {
-        // 2π − λ(2π − πc) + λ²/2 (8π/3 − 2πc)
-        PI * (2.0 - lambda * (2.0 - c) + lambda * lambda * (4.0 / 3.0 - c))
+fn chebyshev_values(x: f64) -> [f64; NODES] {
+    let mut t = [0.0; NODES];
+    t[0] = 1.0;
+    t[1] = x;
+    let x2 = 2.0 * x;
+    for k in 2..NODES {
+        t[k] = x2 * t[k - 1] - t[k - 2];
+    }
+    t
+}
+
+impl Table {
+    /// The interpolant at `(l, v)`, `l` in the table range, `v ∈ [−1, 1]`.
+    #[inline]
+    fn lookup(&self, l: f64, v: f64) -> f64 {
+        let fl = (l - TABLE_L_MIN) * CELLS_PER_DECADE as f64;
+        let il = (fl as usize).min(L_CELLS - 1);
+        let xl = 2.0 * (fl - il as f64) - 1.0;
+        let fv = (v + 1.0) * (0.5 * V_CELLS as f64);
+        let iv = (fv as usize).min(V_CELLS - 1);
+        let xv = 2.0 * (fv - iv as f64) - 1.0;
+        let tl = chebyshev_values(xl);
+        let tv = chebyshev_values(xv);
+        let cell = self.cell(il, iv);
+        // u_b = Σ_a T_a(xl) C_ab (independent accumulators), then Σ_b u_b T_b(xv).
+        let mut u = [0.0; NODES];
+        for (row, &ta) in cell.chunks_exact(NODES).zip(&tl) {
+            for (ub, &c) in u.iter_mut().zip(row) {
+                *ub += ta * c;
+            }
+        }
+        let mut acc = [0.0; 4];
+        for (k, (&ub, &tb)) in u.iter().zip(&tv).enumerate() {
+            acc[k % 4] += ub * tb;
+        }
+        let acc = (acc[0] + acc[2]) + (acc[1] + acc[3]);
+        acc
     }
 }
 
@@ -634,27 +694,20 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     if c.is_nan() || lambda.is_nan() {
         return f64::NAN;
     }
+    let l = lambda.log10();
+    if !(TABLE_L_MIN..TABLE_L_MAX).contains(&l) {
+        let kernel = if cosine { Kernel::Cosine } else { Kernel::Plain };
+        return exact(lambda, c, kernel);
+    }
     let c = c.clamp(-1.0, 1.0);
-    if lambda < FAST_LAMBDA_MIN {
-        return small_lambda_series(lambda.max(0.0), c, cosine);
-    }
-    if lambda == f64::INFINITY {
-        return 0.0;
-    }
     let tables = fast_tables();
     let fl = FastLambda::new(lambda);
     let t = fl.sigmoid(c);
     let v = fl.v_of_c(c);
-    let l = lambda.log10();
     let (table, pole, base) = if cosine {
         (&tables.hcos, fl.hcos_pole(), fl.base_hcos(c, t))
     } else {
         (&tables.h, fl.h_pole(), fl.base_h(t))
     };
-    let mut d = table.lookup(l, v);
-    if l > TABLE_L_MAX {
-        // The residual decays like λ^{-1/2} (leading correction to the Gaussian limit).
-        d *= (TABLE_LAMBDA_MAX / lambda).sqrt();
-    }
-    pole * (base + d).clamp(0.0, 1.0)
+    pole * (base + table.lookup(l, v)).clamp(0.0, 1.0)
 }

@@ -148,7 +148,7 @@ fn chbevl(y: f64, coef: &[f64]) -> f64 {
     for &c in &coef[1..] {
         b2 = b1;
         b1 = b0;
-        b0 = y.mul_add(b1, c - b2);
+        b0 = y * b1 + (c - b2);
     }
     0.5 * (b0 - b2)
 }
@@ -295,7 +295,7 @@ pub(crate) fn integrate_panels(f: impl Fn(f64) -> f64, a: f64, b: f64, breaks: &
         let half = 0.5 * (hi - lo);
         let mut s = 0.0;
         for (x, w) in rule.nodes.iter().zip(&rule.weights) {
-            s += w * f(half.mul_add(*x, mid));
+            s += w * f(half * x + mid);
         }
         total += half * s;
         lo = hi;

@@ -228,6 +228,32 @@ fn exact_route_matches_brute_force_2d() {
     assert!(worst_abs <= 1e-13);
 }
 
+/// The fast route against the same independent brute-force reference (not only against the
+/// exact route): absolute error ≤ 2e-12 of `S(λ)` everywhere, relative ≤ 2e-12 above the horizon.
+#[test]
+fn fast_route_matches_brute_force_2d() {
+    let mut worst_abs = 0.0f64;
+    let mut worst_rel = 0.0f64;
+    for &lambda in &log_grid(1e-4, 1e4, 17) {
+        let s = sphere_integral(lambda);
+        for &beta in &elevations(13) {
+            let c = beta.sin();
+            let (rh, rc) = reference::hemisphere_2d(lambda, beta);
+            let h = hemisphere_integral(lambda, c, Route::Fast);
+            let hc = hemisphere_cosine_integral(lambda, c, Route::Fast);
+            worst_abs = worst_abs.max((h - rh).abs() / s).max((hc - rc).abs() / s);
+            if c >= 0.0 {
+                worst_rel = worst_rel
+                    .max((h - rh).abs() / rh)
+                    .max((hc - rc).abs() / rc);
+            }
+        }
+    }
+    println!("fast route vs 2D brute force: worst abs/S {worst_abs:.2e}, worst rel (c ≥ 0) {worst_rel:.2e}");
+    assert!(worst_abs <= 2e-12, "{worst_abs:e}");
+    assert!(worst_rel <= 2e-12, "{worst_rel:e}");
+}
+
 // ------------------------------------------------------------------------------------------------
 // Closed special values and identities (THEORY §1.4)
 // ------------------------------------------------------------------------------------------------
@@ -390,10 +416,10 @@ fn print_fast(label: &str, w: &[(f64, f64, f64); 4]) {
     println!("{line}");
 }
 
-/// The bounds stated in the rustdoc of `Route::Fast` (λ ∈ [1e-4, 1e4], all elevations).
-const FAST_ABS_BOUND: f64 = 1e-5;
-const FAST_REL_BOUND_H: f64 = 1e-5;
-const FAST_REL_BOUND_HCOS: f64 = 5e-5;
+/// The bounds stated in the rustdoc of `Route::Fast` (all λ, all elevations).
+const FAST_ABS_BOUND: f64 = 1e-12;
+const FAST_REL_BOUND_H: f64 = 1e-12;
+const FAST_REL_BOUND_HCOS: f64 = 1e-12;
 
 #[test]
 fn fast_route_worst_error_within_documented_bound() {
@@ -405,13 +431,15 @@ fn fast_route_worst_error_within_documented_bound() {
     );
     assert!(w[1].0 <= FAST_REL_BOUND_H, "{w:?}");
     assert!(w[3].0 <= FAST_REL_BOUND_HCOS, "{w:?}");
-    // Beyond the table (extrapolated residual) the errors keep shrinking.
+    // The rest of the table (up to λ = 1e8; beyond it the fast route is the exact route).
     let w = fast_route_errors(1e4, 1e8, 33, 61);
     print_fast("λ ∈ [1e4, 1e8]", &w);
     assert!(
         w[0].0 <= FAST_ABS_BOUND && w[2].0 <= FAST_ABS_BOUND,
         "{w:?}"
     );
+    assert!(w[1].0 <= FAST_REL_BOUND_H, "{w:?}");
+    assert!(w[3].0 <= FAST_REL_BOUND_HCOS, "{w:?}");
 }
 
 /// The dense measurement quoted in the docs (slow in debug builds: run with `--ignored`).

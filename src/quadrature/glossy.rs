@@ -38,7 +38,8 @@
 //! automatic grid chose 128 intervals for all three (probe bound 1.9e-6, 3.8e-5, 7.8e-5); the
 //! worst relative difference of the tabulated estimate from the exact-route on-the-fly estimate
 //! was **4.2e-6**. The default on-the-fly path ([`Route::Fast`]) differs from the exact route
-//! by up to 5.4e-5. The f32 render path ([`GlossyPlan::render_f32`], both modes) differs from
+//! by at most 1.2e-8 relative (`tests/fast_route_estimates.rs`, ℓ up to 2.46 with cond Q ≈ 7e7,
+//! m = 10…1000, views to grazing, both levels). The f32 render path ([`GlossyPlan::render_f32`], both modes) differs from
 //! the f64 path by at most **2.0e-6** relative (`f32_path_matches_f64`).
 //!
 //! # Decorrelation ([`Decorrelation`])
@@ -516,9 +517,8 @@ impl GlossyPlanBuilder {
     /// Whether estimates carry the posterior variance (default `false`). Variances need the
     /// double integral `V0` per table node (computed lazily, ~10–100 ms each); in on-the-fly mode
     /// `V0` is interpolated from the table too (which then gets built). `V_l = V0 − |ẑ|²` cancels
-    /// strongly once `V_l ≪ V0`, so build variance-bearing plans with
-    /// [`route(Route::Exact)`](Self::route): with the fast route the variance (not the estimate)
-    /// can be off by tens of percent.
+    /// strongly once `V_l ≪ V0`; the fast route's 1e-12 embeddings keep it to ≈ 1e-12 · V0/V_l
+    /// relative (measured 4e-10 at `V_l/V0 ≈ 1e-6`).
     pub fn with_variance(mut self, yes: bool) -> Self {
         self.with_variance = yes;
         self

@@ -68,9 +68,9 @@ impl<M> ViewState<M> {
     /// An empty state; `with_variance` makes estimates carry the posterior variance, which costs
     /// one double integral `V0` per shading point (skip it unless the variance is used).
     ///
-    /// The variance `V_l = V0 − |ẑ|²` is a difference of nearly equal numbers, so it needs the
-    /// measure's [`Route::Exact`](crate::hemisphere::Route::Exact): with the fast route its
-    /// relative error can reach tens of percent once `V_l ≪ V0` (the estimate itself is fine).
+    /// The variance `V_l = V0 − |ẑ|²` is a difference of nearly equal numbers: its relative
+    /// error is ≈ ε · V0/V_l for embeddings accurate to ε (1e-12 with either
+    /// [`Route`](crate::hemisphere::Route)).
     #[must_use]
     pub fn new(with_variance: bool) -> Self {
         Self {
