@@ -681,8 +681,7 @@ impl Table {
         for (k, (&ub, &tb)) in u.iter().zip(&tv).enumerate() {
             acc[k % 4] += ub * tb;
         }
-        let acc = (acc[0] + acc[2]) + (acc[1] + acc[3]);
-        acc
+        (acc[0] + acc[2]) + (acc[1] + acc[3])
     }
 }
 
@@ -696,7 +695,11 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     }
     let l = lambda.log10();
     if !(TABLE_L_MIN..TABLE_L_MAX).contains(&l) {
-        let kernel = if cosine { Kernel::Cosine } else { Kernel::Plain };
+        let kernel = if cosine {
+            Kernel::Cosine
+        } else {
+            Kernel::Plain
+        };
         return exact(lambda, c, kernel);
     }
     let c = c.clamp(-1.0, 1.0);

@@ -23,9 +23,12 @@ fn rel(a: DVec3, b: DVec3) -> f64 {
 }
 
 fn prior(ell: f64, sf: f64, sn: f64, mean: f64) -> GpPrior<SeKernel, ConstantMean> {
-    GpPrior::new(SeKernel::new(ell, sf * sf).unwrap(), ConstantMean::grey(mean))
-        .with_noise_variance(sn * sn)
-        .unwrap()
+    GpPrior::new(
+        SeKernel::new(ell, sf * sf).unwrap(),
+        ConstantMean::grey(mean),
+    )
+    .with_noise_variance(sn * sn)
+    .unwrap()
 }
 
 /// `(Î_fast, Î_exact, cond Q)` of the last level for `measure` on `levels`, samples from `env`.
@@ -72,12 +75,15 @@ fn issue_case_glossy_lobe_sobol_80() {
     let set = Sobol::new(HemisphereMap::Cosine).generate(80).unwrap();
     for seed in 0..4 {
         let env = SgMixture::random(seed, 8, (1.0, 30.0));
-        let (f, e, cond) = estimates(&p, &issue_lobe(), &[set.clone()], &env, true);
+        let (f, e, cond) = estimates(&p, &issue_lobe(), std::slice::from_ref(&set), &env, true);
         let d = rel(f.mean, e.mean);
         println!("issue case 1 (seed {seed}): cond {cond:.2e}, estimate rel diff {d:.2e}");
         assert!(d <= ESTIMATE_BOUND, "{d:e}");
         let dv = (f.variance.x - e.variance.x).abs() / e.variance.x;
-        println!("  variance {:.3e} vs {:.3e}: rel diff {dv:.2e}", f.variance.x, e.variance.x);
+        println!(
+            "  variance {:.3e} vs {:.3e}: rel diff {dv:.2e}",
+            f.variance.x, e.variance.x
+        );
         assert!(dv <= 1e-3, "{dv:e}");
     }
 }
@@ -91,13 +97,16 @@ fn issue_case_sg_mixture_fibonacci_80_diffuse() {
     let truth = env.integral(&m);
     for ell in [0.2, 0.35, 0.5] {
         let p = prior(ell, 1.0, 1e-3, 0.5);
-        let (f, e, cond) = estimates(&p, &m, &[set.clone()], &env, false);
+        let (f, e, cond) = estimates(&p, &m, std::slice::from_ref(&set), &env, false);
         let d = rel(f.mean, e.mean);
         let own = rel(e.mean, truth);
         println!(
             "issue case 2 (ℓ = {ell}): cond {cond:.2e}, fast vs exact {d:.2e}, BMC error {own:.2e}"
         );
-        assert!(d <= ESTIMATE_BOUND && d <= 1e-3 * own, "{d:e} vs BMC error {own:e}");
+        assert!(
+            d <= ESTIMATE_BOUND && d <= 1e-3 * own,
+            "{d:e} vs BMC error {own:e}"
+        );
         // The per-point mixture integral (the prior-mean part at render time).
         let mi = rel(
             env.integral(&m.clone().with_route(Route::Fast)),
@@ -110,9 +119,7 @@ fn issue_case_sg_mixture_fibonacci_80_diffuse() {
 #[test]
 fn issue_case_ill_conditioned_sobol_10_plus_70() {
     // Issue 13 §1, case 3: cond Q ≈ 7e7, the fast route shifted Î by 10 %.
-    let levels = Sobol::new(HemisphereMap::Cosine)
-        .levels(&[10, 70])
-        .unwrap();
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[10, 70]).unwrap();
     let p = prior(2.46, 1.0, 1e-3, 0.3);
     for (name, m) in [
         ("diffuse", SgMeasure::diffuse(1.0).unwrap()),
@@ -144,9 +151,15 @@ fn estimate_grid_fast_vs_exact() {
         for sn in [1e-3, 1e-2] {
             let p = prior(ell, 1.0, sn, 0.4);
             for (set_name, levels) in [
-                ("sobol 16", vec![Sobol::new(HemisphereMap::Cosine).generate(16).unwrap()]),
+                (
+                    "sobol 16",
+                    vec![Sobol::new(HemisphereMap::Cosine).generate(16).unwrap()],
+                ),
                 ("fibonacci 40", vec![Fibonacci.generate(40).unwrap()]),
-                ("sobol 80", vec![Sobol::new(HemisphereMap::Uniform).generate(80).unwrap()]),
+                (
+                    "sobol 80",
+                    vec![Sobol::new(HemisphereMap::Uniform).generate(80).unwrap()],
+                ),
                 (
                     "sobol 10+70",
                     Sobol::new(HemisphereMap::Cosine).levels(&[10, 70]).unwrap(),
@@ -207,13 +220,20 @@ fn glossy_on_the_fly_fast_matches_exact() {
             for cos in [1.0, 0.7, 0.3, 0.05, 0.002] {
                 for level in 1..=2 {
                     let n = base.level_end(level);
-                    let ys: Vec<DVec3> =
-                        base.directions()[..n].iter().map(|&d| env.value(d)).collect();
+                    let ys: Vec<DVec3> = base.directions()[..n]
+                        .iter()
+                        .map(|&d| env.value(d))
+                        .collect();
                     let a = fast.estimate_local(GlossyMode::OnTheFly, cos, &ys).unwrap();
-                    let b = exact.estimate_local(GlossyMode::OnTheFly, cos, &ys).unwrap();
+                    let b = exact
+                        .estimate_local(GlossyMode::OnTheFly, cos, &ys)
+                        .unwrap();
                     let d = rel(a.mean, b.mean);
                     worst = worst.max(d);
-                    assert!(d <= ESTIMATE_BOUND, "ℓ={ell} m={m} cos={cos} level {level}: {d:e}");
+                    assert!(
+                        d <= ESTIMATE_BOUND,
+                        "ℓ={ell} m={m} cos={cos} level {level}: {d:e}"
+                    );
                 }
             }
         }

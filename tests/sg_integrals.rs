@@ -243,9 +243,7 @@ fn fast_route_matches_brute_force_2d() {
             let hc = hemisphere_cosine_integral(lambda, c, Route::Fast);
             worst_abs = worst_abs.max((h - rh).abs() / s).max((hc - rc).abs() / s);
             if c >= 0.0 {
-                worst_rel = worst_rel
-                    .max((h - rh).abs() / rh)
-                    .max((hc - rc).abs() / rc);
+                worst_rel = worst_rel.max((h - rh).abs() / rh).max((hc - rc).abs() / rc);
             }
         }
     }
