@@ -3,13 +3,11 @@
 //! direction set per view-angle bin, with the exact pdf (for QMC, `aqmc_lobe`) and a BMC plan per
 //! bin (`abmc_lobe`), all precomputed.
 //!
-//! - **2D points**: each level's directions are mapped back to `[0, 1)²` by the inverse of the map
-//!   they were drawn with (cosine for cosine sets, the uniform-area map otherwise), so the warp
-//!   sees the set's own stratification.
-//! - **Warp**: the exact vMF sampler about the bin's mirror direction `r_b = (sin θ_b, 0, cos θ_b)`
-//!   (`scene::sample_lobe`), and a direction that lands below the surface is reflected to the
-//!   upper hemisphere (z → −z). The folded warp's pdf is `vMF(ω; r_b) + vMF(ω'; r_b)` (ω' the
-//!   reflected direction): exact, and no sample is wasted below the horizon.
+//! - **Warp**: the library's [`LobeWarp::warp_set`]: each level's directions go back to `[0, 1)²`
+//!   by the inverse of the map they were drawn with (cosine for cosine sets, the uniform-area map
+//!   otherwise, [`base_map`]), then through the vMF warp about the bin's mirror direction
+//!   `r_b = (sin θ_b, 0, cos θ_b)`; a direction below the surface is reflected to the upper
+//!   hemisphere, with the exact folded pdf `vMF(ω; r_b) + vMF(ω̄; r_b)` — no sample is wasted.
 //! - **Bins**: uniform in θ_view over [0, π/2], of width at most `1 / (2 √λ)` (half the lobe's
 //!   angular width; the mirror direction moves by twice the bin width), at least 8.
 //!   QMC stays unbiased for every pixel of a bin (the pdf is the bin's). BMC has one plan per
@@ -22,11 +20,11 @@ use std::f64::consts::FRAC_PI_2;
 use std::sync::Arc;
 
 use adaptive_bmc::prelude::*;
+use adaptive_bmc::warp::LobeWarp;
 use glam::DVec3;
 use rayon::prelude::*;
 
 use super::abmc::VmfMaterial;
-use super::scene::{sample_lobe, vmf_pdf};
 
 /// One view-angle bin: the lobe-warped directions of every level, their pdfs, the plans.
 pub struct LobeBin {
@@ -79,31 +77,13 @@ pub fn bin_count(sharpness: f64) -> usize {
     ((FRAC_PI_2 * 2.0 * sharpness.max(1.0).sqrt()).ceil() as usize).max(8)
 }
 
-/// The 2D points of a level: the inverse of the map its directions were drawn with.
-pub fn unit_square_points(set: &PointSet) -> Vec<[f64; 2]> {
-    let map = match set.density() {
+/// The map a level's directions were drawn with (cosine for cosine sets, the uniform-area map
+/// otherwise): its inverse takes them back to the unit square before the lobe warp.
+pub fn base_map(set: &PointSet) -> HemisphereMap {
+    match set.density() {
         SampleDensity::Cosine => HemisphereMap::Cosine,
         SampleDensity::Uniform | SampleDensity::Unknown => HemisphereMap::Uniform,
-    };
-    set.directions()
-        .iter()
-        .map(|&d| {
-            let u = map.invert(d);
-            // The warp's u₀ = 0 is the antipode of the lobe axis (pdf ≈ 0): keep u inside (0, 1).
-            [u[0].clamp(1e-9, 1.0 - 1e-9), u[1].clamp(0.0, 1.0 - 1e-12)]
-        })
-        .collect()
-}
-
-/// The folded vMF warp about `r`: (direction with z ≥ 0, its exact pdf).
-pub fn folded_vmf(r: DVec3, sharpness: f64, u: [f64; 2]) -> (DVec3, f64) {
-    let (mut w, _) = sample_lobe(r, sharpness, u);
-    if w.z < 0.0 {
-        w.z = -w.z;
     }
-    let w = w.normalize();
-    let mirror = DVec3::new(w.x, w.y, -w.z);
-    (w, vmf_pdf(r, sharpness, w) + vmf_pdf(r, sharpness, mirror))
 }
 
 impl LobePlans {
@@ -120,26 +100,25 @@ impl LobePlans {
             GpPrior<SeKernel, ConstantMean>,
         ),
     ) -> adaptive_bmc::Result<LobePlans> {
-        let squares: Vec<Vec<[f64; 2]>> = levels.iter().map(unit_square_points).collect();
         let count = bin_count(material.sharpness);
         let bins = (0..count)
             .into_par_iter()
             .map(|b| {
                 let edge = |k: usize| k as f64 / count as f64 * FRAC_PI_2;
-                let theta = (b as f64 + 0.5) / count as f64 * FRAC_PI_2;
-                let r = DVec3::new(theta.sin(), 0.0, theta.cos());
+                let centre = (b as f64 + 0.5) / count as f64 * FRAC_PI_2;
+                let warp = LobeWarp::vmf(
+                    DVec3::new(centre.sin(), 0.0, centre.cos()),
+                    material.sharpness,
+                )?;
                 let mut directions = Vec::new();
                 let mut inv_pdf = Vec::new();
                 let mut sets = Vec::new();
-                for sq in &squares {
-                    let mut dirs = Vec::with_capacity(sq.len());
-                    for &u in sq {
-                        let (w, pdf) = folded_vmf(r, material.sharpness, u);
-                        dirs.push(w);
-                        inv_pdf.push(1.0 / pdf);
-                    }
-                    directions.extend_from_slice(&dirs);
-                    sets.push(PointSet::from_directions(dirs, SampleDensity::Unknown)?);
+                for level in levels {
+                    let (set, pdf) = warp.warp_set(level, base_map(level))?;
+                    directions.extend_from_slice(set.directions());
+                    // A direction the warp gives density 0 (numerically) gets QMC weight 0.
+                    inv_pdf.extend(pdf.iter().map(|&q| if q > 0.0 { 1.0 / q } else { 0.0 }));
+                    sets.push(set);
                 }
                 let theta = [edge(b), edge(b + 1)];
                 let build = |prior: &GpPrior<SeKernel, ConstantMean>, th: f64| {
