@@ -741,7 +741,7 @@ impl<Q: Quadrature> Quadrature for AtFrame<'_, Q> {
         let e = self.cv.base.estimate_rgb(&self.residuals(values))?;
         Ok(Estimate {
             mean: self.mean_integral + e.mean,
-            variance: e.variance,
+            ..e
         })
     }
     fn estimate(&self, values: &[f64]) -> Result<Estimate<f64>> {
@@ -753,7 +753,7 @@ impl<Q: Quadrature> Quadrature for AtFrame<'_, Q> {
         let e = self.cv.base.estimate(&r)?;
         Ok(Estimate {
             mean: self.mean_integral.x + e.mean,
-            variance: e.variance,
+            ..e
         })
     }
     fn scaled_std_dev(&self, values: &[DVec3]) -> Option<DVec3> {

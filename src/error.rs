@@ -117,6 +117,17 @@ pub enum Error {
         /// The missing input.
         what: &'static str,
     },
+    /// Fewer samples than a computation needs (e.g. a calibrated standard deviation needs at
+    /// least 2 residual degrees of freedom: 2 samples, 3 with an estimated constant mean).
+    #[error("{what} needs at least {needed} samples, got {found}")]
+    TooFewSamples {
+        /// What needed the samples.
+        what: &'static str,
+        /// The minimum number of samples.
+        needed: usize,
+        /// The number that was passed.
+        found: usize,
+    },
     /// A serialised plan does not match what it is being used for (other parameters, another crate
     /// version, or corrupted data).
     #[error("plan mismatch: {reason}")]

@@ -2,37 +2,137 @@
 
 use glam::DVec3;
 
+use crate::calibration::ScaleStatistics;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 
-/// An integral estimate with its variance.
+/// An integral estimate with its uncertainty.
 ///
-/// For BMC, `variance` is the posterior variance of the integral (the same for every channel with
-/// fixed hyperparameters, THEORY §5.3); for QMC it is the sample-variance estimate `s²/N` of the
-/// plain Monte Carlo estimator on the same samples (indicative only: QMC errors are usually smaller).
+/// The posterior of the integral is summarised as a location `mean`, a squared scale `variance`
+/// and degrees of freedom `dof`:
+///
+/// * `dof == None` (what every plan returns): Gaussian, `I ~ N(mean, variance)`. For BMC,
+///   `variance` is the posterior variance of the integral with the plan's fixed hyperparameters
+///   (the same for every channel and every shading point, THEORY §5.3); for QMC it is the
+///   sample-variance estimate `s²/N` of plain Monte Carlo on the same samples (indicative only).
+/// * `dof == Some(ν)` (returned by [`Calibrator`](crate::calibration::Calibrator)): Student-t,
+///   `(I − mean) / √variance ~ t_ν`, with the signal variance σf² re-estimated from this shading
+///   point's own samples and marginalised (THEORY §11.5). `variance` is then the squared *scale*
+///   `s²` of the t; its variance is `s² ν / (ν − 2)` for `ν > 2`.
+///
+/// `variance_clamped` reports that the computed posterior variance `V0 − zᵀQ⁻¹z` came out
+/// negative (round-off when `V ≪ V0`, or an approximate embedding route) and was clamped to 0:
+/// such a variance (and any σ built on it) carries no information.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::estimate::Estimate;
+/// let e = Estimate::new(1.0, 0.04); // Gaussian, σ = 0.2
+/// let (lo, hi) = e.credible_interval(0.95)?;
+/// assert!((hi - 1.0 - 1.959964 * 0.2).abs() < 1e-5 && (1.0 - lo - (hi - 1.0)).abs() < 1e-12);
+/// let t = Estimate { dof: Some(5.0), ..e }; // a Student-t with 5 degrees of freedom: wider
+/// assert!(t.credible_interval(0.95)?.1 > hi);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
 #[must_use]
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Estimate<T> {
-    /// The estimate of the integral.
+    /// The estimate of the integral (the posterior mean / location).
     pub mean: T,
-    /// Its variance (per channel for RGB values; see the type docs).
+    /// Its variance (Gaussian) or squared scale (Student-t), per channel for RGB values; see the
+    /// type docs.
     pub variance: T,
+    /// Degrees of freedom of a Student-t posterior; `None` for a Gaussian one.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub dof: Option<f64>,
+    /// `true` if the posterior variance was negative before it was clamped to 0.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub variance_clamped: bool,
+}
+
+impl<T> Estimate<T> {
+    /// A Gaussian estimate (`dof = None`, not clamped).
+    pub const fn new(mean: T, variance: T) -> Self {
+        Self {
+            mean,
+            variance,
+            dof: None,
+            variance_clamped: false,
+        }
+    }
+
+    /// The same estimate with [`variance_clamped`](Self::variance_clamped) set to `clamped`.
+    pub const fn with_clamped(mut self, clamped: bool) -> Self {
+        self.variance_clamped = clamped;
+        self
+    }
+
+    /// The two-sided quantile factor of the posterior: `q` with `P(|I − mean| ≤ q·σ) = level`,
+    /// `σ = √variance` (the normal quantile, or Student-t's for `dof = Some(ν)`).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] if `level` is not in `(0, 1)` or `dof` is not positive.
+    pub fn quantile_factor(&self, level: f64) -> Result<f64> {
+        if !(level > 0.0 && level < 1.0) {
+            return Err(Error::InvalidParameter {
+                name: "level",
+                value: level,
+                reason: "a credible level must be in (0, 1)",
+            });
+        }
+        let p = 0.5 + 0.5 * level;
+        match self.dof {
+            None => Ok(crate::calibration::normal_quantile(p)),
+            Some(nu) if nu > 0.0 && !nu.is_nan() => {
+                Ok(crate::calibration::student_t_quantile(p, nu))
+            }
+            Some(nu) => Err(Error::InvalidParameter {
+                name: "dof",
+                value: nu,
+                reason: "degrees of freedom must be > 0",
+            }),
+        }
+    }
 }
 
 impl Estimate<f64> {
-    /// `√variance`.
+    /// `σ = √variance`: the standard deviation of a Gaussian posterior, the scale `s` of a
+    /// Student-t one (`(I − mean)/σ ~ t_ν`; see the type docs).
     #[must_use]
     pub fn std_dev(&self) -> f64 {
         self.variance.max(0.0).sqrt()
     }
+
+    /// The central credible interval `mean ± q·σ` of posterior probability `level` (Gaussian, or
+    /// Student-t with `dof` degrees of freedom). It assumes what the variance assumes: for a
+    /// plan's Gaussian variance, the GP prior with its fixed hyperparameters; for a calibrated
+    /// estimate, the GP shape (ℓ, η) with σf² unknown (see
+    /// [`Calibrator`](crate::calibration::Calibrator)).
+    ///
+    /// # Errors
+    /// As [`quantile_factor`](Self::quantile_factor).
+    pub fn credible_interval(&self, level: f64) -> Result<(f64, f64)> {
+        let h = self.quantile_factor(level)? * self.std_dev();
+        Ok((self.mean - h, self.mean + h))
+    }
 }
 
 impl Estimate<DVec3> {
-    /// `√variance` per channel.
+    /// `σ = √variance` per channel (see [`Estimate::<f64>::std_dev`]).
     #[must_use]
     pub fn std_dev(&self) -> DVec3 {
         self.variance.max(DVec3::ZERO).map(f64::sqrt)
+    }
+
+    /// The per-channel central credible interval `mean ± q·σ` of probability `level` (see
+    /// [`Estimate::<f64>::credible_interval`]).
+    ///
+    /// # Errors
+    /// As [`quantile_factor`](Self::quantile_factor).
+    pub fn credible_interval(&self, level: f64) -> Result<(DVec3, DVec3)> {
+        let h = self.quantile_factor(level)? * self.std_dev();
+        Ok((self.mean - h, self.mean + h))
     }
 
     /// Channel `c` (0 = R, 1 = G, 2 = B) as a scalar estimate.
@@ -43,6 +143,8 @@ impl Estimate<DVec3> {
         Estimate {
             mean: self.mean[c],
             variance: self.variance[c],
+            dof: self.dof,
+            variance_clamped: self.variance_clamped,
         }
     }
 }
@@ -85,6 +187,22 @@ pub trait Quadrature: Send + Sync {
     /// from `values` (THEORY §5.3); `None` for QMC.
     fn scaled_std_dev(&self, _values: &[DVec3]) -> Option<DVec3> {
         None
+    }
+
+    /// What a calibrated standard deviation needs from the level that `values` completes
+    /// (THEORY §11.5): the number of samples, the quadratic form `‖L⁻¹ r_c‖² = r_cᵀ Q⁻¹ r_c` of
+    /// the residuals `r = Y − F̄` per channel (one forward substitution with the plan's factor),
+    /// and the posterior variance with the plan's σf². See
+    /// [`Calibrator`](crate::calibration::Calibrator).
+    ///
+    /// # Errors
+    /// [`Error::Missing`] if the method has no GP posterior (QMC) or the plan was built without
+    /// variances; [`Error::LengthMismatch`] if the length is not a level end;
+    /// [`Error::NonFiniteSample`] for NaN or infinite values.
+    fn scale_statistics(&self, _values: &[DVec3]) -> Result<ScaleStatistics> {
+        Err(Error::Missing {
+            what: "a GP posterior (this quadrature has none, e.g. QMC)",
+        })
     }
 
     /// Samples `f` at every direction of levels `1..=level` (given in world space through `frame`)

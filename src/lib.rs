@@ -49,6 +49,7 @@
 
 pub mod brdf;
 pub mod cache;
+pub mod calibration;
 pub mod design;
 pub mod envprior;
 pub mod error;
@@ -76,6 +77,7 @@ pub use linalg::JitterPolicy;
 pub mod prelude {
     pub use crate::brdf::{Brdf, Distribution};
     pub use crate::cache::{PlanCache, PlanSpec};
+    pub use crate::calibration::{Calibrator, ScalePrior};
     pub use crate::design::{Greedy, Optimized};
     pub use crate::error::{Error, Result};
     pub use crate::estimate::{Estimate, Quadrature};
@@ -97,8 +99,8 @@ pub mod prelude {
         GlossyPlan, GlossyScratch, PhongLobe, ViewMeasure, ViewState,
     };
     pub use crate::refine::{
-        integrate_adaptive, AdaptiveEstimate, ColorEntropy, PosteriorStd, RefinementCriterion,
-        SampleVariance,
+        integrate_adaptive, integrate_to_tolerance, AdaptiveEstimate, ColorEntropy, ErrorTarget,
+        PosteriorStd, RefinementCriterion, SampleVariance, Tolerance, ToleranceEstimate,
     };
     pub use crate::sg::SphericalGaussian;
     pub use crate::warp::{HemisphereMap, LobeWarp};

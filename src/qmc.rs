@@ -119,10 +119,7 @@ impl Quadrature for QmcQuadrature {
         } else {
             DVec3::ZERO
         };
-        Ok(Estimate {
-            mean: s,
-            variance: var,
-        })
+        Ok(Estimate::new(s, var))
     }
 
     fn estimate(&self, values: &[f64]) -> Result<Estimate<f64>> {
@@ -143,9 +140,6 @@ impl Quadrature for QmcQuadrature {
         } else {
             0.0
         };
-        Ok(Estimate {
-            mean: s,
-            variance: var,
-        })
+        Ok(Estimate::new(s, var))
     }
 }

@@ -6,6 +6,7 @@
 
 use glam::DVec3;
 
+use crate::calibration::Calibrator;
 use crate::error::{Error, Result};
 use crate::estimate::{Estimate, Quadrature};
 use crate::frame::Frame;
@@ -220,6 +221,198 @@ impl RefinementCriterion for PosteriorStd {
     }
     fn needs_scaled_std(&self) -> bool {
         true
+    }
+}
+
+/// An error target for a calibrated standard deviation: absolute (in the integral's units) or
+/// relative to the estimate's magnitude. Compared against the luminance-weighted σ,
+/// `σ_Y = Σ_c w_c σ_c` (w = Rec. 709; for grey values `σ_Y = σ`), and `|Î_Y|` for the relative
+/// form.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Tolerance {
+    /// Met when `σ_Y ≤ tol`.
+    Absolute(f64),
+    /// Met when `σ_Y ≤ tol · |Î_Y|`.
+    Relative(f64),
+}
+
+impl Tolerance {
+    /// An absolute target `> 0`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for 0, a negative value or NaN/infinity.
+    pub fn absolute(tol: f64) -> Result<Self> {
+        Ok(Self::Absolute(check_tolerance(tol)?))
+    }
+
+    /// A relative target `> 0`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for 0, a negative value or NaN/infinity.
+    pub fn relative(tol: f64) -> Result<Self> {
+        Ok(Self::Relative(check_tolerance(tol)?))
+    }
+
+    /// Whether the calibrated `estimate` meets the target. A clamped variance never does (its σ
+    /// carries no information).
+    #[must_use]
+    pub fn is_met(&self, estimate: &Estimate<DVec3>) -> bool {
+        if estimate.variance_clamped {
+            return false;
+        }
+        let sigma = estimate.std_dev().dot(LUMINANCE);
+        match *self {
+            Tolerance::Absolute(t) => sigma <= t,
+            Tolerance::Relative(t) => sigma <= t * estimate.mean.dot(LUMINANCE).abs(),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        match *self {
+            Tolerance::Absolute(t) | Tolerance::Relative(t) => check_tolerance(t).map(|_| ()),
+        }
+    }
+}
+
+fn check_tolerance(tol: f64) -> Result<f64> {
+    if tol.is_finite() && tol > 0.0 {
+        Ok(tol)
+    } else {
+        Err(Error::InvalidParameter {
+            name: "tolerance",
+            value: tol,
+            reason: "an error target must be finite and > 0",
+        })
+    }
+}
+
+/// Error-targeted refinement: refine while the **calibrated** standard deviation
+/// ([`Calibrator`], Student-t scale from the samples so far) is above the target. It needs a BMC
+/// plan built with variances; with QMC (or without variances) it has no σ and always refines.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use adaptive_bmc::refine::{ErrorTarget, Tolerance};
+/// use glam::DVec3;
+/// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+/// let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+///     .levels(Sobol::new(HemisphereMap::Uniform).levels(&[16, 16, 32])?)
+///     .build()?;
+/// let target = ErrorTarget::new(Calibrator::default(), Tolerance::relative(1e-3)?);
+/// let mut scratch = Vec::new();
+/// let f = |w: DVec3| DVec3::splat(1.0 + 0.5 * w.x);
+/// let r = integrate_adaptive(&plan, &Frame::default(), f, &target, &mut scratch)?;
+/// assert!(r.level >= 1);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ErrorTarget {
+    calibrator: Calibrator,
+    tolerance: Tolerance,
+}
+
+impl ErrorTarget {
+    /// Refine while `calibrator`'s σ misses `tolerance` (validated by its constructors).
+    #[must_use]
+    pub fn new(calibrator: Calibrator, tolerance: Tolerance) -> Self {
+        Self {
+            calibrator,
+            tolerance,
+        }
+    }
+
+    /// The calibrated estimate a criterion sees after a level (None without a posterior).
+    fn calibrated(&self, info: &LevelInfo<'_>) -> Option<Estimate<DVec3>> {
+        let ml = info.scaled_std?;
+        self.calibrator
+            .apply_ml_std(&info.estimate, ml, info.values.len())
+            .ok()
+    }
+}
+
+impl RefinementCriterion for ErrorTarget {
+    fn should_refine(&self, info: &LevelInfo<'_>) -> bool {
+        self.calibrated(info)
+            .map_or(true, |e| !self.tolerance.is_met(&e))
+    }
+    fn needs_scaled_std(&self) -> bool {
+        true
+    }
+}
+
+/// What [`integrate_to_tolerance`] returns.
+#[must_use]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ToleranceEstimate {
+    /// The calibrated estimate at the last level drawn (Student-t, see [`Calibrator`]).
+    pub estimate: Estimate<DVec3>,
+    /// The last level drawn.
+    pub level: usize,
+    /// The number of samples evaluated.
+    pub evaluations: usize,
+    /// `true` if the target was met; `false` if the levels ran out first.
+    pub met: bool,
+}
+
+/// For numerical users: the integral to a tolerance. Draws level 1, calibrates its σ
+/// ([`Calibrator::calibrate`]), and adds levels until `tolerance` is met or the plan's levels run
+/// out, and says which (`met`). `f` is evaluated at world directions through `frame`; `values` is
+/// scratch (cleared first).
+///
+/// # Errors
+/// [`Error::InvalidParameter`] for an invalid tolerance (e.g. `Tolerance::Absolute(0.0)` built
+/// directly); [`Error::Missing`] for a quadrature without a GP posterior (QMC) or a plan built
+/// without variances; [`Error::TooFewSamples`] if level 1 has fewer than 2 samples;
+/// [`Error::NonFiniteSample`] if `f` returns NaN or infinity.
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::prelude::*;
+/// use adaptive_bmc::refine::{integrate_to_tolerance, Tolerance};
+/// use glam::DVec3;
+/// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+/// let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+///     .levels(Sobol::new(HemisphereMap::Uniform).levels(&[16, 16, 32])?)
+///     .build()?;
+/// let f = |w: DVec3| DVec3::splat((2.0 * w.x).sin() + 1.5);
+/// let mut scratch = Vec::new();
+/// let r = integrate_to_tolerance(&plan, &Frame::default(), f, &Calibrator::default(),
+///                                Tolerance::absolute(1e-2)?, &mut scratch)?;
+/// let (lo, hi) = r.estimate.credible_interval(0.95)?;
+/// println!("I = {} ± {} (met: {}, {} samples)", r.estimate.mean.x, r.estimate.std_dev().x,
+///          r.met, r.evaluations);
+/// assert!(lo.x < hi.x);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+pub fn integrate_to_tolerance<Q: Quadrature + ?Sized>(
+    quadrature: &Q,
+    frame: &Frame,
+    mut f: impl FnMut(DVec3) -> DVec3,
+    calibrator: &Calibrator,
+    tolerance: Tolerance,
+    values: &mut Vec<DVec3>,
+) -> Result<ToleranceEstimate> {
+    tolerance.validate()?;
+    values.clear();
+    let dirs = quadrature.directions();
+    let levels = quadrature.num_levels();
+    let mut level = 1;
+    loop {
+        let end = quadrature.level_end(level);
+        let start = values.len();
+        values.extend(dirs[start..end].iter().map(|&d| f(frame.to_world(d))));
+        let estimate = calibrator.calibrate(quadrature, values)?;
+        let met = tolerance.is_met(&estimate);
+        if met || level == levels {
+            return Ok(ToleranceEstimate {
+                estimate,
+                level,
+                evaluations: end,
+                met,
+            });
+        }
+        level += 1;
     }
 }
 

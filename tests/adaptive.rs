@@ -302,10 +302,7 @@ fn colour_entropy_hand_values() {
         .iter()
         .map(|&s| DVec3::splat(s))
         .collect();
-    let est = Estimate {
-        mean: DVec3::ONE,
-        variance: DVec3::ZERO,
-    };
+    let est = Estimate::new(DVec3::ONE, DVec3::ZERO);
     let info = adaptive_bmc::refine::LevelInfo {
         level: 1,
         values: &v,

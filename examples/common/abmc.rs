@@ -341,10 +341,7 @@ pub fn render_with(
             world.push(wd);
             values.push(sc.map.lookup(wd));
         }
-        let info_est = Estimate {
-            mean: DVec3::ZERO,
-            variance: DVec3::ZERO,
-        };
+        let info_est = Estimate::new(DVec3::ZERO, DVec3::ZERO);
         let refine = match allocation {
             Some(a) => a[k],
             None => criterion.should_refine(&LevelInfo {

@@ -858,7 +858,8 @@ impl GlossyPlan {
         Ok(out)
     }
 
-    /// The interpolated `V_l` at `theta` (computes the nodes' `V0` on first use).
+    /// The interpolated `V_l` at `theta` (computes the nodes' `V0` on first use), not clamped:
+    /// negative values (round-off) are clamped and flagged by the callers.
     fn interp_variance(
         &self,
         nodes: &[(Option<&Node>, f64); 4],
@@ -873,7 +874,7 @@ impl GlossyPlan {
                 v += c * (v0 - zhat2.unwrap_or(n.levels[l].zhat2));
             }
         }
-        v.max(0.0)
+        v
     }
 
     fn shade(&self, normal: DVec3, view: DVec3) -> Result<(Shade<'_>, f64)> {
@@ -1022,10 +1023,7 @@ impl GlossyPlan {
         if !acc.is_finite() {
             return Err(crate::estimate::find_non_finite(values.iter().copied()));
         }
-        Ok(Estimate {
-            mean: acc,
-            variance: DVec3::ZERO,
-        })
+        Ok(Estimate::new(acc, DVec3::ZERO))
     }
 
     /// Renders one shading point: canonical frame of (`normal`, `view`) (world space, `view`
@@ -1086,10 +1084,7 @@ impl GlossyPlan {
                 } else {
                     0.0
                 };
-                Estimate {
-                    mean: acc,
-                    variance: DVec3::splat(variance),
-                }
+                Estimate::new(acc, DVec3::splat(variance.max(0.0))).with_clamped(variance < 0.0)
             } else {
                 interp_weights(&shade.nodes, level - 1, weights);
                 let mut acc: DVec3 = shade
@@ -1105,10 +1100,7 @@ impl GlossyPlan {
                 } else {
                     0.0
                 };
-                Estimate {
-                    mean: acc,
-                    variance: DVec3::splat(variance),
-                }
+                Estimate::new(acc, DVec3::splat(variance.max(0.0))).with_clamped(variance < 0.0)
             };
             if !estimate.mean.is_finite() {
                 return Err(crate::estimate::find_non_finite(values.iter().copied()));
@@ -1275,10 +1267,8 @@ impl GlossyPlan {
                 };
                 (acc, variance as f32)
             };
-            let estimate = Estimate {
-                mean,
-                variance: Vec3::splat(variance),
-            };
+            let estimate =
+                Estimate::new(mean, Vec3::splat(variance.max(0.0))).with_clamped(variance < 0.0);
             if !mean.is_finite() {
                 return Err(crate::estimate::find_non_finite(
                     values32.iter().map(|v| v.as_dvec3()),
@@ -1287,10 +1277,9 @@ impl GlossyPlan {
             let done = level == levels || {
                 values.clear();
                 values.extend(values32.iter().map(|v| v.as_dvec3()));
-                let e64 = Estimate {
-                    mean: mean.as_dvec3(),
-                    variance: DVec3::splat(f64::from(variance)),
-                };
+                let e64 =
+                    Estimate::new(mean.as_dvec3(), DVec3::splat(f64::from(variance.max(0.0))))
+                        .with_clamped(variance < 0.0);
                 !self.refine(criterion, level, values, e64)
             };
             if done {

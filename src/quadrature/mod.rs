@@ -39,6 +39,7 @@ pub use view::ViewState;
 
 use glam::DVec3;
 
+use crate::calibration::ScaleStatistics;
 use crate::error::{Error, Result};
 use crate::estimate::{find_non_finite, level_for_len, Estimate, Quadrature};
 use crate::kernel::{Kernel, SeKernel};
@@ -54,8 +55,11 @@ pub(crate) struct LevelWeights {
     pub(crate) weights: Vec<f64>,
     /// `w_l` in f32 for the render-time path.
     pub(crate) weights_f32: Vec<f32>,
-    /// `V_l`, if variances were requested.
+    /// `V_l`, if variances were requested (clamped at 0).
     pub(crate) variance: Option<f64>,
+    /// Whether `V_l` was negative before the clamp (reported on every estimate of the level).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub(crate) clamped: bool,
 }
 
 impl LevelWeights {
@@ -75,11 +79,14 @@ impl LevelWeights {
             let mut w = zhat[..end].to_vec();
             factor.backward(&mut w);
             let dv: f64 = zhat[start..end].iter().map(|x| x * x).sum();
-            v = v.map(|v| (v - dv).max(0.0));
+            let raw = v.map(|v| v - dv);
+            let clamped = raw.is_some_and(|v| v < 0.0);
+            v = raw.map(|v| v.max(0.0));
             out.push(LevelWeights {
                 weights_f32: w.iter().map(|&x| x as f32).collect(),
                 weights: w,
                 variance: v,
+                clamped,
             });
             start = end;
         }
@@ -265,10 +272,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
             return Err(find_non_finite(values.iter().map(|v| v.as_dvec3())));
         }
         let v = w.variance.unwrap_or(0.0) as f32;
-        Ok(Estimate {
-            mean,
-            variance: glam::Vec3::splat(v),
-        })
+        Ok(Estimate::new(mean, glam::Vec3::splat(v)).with_clamped(w.clamped))
     }
 
     /// A 64-bit checksum over every number the plan holds (directions, level ends, the factor —
@@ -330,29 +334,58 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         &self.level_ends
     }
 
-    /// Maximum-likelihood rescaling of the posterior standard deviation from the samples:
-    /// `σ̂f²_c = σf² |L⁻¹ r_c|² / N` (THEORY §5.2), `std_c = √(V_l σ̂f²_c / σf²)`.
-    fn ml_std(&self, values: &[DVec3]) -> Option<DVec3> {
-        let l = level_for_len(&self.level_ends, values.len()).ok()? - 1;
-        let v = self.weights[l].variance?;
-        self.scaled_std_for(v, values)
-    }
-
-    /// [`ml_std`](Self::ml_std) for a given unscaled posterior variance `v` of the level that
-    /// `values` completes (used by view-dependent measures, whose `V_l` is not stored).
-    pub(crate) fn scaled_std_for(&self, v: f64, values: &[DVec3]) -> Option<DVec3> {
+    /// `‖L⁻¹ r_c‖² = r_cᵀ Q⁻¹ r_c` per channel for the residuals `r = Y − F̄` of the first
+    /// `values.len()` directions (one forward substitution per channel with the plan's factor;
+    /// the calibration hook, THEORY §11.5). `scratch` is resized to `values.len()`.
+    pub(crate) fn residual_quad_form(&self, values: &[DVec3], scratch: &mut Vec<f64>) -> DVec3 {
         let n = values.len();
+        scratch.clear();
+        scratch.resize(n, 0.0);
         let mut out = DVec3::ZERO;
-        let mut r = vec![0.0; n];
         for c in 0..3 {
             for i in 0..n {
-                r[i] = values[i][c] - self.mean_at_points[i][c];
+                scratch[i] = values[i][c] - self.mean_at_points[i][c];
             }
-            self.factor.forward_from(&mut r, 0);
-            let q: f64 = r.iter().map(|x| x * x).sum();
-            // V_l scales with σf²; σ̂f²/σf² = (rᵀ Q⁻¹ r)/N with Q at the prior σf².
-            out[c] = (v * q / n as f64).max(0.0).sqrt();
+            self.factor.forward_from(scratch, 0);
+            out[c] = scratch.iter().map(|x| x * x).sum();
         }
+        out
+    }
+
+    /// [`Quadrature::scale_statistics`] for a given posterior variance `v` (at the plan's σf²) of
+    /// the level that `values` completes: the hook for view-dependent measures, whose `V_l` is not
+    /// stored in the plan — pass the `variance` (and `variance_clamped`) of the estimate that
+    /// [`estimate_view`](Self::estimate_view) or [`GlossyPlan::render`] returned (built with
+    /// variances). The residuals are taken against the plan's prior mean at its directions.
+    ///
+    /// # Errors
+    /// [`Error::LengthMismatch`] if the length is not a level end; [`Error::NonFiniteSample`].
+    pub fn scale_statistics_for(
+        &self,
+        v: f64,
+        clamped: bool,
+        values: &[DVec3],
+    ) -> Result<ScaleStatistics> {
+        level_for_len(&self.level_ends, values.len())?;
+        if !values.iter().all(|v| v.is_finite()) {
+            return Err(find_non_finite(values.iter().copied()));
+        }
+        let mut scratch = Vec::new();
+        Ok(ScaleStatistics {
+            samples: values.len(),
+            quad_form: self.residual_quad_form(values, &mut scratch),
+            variance: v,
+            variance_clamped: clamped,
+        })
+    }
+
+    /// Maximum-likelihood rescaling of the posterior standard deviation from the samples:
+    /// `σ̂f²_c = σf² |L⁻¹ r_c|² / N` (THEORY §5.2), `std_c = √(V_l σ̂f²_c / σf²)`.
+    pub(crate) fn scaled_std_for(&self, v: f64, values: &[DVec3]) -> Option<DVec3> {
+        let s = self.scale_statistics_for(v, false, values).ok()?;
+        let out = (s.quad_form * (v / s.samples as f64))
+            .max(DVec3::ZERO)
+            .map(f64::sqrt);
         out.is_finite().then_some(out)
     }
 }
@@ -390,10 +423,7 @@ where
         if !mean.is_finite() {
             return Err(find_non_finite(values.iter().copied()));
         }
-        Ok(Estimate {
-            mean,
-            variance: DVec3::splat(w.variance.unwrap_or(0.0)),
-        })
+        Ok(Estimate::new(mean, DVec3::splat(w.variance.unwrap_or(0.0))).with_clamped(w.clamped))
     }
 
     fn estimate(&self, values: &[f64]) -> Result<Estimate<f64>> {
@@ -404,14 +434,20 @@ where
         if !mean.is_finite() {
             return Err(find_non_finite(values.iter().map(|&v| DVec3::splat(v))));
         }
-        Ok(Estimate {
-            mean,
-            variance: w.variance.unwrap_or(0.0),
-        })
+        Ok(Estimate::new(mean, w.variance.unwrap_or(0.0)).with_clamped(w.clamped))
     }
 
     fn scaled_std_dev(&self, values: &[DVec3]) -> Option<DVec3> {
-        self.ml_std(values)
+        let l = level_for_len(&self.level_ends, values.len()).ok()? - 1;
+        self.scaled_std_for(self.weights[l].variance?, values)
+    }
+
+    fn scale_statistics(&self, values: &[DVec3]) -> Result<ScaleStatistics> {
+        let w = &self.weights[level_for_len(&self.level_ends, values.len())? - 1];
+        let v = w.variance.ok_or(Error::Missing {
+            what: "variances (the plan was built with_variance(false))",
+        })?;
+        self.scale_statistics_for(v, w.clamped, values)
     }
 }
 

@@ -86,6 +86,9 @@ struct LevelBits {
     weights: Vec<u64>,
     weights_f32: Vec<u32>,
     variance: Option<u64>,
+    /// Whether the variance was clamped at 0 (absent in plans saved before the flag existed).
+    #[serde(default)]
+    clamped: bool,
 }
 
 fn fingerprint(directions: &[DVec3], level_ends: &[usize]) -> u64 {
@@ -149,6 +152,7 @@ impl Serialize for BmcQuadrature {
                     weights: to_bits(&w.weights),
                     weights_f32: w.weights_f32.iter().map(|x| x.to_bits()).collect(),
                     variance: w.variance.map(f64::to_bits),
+                    clamped: w.clamped,
                 })
                 .collect(),
             offsets: vec_bits(&self.offsets),
@@ -230,6 +234,7 @@ impl BmcQuadrature {
                 weights: w.weights.iter().map(|&b| f64::from_bits(b)).collect(),
                 weights_f32: w.weights_f32.iter().map(|&b| f32::from_bits(b)).collect(),
                 variance: w.variance.map(f64::from_bits),
+                clamped: w.clamped,
             })
             .collect();
         if weights.iter().any(|w| {

@@ -246,12 +246,9 @@ where
         if !acc.is_finite() {
             return Err(find_non_finite(values.iter().copied()));
         }
-        let variance = state.prior_variance.map_or(0.0, |v0| {
-            (v0 - state.zhat[..n].iter().map(|x| x * x).sum::<f64>()).max(0.0)
+        let raw = state.prior_variance.map_or(0.0, |v0| {
+            v0 - state.zhat[..n].iter().map(|x| x * x).sum::<f64>()
         });
-        Ok(Estimate {
-            mean: acc,
-            variance: DVec3::splat(variance),
-        })
+        Ok(Estimate::new(acc, DVec3::splat(raw.max(0.0))).with_clamped(raw < 0.0))
     }
 }

@@ -1,0 +1,866 @@
+//! Calibrated error bars from a shading point's own samples (THEORY §11.5).
+//!
+//! With fixed hyperparameters the BMC posterior variance `V = V0 − zᵀQ⁻¹z` does not look at the
+//! sample values. Write the kernel as `σf² k̃` (the noise as `σf² η`), so that `Q = σf² Q̃` and
+//! `V = σf² Ṽ`; the estimate `Î` does not depend on σf². This module re-estimates σf² per
+//! shading point from the residuals `r = Y − F̄` through the quadratic form
+//! `q = rᵀQ⁻¹r = ‖L⁻¹ r‖²` (one forward substitution with the plan's factor `L`, `n²/2`
+//! multiply-adds per channel), in units of the plan's σf²:
+//!
+//! * **ML** scale: `σ̂f² / σf² = q / n`, Gaussian `I ~ N(Î, V q / n)` (what
+//!   [`Quadrature::scaled_std_dev`] returns);
+//! * **marginalised** under a conjugate inverse-gamma prior `τ = σf²_true / σf² ~ IG(α, β)`
+//!   ([`ScalePrior`]): `τ | Y ~ IG(α + n/2, β + q/2)` and the integral's marginal posterior is a
+//!   **Student-t** `I | Y ~ t_ν(Î, s²)`, `ν = 2α + n`, `s² = V (2β + q) / (2α + n)`. The
+//!   non-informative limit `α, β → 0` (the default [`Calibrator`]) gives `ν = n`,
+//!   `s² = V q / n`: the ML scale with Student-t tails. Under the GP model the pivot `(I − Î)/s`
+//!   is exactly `t_ν` whatever the true σf², so its intervals are calibrated for GP draws;
+//! * **REML** with a GLS constant mean ([`Calibrator::calibrate_gls`]): the constant is
+//!   estimated per shading point, `ν = 2α + n − 1`, and `q` is the GLS-projected quadratic
+//!   form (THEORY §2 item 3, §11.5).
+//!
+//! What it assumes: the GP's *shape* (ℓ, η, the prior mean) is right and only its amplitude is
+//! unknown. On real environment maps the model is misspecified (a hemisphere whose samples miss
+//! a sun has small residuals but a large error), so coverage must be measured:
+//! `cargo run --release --example calibration` and `docs/calibration.md`.
+//! [`ScalePrior::fit`] learns the inverse-gamma prior across shading points (empirical Bayes), and
+//! [`Calibrator::fit_held_out`] additionally fits an inflation factor on held-out references, so
+//! that the σ of one shading point borrows strength from the others.
+//!
+//! # Example
+//! ```
+//! use adaptive_bmc::prelude::*;
+//! use adaptive_bmc::calibration::Calibrator;
+//! let env = SgMixture::random(3, 6, (1.0, 10.0));
+//! let measure = SgMeasure::diffuse(1.0)?;
+//! let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+//! let plan = BmcQuadrature::builder(prior, measure.clone())
+//!     .level(Sobol::new(HemisphereMap::Uniform).generate(40)?)
+//!     .build()?;
+//! let frame = Frame::default();
+//! let values: Vec<_> = plan.directions().iter().map(|&d| env.value(frame.to_world(d))).collect();
+//! let est = Calibrator::default().calibrate(&plan, &values)?;
+//! assert_eq!(est.dof, Some(40.0)); // Student-t with n degrees of freedom
+//! let (lo, hi) = est.credible_interval(0.95)?;
+//! assert!(lo.x < est.mean.x && est.mean.x < hi.x);
+//! # Ok::<(), adaptive_bmc::Error>(())
+//! ```
+
+use glam::DVec3;
+
+use crate::envprior::MixtureControlVariate;
+use crate::error::{Error, Result};
+use crate::estimate::{find_non_finite, Estimate, Quadrature};
+use crate::hyper::{fibonacci_sphere, TrainingSet};
+use crate::measure::{Measure, SgMeasure};
+use crate::points::{PointSet, SampleDensity};
+use crate::quadrature::BmcQuadrature;
+
+/// What a calibrated σ needs from one shading point's samples (see
+/// [`Quadrature::scale_statistics`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct ScaleStatistics {
+    /// The number of samples `n` of the level.
+    pub samples: usize,
+    /// `q_c = r_cᵀ Q⁻¹ r_c = ‖L⁻¹ r_c‖²` per channel, with `Q` at the plan's σf²
+    /// (`q_c / n` is the ML estimate of σf² relative to the plan's).
+    pub quad_form: DVec3,
+    /// The posterior variance `V_l` of the integral at the plan's σf² (clamped at 0).
+    pub variance: f64,
+    /// Whether `V_l` was negative before the clamp (then the σ carries no information).
+    pub variance_clamped: bool,
+}
+
+/// A conjugate inverse-gamma prior `IG(α, β)` on the ratio `τ = σf²_true / σf²` of the signal
+/// variance to the plan's (`α = β = 0` is the non-informative limit).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct ScalePrior {
+    alpha: f64,
+    beta: f64,
+}
+
+impl ScalePrior {
+    /// The non-informative limit `α = β = 0` (`ν = n`, `s² = V q / n`).
+    pub const NON_INFORMATIVE: Self = Self {
+        alpha: 0.0,
+        beta: 0.0,
+    };
+
+    /// `IG(alpha, beta)`: prior mean `β/(α−1)` of τ for `α > 1`; `2α` pseudo-samples of prior
+    /// residual scale `β/α`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] if either is negative or not finite, or exactly one is 0.
+    pub fn new(alpha: f64, beta: f64) -> Result<Self> {
+        for (name, v) in [("alpha", alpha), ("beta", beta)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidParameter {
+                    name,
+                    value: v,
+                    reason: "must be finite and >= 0",
+                });
+            }
+        }
+        if (alpha == 0.0) != (beta == 0.0) {
+            return Err(Error::InvalidParameter {
+                name: if alpha == 0.0 { "alpha" } else { "beta" },
+                value: 0.0,
+                reason: "alpha and beta are both 0 (non-informative) or both > 0",
+            });
+        }
+        Ok(Self { alpha, beta })
+    }
+
+    /// The shape α.
+    #[must_use]
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+
+    /// The scale β (in units of the plan's σf²).
+    #[must_use]
+    pub fn beta(&self) -> f64 {
+        self.beta
+    }
+
+    /// Empirical Bayes across shading points: the `(α, β)` that maximise the marginal likelihood
+    /// of the quadratic forms `q_i` (each `q_i | τ_i ~ τ_i χ²_n`, `τ_i ~ IG(α, β)`, so `q_i` is a
+    /// scaled beta-prime variable):
+    /// `Σ_i [α ln β − ln Γ(α) + ln Γ(α + n/2) − (α + n/2) ln(β + q_i/2)]`, maximised over
+    /// `ln α ∈ [−6, 10]` (golden section) with β solved exactly for each α. Pass the `q` of many
+    /// shading points (one per channel and point) from a plan with `n` samples.
+    ///
+    /// # Errors
+    /// [`Error::Empty`] for no forms; [`Error::InvalidParameter`] for `n == 0` or a negative or
+    /// non-finite form, or if every form is 0.
+    pub fn fit(quad_forms: &[f64], samples: usize) -> Result<Self> {
+        if quad_forms.is_empty() {
+            return Err(Error::Empty {
+                what: "quadratic forms",
+            });
+        }
+        if samples == 0 {
+            return Err(Error::InvalidParameter {
+                name: "samples",
+                value: 0.0,
+                reason: "need at least one sample per shading point",
+            });
+        }
+        if let Some(&q) = quad_forms.iter().find(|q| !(q.is_finite() && **q >= 0.0)) {
+            return Err(Error::InvalidParameter {
+                name: "quad_forms",
+                value: q,
+                reason: "quadratic forms are finite and >= 0",
+            });
+        }
+        let half_q: Vec<f64> = quad_forms.iter().map(|q| 0.5 * q).collect();
+        let mean_half_q = half_q.iter().sum::<f64>() / half_q.len() as f64;
+        if mean_half_q <= 0.0 {
+            return Err(Error::InvalidParameter {
+                name: "quad_forms",
+                value: 0.0,
+                reason: "every quadratic form is 0 (no residual to learn a scale from)",
+            });
+        }
+        let h = 0.5 * samples as f64;
+        let m = half_q.len() as f64;
+        // For fixed α the optimal β solves m α / β = (α + h) Σ 1/(β + q_i/2) (one root).
+        let beta_for = |alpha: f64| -> f64 {
+            let g = |b: f64| {
+                m * alpha / b - (alpha + h) * half_q.iter().map(|x| 1.0 / (b + x)).sum::<f64>()
+            };
+            let (mut lo, mut hi) = (mean_half_q * 1e-12, mean_half_q * 1e-12);
+            while g(hi) > 0.0 && hi < mean_half_q * 1e15 {
+                lo = hi;
+                hi *= 4.0;
+            }
+            for _ in 0..200 {
+                let mid = (lo * hi).sqrt();
+                if g(mid) > 0.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+                if hi / lo < 1.0 + 1e-12 {
+                    break;
+                }
+            }
+            (lo * hi).sqrt()
+        };
+        let profile = |log_alpha: f64| -> f64 {
+            let a = log_alpha.exp();
+            let b = beta_for(a);
+            m * (a * b.ln() - libm::lgamma(a) + libm::lgamma(a + h))
+                - (a + h) * half_q.iter().map(|x| (b + x).ln()).sum::<f64>()
+        };
+        let log_alpha = golden_max(profile, -6.0, 10.0, 1e-6);
+        let alpha = log_alpha.exp();
+        Self::new(alpha, beta_for(alpha))
+    }
+}
+
+/// Golden-section maximisation of a unimodal `f` on `[a, b]`.
+fn golden_max(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, tol: f64) -> f64 {
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut c, mut d) = (b - g * (b - a), a + g * (b - a));
+    let (mut fc, mut fd) = (f(c), f(d));
+    while b - a > tol {
+        if fc > fd {
+            b = d;
+            d = c;
+            fd = fc;
+            c = b - g * (b - a);
+            fc = f(c);
+        } else {
+            a = c;
+            c = d;
+            fc = fd;
+            d = a + g * (b - a);
+            fd = f(d);
+        }
+    }
+    0.5 * (a + b)
+}
+
+/// Turns a plan's estimate and the residuals' quadratic form into a calibrated Student-t
+/// estimate (module docs): `ν = 2α + n` (`− 1` with a GLS mean), per channel
+/// `s_c² = c² · V (2β + q_c) / ν`, with `c` an inflation factor (1 unless fitted by
+/// [`fit_held_out`](Self::fit_held_out)).
+///
+/// The default is the non-informative prior without inflation: exact for draws from the GP.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Calibrator {
+    prior: ScalePrior,
+    inflation: f64,
+}
+
+impl Default for Calibrator {
+    fn default() -> Self {
+        Self {
+            prior: ScalePrior::NON_INFORMATIVE,
+            inflation: 1.0,
+        }
+    }
+}
+
+/// One held-out shading point for [`Calibrator::fit_held_out`]: the plan's estimate there, its
+/// scale statistics and an accurate reference value of the integral.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeldOut {
+    /// The plan's estimate (only `mean` is used).
+    pub estimate: Estimate<DVec3>,
+    /// Its scale statistics.
+    pub stats: ScaleStatistics,
+    /// The reference value of the integral.
+    pub reference: DVec3,
+}
+
+/// The minimum number of samples a calibrated σ needs: with the non-informative prior the scale
+/// rests on `n` (ML) or `n − 1` (REML) residual degrees of freedom, and at least 2 are required.
+pub const MIN_DOF: f64 = 2.0;
+
+impl Calibrator {
+    /// A calibrator with an inverse-gamma prior on σf² (no inflation).
+    #[must_use]
+    pub fn new(prior: ScalePrior) -> Self {
+        Self {
+            prior,
+            inflation: 1.0,
+        }
+    }
+
+    /// The same calibrator with every σ multiplied by `factor`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] unless `factor` is finite and > 0.
+    pub fn with_inflation(mut self, factor: f64) -> Result<Self> {
+        if !(factor.is_finite() && factor > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "inflation",
+                value: factor,
+                reason: "must be finite and > 0",
+            });
+        }
+        self.inflation = factor;
+        Ok(self)
+    }
+
+    /// The scale prior.
+    #[must_use]
+    pub fn prior(&self) -> ScalePrior {
+        self.prior
+    }
+
+    /// The inflation factor `c`.
+    #[must_use]
+    pub fn inflation(&self) -> f64 {
+        self.inflation
+    }
+
+    /// The degrees of freedom `2α + n − mean_dof` and the per-channel squared scale.
+    fn student_t(
+        &self,
+        samples: usize,
+        mean_dof: usize,
+        quad_form: DVec3,
+        variance: f64,
+    ) -> Result<(f64, DVec3)> {
+        let resid = samples.saturating_sub(mean_dof);
+        if (resid as f64) < MIN_DOF {
+            return Err(Error::TooFewSamples {
+                what: "a calibrated standard deviation (residual degrees of freedom)",
+                needed: MIN_DOF as usize + mean_dof,
+                found: samples,
+            });
+        }
+        let nu = 2.0 * self.prior.alpha + resid as f64;
+        let s2 = (quad_form + DVec3::splat(2.0 * self.prior.beta))
+            * (variance / nu)
+            * (self.inflation * self.inflation);
+        Ok((nu, s2.max(DVec3::ZERO)))
+    }
+
+    /// The calibrated estimate from a plan's estimate and the statistics of the same samples:
+    /// the mean is kept, `variance` becomes the squared Student-t scale and `dof` is set.
+    ///
+    /// # Errors
+    /// [`Error::TooFewSamples`] if `stats.samples < 2`.
+    pub fn apply(
+        &self,
+        estimate: Estimate<DVec3>,
+        stats: &ScaleStatistics,
+    ) -> Result<Estimate<DVec3>> {
+        let (nu, s2) = self.student_t(stats.samples, 0, stats.quad_form, stats.variance)?;
+        Ok(Estimate {
+            mean: estimate.mean,
+            variance: s2,
+            dof: Some(nu),
+            variance_clamped: estimate.variance_clamped || stats.variance_clamped,
+        })
+    }
+
+    /// The level estimate of `quadrature` from `values` with a calibrated Student-t σ: one
+    /// [`Quadrature::estimate_rgb`] plus one [`Quadrature::scale_statistics`].
+    ///
+    /// # Errors
+    /// As [`Quadrature::estimate_rgb`]; [`Error::Missing`] for a quadrature without a GP posterior
+    /// (QMC) or a plan built `with_variance(false)`; [`Error::TooFewSamples`] for fewer than 2
+    /// samples.
+    pub fn calibrate<Q: Quadrature + ?Sized>(
+        &self,
+        quadrature: &Q,
+        values: &[DVec3],
+    ) -> Result<Estimate<DVec3>> {
+        let estimate = quadrature.estimate_rgb(values)?;
+        let stats = quadrature.scale_statistics(values)?;
+        self.apply(estimate, &stats)
+    }
+
+    /// The calibrated σ from a refinement criterion's view: the plan's estimate (whose `variance`
+    /// is `V_l`) and the ML-rescaled std `√(V_l q / n)` of [`Quadrature::scaled_std_dev`].
+    pub(crate) fn apply_ml_std(
+        &self,
+        estimate: &Estimate<DVec3>,
+        ml_std: DVec3,
+        samples: usize,
+    ) -> Result<Estimate<DVec3>> {
+        let v = estimate.variance.x;
+        let q = if v > 0.0 {
+            ml_std * ml_std * (samples as f64 / v)
+        } else {
+            DVec3::ZERO
+        };
+        let stats = ScaleStatistics {
+            samples,
+            quad_form: q,
+            variance: v,
+            variance_clamped: estimate.variance_clamped,
+        };
+        self.apply(*estimate, &stats)
+    }
+
+    /// GLS estimate with a REML σ: the plan's prior mean plus a constant estimated per shading
+    /// point by generalised least squares (flat prior), so that the weights integrate constants
+    /// exactly: `f̂ = 1ᵀQ⁻¹r / 1ᵀQ⁻¹1`, `Î = Î_plan + f̂ (P − Σ w)`,
+    /// `V_GLS = V + (P − Σ w)² / 1ᵀQ⁻¹1`, and the scale from the projected quadratic form
+    /// `rᵀQ⁻¹r − (1ᵀQ⁻¹r)² / 1ᵀQ⁻¹1` with `ν = 2α + n − 1` (REML). Costs one more forward
+    /// substitution (of the ones vector) than [`calibrate`](Self::calibrate).
+    ///
+    /// # Errors
+    /// As [`calibrate`](Self::calibrate) (at least 3 samples).
+    pub fn calibrate_gls<K, M, F>(
+        &self,
+        plan: &BmcQuadrature<K, M, F>,
+        values: &[DVec3],
+    ) -> Result<Estimate<DVec3>>
+    where
+        K: Send + Sync,
+        M: Measure + Send + Sync,
+        F: Send + Sync,
+    {
+        let estimate = plan.estimate_rgb(values)?;
+        let stats = plan.scale_statistics(values)?;
+        let n = values.len();
+        let factor = plan.factor();
+        let mut u = vec![1.0; n];
+        factor.forward_from(&mut u, 0);
+        let uu: f64 = u.iter().map(|x| x * x).sum();
+        let mut cross = DVec3::ZERO;
+        let mut r = vec![0.0; n];
+        for c in 0..3 {
+            for (i, ri) in r.iter_mut().enumerate() {
+                *ri = values[i][c] - plan.mean_at_points()[i][c];
+            }
+            factor.forward_from(&mut r, 0);
+            cross[c] = r.iter().zip(&u).map(|(a, b)| a * b).sum();
+        }
+        let level = crate::estimate::level_for_len(plan.level_ends(), n)?;
+        let gap = plan.measure().mass() - plan.weights(level)?.iter().sum::<f64>();
+        let f_hat = cross / uu;
+        let mean = estimate.mean + f_hat * gap;
+        if !mean.is_finite() {
+            return Err(find_non_finite(values.iter().copied()));
+        }
+        let q = (stats.quad_form - cross * cross / uu).max(DVec3::ZERO);
+        let v = stats.variance + gap * gap / uu;
+        let (nu, s2) = self.student_t(n, 1, q, v)?;
+        Ok(Estimate {
+            mean,
+            variance: s2,
+            dof: Some(nu),
+            variance_clamped: estimate.variance_clamped,
+        })
+    }
+
+    /// Fits the calibrator on held-out shading points with accurate references (an automatic
+    /// rule, run once per scene and plan like the hyperparameter rule):
+    ///
+    /// 1. the inverse-gamma prior by empirical Bayes over every point's and channel's `q`
+    ///    ([`ScalePrior::fit`]);
+    /// 2. the inflation `c` that makes the two-sided 68.27 % quantile of the held-out
+    ///    `|Î − I| / s` equal to the Student-t's, `t_ν⁻¹(0.84135)` (channels with a zero
+    ///    reference are skipped).
+    ///
+    /// Step 2 is what makes the σ honest when the GP is misspecified (sun and lamp maps: samples
+    /// that miss a light give a small `q` but a large error); it needs references accurate to a
+    /// small fraction of the errors being calibrated.
+    ///
+    /// # Errors
+    /// [`Error::Empty`] for no points; [`Error::LengthMismatch`] if the points have different
+    /// sample counts; as [`ScalePrior::fit`]; [`Error::TooFewSamples`]; [`Error::InvalidParameter`]
+    /// if no held-out error is positive and finite.
+    pub fn fit_held_out(points: &[HeldOut]) -> Result<Self> {
+        let first = points.first().ok_or(Error::Empty {
+            what: "held-out points",
+        })?;
+        let n = first.stats.samples;
+        if let Some(p) = points.iter().find(|p| p.stats.samples != n) {
+            return Err(Error::LengthMismatch {
+                what: "held-out points (all from one plan level)",
+                expected: n,
+                found: p.stats.samples,
+            });
+        }
+        let qs: Vec<f64> = points
+            .iter()
+            .flat_map(|p| p.stats.quad_form.to_array())
+            .collect();
+        let base = Self::new(ScalePrior::fit(&qs, n)?);
+        let mut ratios = Vec::with_capacity(3 * points.len());
+        for p in points {
+            let e = base.apply(p.estimate, &p.stats)?;
+            let s = e.std_dev();
+            for c in 0..3 {
+                let err = (p.estimate.mean[c] - p.reference[c]).abs();
+                if p.reference[c] != 0.0 && s[c] > 0.0 && err.is_finite() {
+                    ratios.push(err / s[c]);
+                }
+            }
+        }
+        if ratios.is_empty() {
+            return Err(Error::InvalidParameter {
+                name: "held-out points",
+                value: 0.0,
+                reason: "no channel has a positive scale and a non-zero reference",
+            });
+        }
+        let nu = 2.0 * base.prior.alpha + n as f64;
+        let target = student_t_quantile(0.5 + 0.5 * ONE_SIGMA, nu);
+        let q68 = quantile(&mut ratios, ONE_SIGMA);
+        if !(q68 > 0.0 && q68.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "held-out points",
+                value: q68,
+                reason: "the held-out errors are all 0 or not finite",
+            });
+        }
+        base.with_inflation(q68 / target)
+    }
+}
+
+/// Options of [`fit_environment`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HeldOutOptions {
+    /// Fibonacci training normals (twist 0.5, as [`EnvironmentPrior`](crate::envprior::EnvironmentPrior)).
+    pub normals: usize,
+    /// Dense-QMC samples per normal for the references ([`TrainingSet::with_references`], the
+    /// mixture as control variate).
+    pub reference_samples: usize,
+}
+
+impl Default for HeldOutOptions {
+    /// 256 normals, 4096 reference samples (the hyperparameter rule's defaults).
+    fn default() -> Self {
+        Self {
+            normals: 256,
+            reference_samples: 4096,
+        }
+    }
+}
+
+/// The crate's calibration rule for an environment, run once per scene, plan level and measure
+/// like the hyperparameter rule: [`Calibrator::fit_held_out`] on the training normals of
+/// [`HeldOutOptions`], with `f` (world direction → radiance) sampled at the plan's directions of
+/// levels `1..=level` and dense-QMC references of `∫ f p` for `measure` (the plan's). `plan` is
+/// the SG-mixture-mean plan of [`EnvironmentPrior::plan`](crate::envprior::EnvironmentPrior::plan).
+///
+/// # Errors
+/// [`Error::LevelOutOfRange`]; [`Error::InvalidParameter`] for `normals == 0`; as
+/// [`TrainingSet::from_fn`], [`TrainingSet::with_references`] and
+/// [`Calibrator::fit_held_out`].
+pub fn fit_environment<Q: Quadrature>(
+    plan: &MixtureControlVariate<Q>,
+    level: usize,
+    measure: &SgMeasure,
+    f: impl Fn(DVec3) -> DVec3,
+    options: &HeldOutOptions,
+) -> Result<Calibrator> {
+    let base = plan.base();
+    if level == 0 || level > base.num_levels() {
+        return Err(Error::LevelOutOfRange {
+            level,
+            levels: base.num_levels(),
+        });
+    }
+    if options.normals == 0 {
+        return Err(Error::InvalidParameter {
+            name: "normals",
+            value: 0.0,
+            reason: "need at least one training normal",
+        });
+    }
+    let n = base.level_end(level);
+    let points =
+        PointSet::from_directions(base.directions()[..n].to_vec(), SampleDensity::Unknown)?;
+    let normals = fibonacci_sphere(options.normals, 0.5);
+    let training = TrainingSet::from_fn(&points, &normals, &f)?.with_references(
+        measure,
+        options.reference_samples,
+        Some(plan.mixture()),
+        &f,
+    )?;
+    let references = training.references().ok_or(Error::Missing {
+        what: "training references",
+    })?;
+    let mut held = Vec::with_capacity(training.len());
+    for (h, &reference) in references.iter().enumerate() {
+        let at = plan.at(training.frame(h));
+        let mut values = training.values(h).to_vec();
+        // The training values cover levels 1..=level; pad nothing: `n` is that level's end.
+        values.truncate(n);
+        held.push(HeldOut {
+            estimate: at.estimate_rgb(&values)?,
+            stats: at.scale_statistics(&values)?,
+            reference,
+        });
+    }
+    Calibrator::fit_held_out(&held)
+}
+
+/// One draw from a plan's GP prior with the signal variance multiplied by `scale`: the values at
+/// the first `plan.level_end(level)` directions (noise included) and the **exact** integral of
+/// the drawn function against the plan's measure, per channel (three independent channels). The
+/// joint covariance of `(Y, I)` is `scale · [[K + σn² I, z], [zᵀ, V0]]`; this is the ground truth
+/// for checking that a calibrated σ is calibrated where the model holds.
+///
+/// # Errors
+/// [`Error::LevelOutOfRange`]; [`Error::InvalidParameter`] unless `scale` is finite and > 0;
+/// [`Error::NotPositiveDefinite`] if the joint covariance does not factor.
+pub fn gp_draw<K, M, F, R>(
+    plan: &BmcQuadrature<K, M, F>,
+    level: usize,
+    scale: f64,
+    rng: &mut R,
+) -> Result<(Vec<DVec3>, DVec3)>
+where
+    K: crate::kernel::Kernel + crate::measure::KernelEmbedding<M> + Send + Sync,
+    M: Measure + Send + Sync,
+    F: Send + Sync,
+    R: rand::Rng + ?Sized,
+{
+    use rand_distr::{Distribution, StandardNormal};
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(Error::InvalidParameter {
+            name: "scale",
+            value: scale,
+            reason: "must be finite and > 0",
+        });
+    }
+    if level == 0 || level > plan.num_levels() {
+        return Err(Error::LevelOutOfRange {
+            level,
+            levels: plan.num_levels(),
+        });
+    }
+    let n = plan.level_end(level);
+    let dirs = &plan.directions()[..n];
+    let kernel = plan.prior().kernel();
+    let noise = plan.prior().noise_variance();
+    let measure = plan.measure();
+    let m = nalgebra::DMatrix::from_fn(n + 1, n + 1, |i, j| match (i < n, j < n) {
+        (true, true) => kernel.eval(dirs[i], dirs[j]) + if i == j { noise } else { 0.0 },
+        (true, false) => kernel.kernel_mean(measure, dirs[i]),
+        (false, true) => kernel.kernel_mean(measure, dirs[j]),
+        (false, false) => kernel.kernel_variance(measure),
+    }) * scale;
+    // The joint matrix is PSD; a relative jitter of 1e-12 on the integral's entry keeps it PD.
+    let mut m = m;
+    m[(n, n)] *= 1.0 + 1e-10;
+    let l = m
+        .cholesky()
+        .ok_or(Error::NotPositiveDefinite { jitter: 1e-10 })?
+        .l();
+    let mut values = vec![DVec3::ZERO; n];
+    let mut integral = DVec3::ZERO;
+    for c in 0..3 {
+        let e = nalgebra::DVector::from_fn(n + 1, |_, _| StandardNormal.sample(rng));
+        let x = &l * e;
+        for i in 0..n {
+            values[i][c] = x[i];
+        }
+        integral[c] = x[n];
+    }
+    // A zero prior mean is drawn around; add the plan's mean at the points and its integral.
+    for (v, m) in values.iter_mut().zip(plan.mean_at_points()) {
+        *v += *m;
+    }
+    Ok((values, integral + plan.mean_integral()))
+}
+
+/// `P(|Z| ≤ 1)` for a standard normal `Z`.
+pub const ONE_SIGMA: f64 = 0.682_689_492_137_085_9;
+/// `P(|Z| ≤ 2)` for a standard normal `Z`.
+pub const TWO_SIGMA: f64 = 0.954_499_736_103_641_6;
+
+/// The empirical `p`-quantile (linear interpolation between order statistics); sorts `xs`.
+fn quantile(xs: &mut [f64], p: f64) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    let h = p * (xs.len() - 1) as f64;
+    let i = h.floor() as usize;
+    let j = (i + 1).min(xs.len() - 1);
+    xs[i] + (h - i as f64) * (xs[j] - xs[i])
+}
+
+/// The standard normal CDF `Φ(x)`.
+#[must_use]
+pub fn normal_cdf(x: f64) -> f64 {
+    0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)
+}
+
+/// `Φ⁻¹(p)` for `p ∈ (0, 1)` (bisection on [`normal_cdf`] to ~1e-15; NaN outside).
+#[must_use]
+pub fn normal_quantile(p: f64) -> f64 {
+    invert_symmetric(p, normal_cdf)
+}
+
+/// The Student-t CDF with `nu > 0` degrees of freedom, from the regularised incomplete beta
+/// function: `F(t) = 1 − ½ I_{ν/(ν+t²)}(ν/2, ½)` for `t ≥ 0`.
+#[must_use]
+pub fn student_t_cdf(t: f64, nu: f64) -> f64 {
+    if t.is_nan() || !(nu > 0.0) {
+        return f64::NAN;
+    }
+    if nu.is_infinite() {
+        return normal_cdf(t);
+    }
+    let tail = 0.5 * incomplete_beta(nu / (nu + t * t), 0.5 * nu, 0.5);
+    if t >= 0.0 {
+        1.0 - tail
+    } else {
+        tail
+    }
+}
+
+/// The Student-t quantile `t_ν⁻¹(p)` for `p ∈ (0, 1)`, `nu > 0` (bisection; NaN outside).
+#[must_use]
+pub fn student_t_quantile(p: f64, nu: f64) -> f64 {
+    if !(nu > 0.0) {
+        return f64::NAN;
+    }
+    invert_symmetric(p, |t| student_t_cdf(t, nu))
+}
+
+/// Inverts a CDF symmetric about 0 by bracketing and bisection.
+fn invert_symmetric(p: f64, cdf: impl Fn(f64) -> f64) -> f64 {
+    if !(p > 0.0 && p < 1.0) {
+        return f64::NAN;
+    }
+    if p < 0.5 {
+        return -invert_symmetric(1.0 - p, cdf);
+    }
+    let (mut lo, mut hi) = (0.0, 1.0);
+    while cdf(hi) < p {
+        lo = hi;
+        hi *= 2.0;
+        if hi > 1e300 {
+            return f64::INFINITY;
+        }
+    }
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if cdf(mid) < p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo <= 1e-15 * hi {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// The regularised incomplete beta function `I_x(a, b)` (continued fraction, modified Lentz).
+fn incomplete_beta(x: f64, a: f64, b: f64) -> f64 {
+    if x <= 0.0 {
+        return 0.0;
+    }
+    if x >= 1.0 {
+        return 1.0;
+    }
+    let ln_front =
+        a * x.ln() + b * (1.0 - x).ln() + libm::lgamma(a + b) - libm::lgamma(a) - libm::lgamma(b);
+    if x > (a + 1.0) / (a + b + 2.0) {
+        return 1.0 - incomplete_beta(1.0 - x, b, a);
+    }
+    let tiny = 1e-300;
+    let mut c = 1.0;
+    let mut d = 1.0 - (a + b) * x / (a + 1.0);
+    if d.abs() < tiny {
+        d = tiny;
+    }
+    d = 1.0 / d;
+    let mut f = d;
+    for m in 1..500 {
+        let m = m as f64;
+        // Even step d_{2m} = m (b − m) x / ((a + 2m − 1)(a + 2m)).
+        let num = m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m));
+        d = 1.0 + num * d;
+        d = if d.abs() < tiny { 1.0 / tiny } else { 1.0 / d };
+        c = 1.0 + num / c;
+        if c.abs() < tiny {
+            c = tiny;
+        }
+        f *= c * d;
+        // Odd step d_{2m+1} = −(a + m)(a + b + m) x / ((a + 2m)(a + 2m + 1)).
+        let num = -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0));
+        d = 1.0 + num * d;
+        d = if d.abs() < tiny { 1.0 / tiny } else { 1.0 / d };
+        c = 1.0 + num / c;
+        if c.abs() < tiny {
+            c = tiny;
+        }
+        let delta = c * d;
+        f *= delta;
+        if (delta - 1.0).abs() < 1e-16 {
+            break;
+        }
+    }
+    ln_front.exp() * f / a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn t_distribution_matches_closed_forms() {
+        // ν = 1 is Cauchy: F(t) = ½ + atan(t)/π; ν = 2: F(t) = ½ + t / (2 √(2 + t²)).
+        for &t in &[-3.0, -0.5, 0.0, 0.7, 2.0, 10.0] {
+            let cauchy = 0.5 + f64::atan(t) / std::f64::consts::PI;
+            assert!((student_t_cdf(t, 1.0) - cauchy).abs() < 1e-13, "{t}");
+            let two = 0.5 + t / (2.0 * (2.0 + t * t).sqrt());
+            assert!((student_t_cdf(t, 2.0) - two).abs() < 1e-13, "{t}");
+        }
+        // Tabulated quantiles: t_{0.975, 10} = 2.228138852, t_{0.975, 40} = 2.021075390.
+        assert!((student_t_quantile(0.975, 10.0) - 2.228_138_851_986).abs() < 1e-9);
+        assert!((student_t_quantile(0.975, 40.0) - 2.021_075_390_306).abs() < 1e-9);
+        assert!((normal_quantile(0.975) - 1.959_963_984_540).abs() < 1e-11);
+        assert!((normal_cdf(1.0) - normal_cdf(-1.0) - ONE_SIGMA).abs() < 1e-15);
+        assert!(student_t_quantile(0.0, 3.0).is_nan() && student_t_quantile(0.5, -1.0).is_nan());
+    }
+
+    #[test]
+    fn scale_prior_fit_recovers_inverse_gamma() {
+        // τ_i ~ IG(α, β) and q_i = τ_i χ²_n: the fit recovers (α, β) within sampling error.
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{ChiSquared, Distribution, Gamma};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let (alpha, beta, n) = (4.0, 6.0, 20);
+        let gamma = Gamma::new(alpha, 1.0 / beta).unwrap();
+        let chi = ChiSquared::new(n as f64).unwrap();
+        let qs: Vec<f64> = (0..20_000)
+            .map(|_| {
+                let tau = 1.0 / gamma.sample(&mut rng);
+                tau * chi.sample(&mut rng) + 0.0 * rng.random::<f64>()
+            })
+            .collect();
+        let fit = ScalePrior::fit(&qs, n).unwrap();
+        assert!((fit.alpha() / alpha - 1.0).abs() < 0.15, "{fit:?}");
+        assert!((fit.beta() / beta - 1.0).abs() < 0.15, "{fit:?}");
+    }
+
+    #[test]
+    fn negative_variance_is_clamped_and_flagged() {
+        // Q = I, z = (1, 1), V0 = 1.5: V1 = 1.5 − 1 = 0.5, V2 = 0.5 − 1 < 0.
+        let (factor, _) = crate::linalg::LowerFactor::factor(
+            &[1.0, 0.0, 0.0, 1.0],
+            2,
+            0.0,
+            1.0,
+            &crate::linalg::JitterPolicy::none(),
+        )
+        .unwrap();
+        let w = crate::quadrature::LevelWeights::compute(&factor, &[1, 2], &[1.0, 1.0], Some(1.5));
+        assert_eq!((w[0].variance, w[0].clamped), (Some(0.5), false));
+        assert_eq!((w[1].variance, w[1].clamped), (Some(0.0), true));
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        assert!(ScalePrior::new(-1.0, 1.0).is_err());
+        assert!(ScalePrior::new(1.0, 0.0).is_err());
+        assert!(ScalePrior::new(f64::NAN, 1.0).is_err());
+        assert!(ScalePrior::fit(&[], 3).is_err());
+        assert!(ScalePrior::fit(&[1.0], 0).is_err());
+        assert!(ScalePrior::fit(&[0.0, 0.0], 3).is_err());
+        assert!(ScalePrior::fit(&[1.0, f64::NAN], 3).is_err());
+        assert!(Calibrator::default().with_inflation(0.0).is_err());
+        assert!(Calibrator::default().with_inflation(f64::NAN).is_err());
+        assert!(Calibrator::fit_held_out(&[]).is_err());
+        let stats = ScaleStatistics {
+            samples: 1,
+            quad_form: DVec3::ONE,
+            variance: 1.0,
+            variance_clamped: false,
+        };
+        let e = Estimate::new(DVec3::ONE, DVec3::ONE);
+        assert!(matches!(
+            Calibrator::default().apply(e, &stats),
+            Err(Error::TooFewSamples { .. })
+        ));
+    }
+}
