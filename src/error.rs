@@ -128,6 +128,14 @@ pub enum Error {
         /// The number that was passed.
         found: usize,
     },
+    /// A QMC plan was given a level whose sampling density is
+    /// [`SampleDensity::Unknown`](crate::points::SampleDensity::Unknown): the QMC weights
+    /// `p/(N pdf)` need the pdf the points were drawn with (BMC does not need it).
+    #[error("level {level} has an unknown sampling density: QMC weights need the pdf the points were drawn with")]
+    UnknownDensity {
+        /// The level (1-based).
+        level: usize,
+    },
     /// A serialised plan does not match what it is being used for (other parameters, another crate
     /// version, or corrupted data).
     #[error("plan mismatch: {reason}")]

@@ -15,6 +15,9 @@
 //!   a fixed high-order rule over the closed-form inner integral `z` (see
 //!   [`KernelEmbedding::kernel_variance`]).
 
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
+
 use glam::DVec3;
 
 use crate::error::{Error, Result};
@@ -102,6 +105,68 @@ impl SgMeasure {
     #[must_use]
     pub fn glossy(lobe: SphericalGaussian) -> Self {
         Self::from_terms_unchecked(vec![MeasureTerm { lobe, cosine: true }])
+    }
+
+    /// A glossy lobe times the clamped cosine normalised to unit mass, `∫_H p = 1`:
+    /// `p = G(ω; axis, sharpness, μ) max(0, n·ω)` with `μ = 1 / Hcos(sharpness, axis·n)` (exact
+    /// route), e.g. a BRDF-times-cosine lobe used as a probability density.
+    ///
+    /// # Errors
+    /// The errors of [`SphericalGaussian::new`] for `axis` and `sharpness`;
+    /// [`Error::InvalidParameter`] `sharpness` if the lobe's mass on the hemisphere underflows
+    /// (a sharp lobe far below the horizon), so that no finite amplitude normalises it.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// let axis = glam::DVec3::new(0.6, 0.0, 0.8);
+    /// let p = SgMeasure::glossy_normalized(axis, 40.0)?;
+    /// assert!((p.mass() - 1.0).abs() < 1e-14);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn glossy_normalized(axis: DVec3, sharpness: f64) -> Result<Self> {
+        Self::glossy(SphericalGaussian::new(axis, sharpness, 1.0)?).normalized()
+    }
+
+    /// The same measure scaled to unit mass, `∫_H p = 1` (every amplitude divided by
+    /// [`mass`](Measure::mass), computed by the exact route).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] `sharpness` if the mass is 0 or not finite (e.g. only lobes
+    /// far below the horizon, or zero amplitudes).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// let p = SgMeasure::diffuse(0.3)?.normalized()?;
+    /// assert!((p.mass() - 1.0).abs() < 1e-15);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn normalized(&self) -> Result<Self> {
+        let mass = self.clone().with_route(Route::Exact).mass();
+        if !(mass.is_finite() && mass > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "sharpness",
+                value: self
+                    .terms
+                    .iter()
+                    .map(|t| t.lobe.sharpness())
+                    .fold(0.0, f64::max),
+                reason: "the measure's mass on the hemisphere is 0 or not finite, it cannot be normalised",
+            });
+        }
+        let terms = self
+            .terms
+            .iter()
+            .map(|t| MeasureTerm {
+                lobe: t.lobe.with_amplitude(t.lobe.amplitude() / mass),
+                cosine: t.cosine,
+            })
+            .collect();
+        Ok(Self {
+            terms,
+            route: self.route,
+        })
     }
 
     /// A bare SG lobe on the hemisphere, without the cosine, `p = G(ω)`.
@@ -257,8 +322,87 @@ impl KernelEmbedding<SgMeasure> for SeKernel {
     /// axially symmetric, when the φ integral is exactly `2π` times one evaluation — in φ with
     /// panels refined around every lobe azimuth. The rule matches an independent fully
     /// discretised double sum to better than 1e-10 relative in the test suite
-    /// (`tests/embeddings.rs`).
+    /// (`tests/embeddings.rs`). Computed once per (kernel, measure) pair per process and shared
+    /// (see [`cached_kernel_variances`]).
     fn kernel_variance(&self, measure: &SgMeasure) -> f64 {
+        cached_kernel_variance(self, measure, || self.uncached_kernel_variance(measure))
+    }
+}
+
+/// Entries kept by the process-wide `V0` cache before it is cleared.
+const V0_CACHE_CAPACITY: usize = 4096;
+
+type V0Cache = HashMap<(u64, u64, u64), Vec<(SgMeasure, f64)>>;
+
+fn v0_cache() -> &'static Mutex<V0Cache> {
+    static CACHE: OnceLock<Mutex<V0Cache>> = OnceLock::new();
+    CACHE.get_or_init(|| Mutex::new(HashMap::new()))
+}
+
+/// `V0` from the process-wide cache, keyed by the kernel's sharpness and variance bits and the
+/// measure (compared exactly on a hit, so a hash collision cannot return another measure's
+/// value); computed by `compute` outside the lock on a miss.
+fn cached_kernel_variance(
+    kernel: &SeKernel,
+    measure: &SgMeasure,
+    compute: impl FnOnce() -> f64,
+) -> f64 {
+    let key = (
+        kernel.sharpness().to_bits(),
+        kernel.variance().to_bits(),
+        crate::quadrature::measure_key(measure),
+    );
+    let lookup = |cache: &V0Cache| {
+        cache
+            .get(&key)
+            .and_then(|v| v.iter().find(|(m, _)| m == measure).map(|&(_, v0)| v0))
+    };
+    if let Some(v0) = lookup(&v0_cache().lock().unwrap_or_else(|e| e.into_inner())) {
+        return v0;
+    }
+    let v0 = compute();
+    let mut cache = v0_cache().lock().unwrap_or_else(|e| e.into_inner());
+    if lookup(&cache).is_none() {
+        if cache.values().map(Vec::len).sum::<usize>() >= V0_CACHE_CAPACITY {
+            cache.clear();
+        }
+        cache.entry(key).or_default().push((measure.clone(), v0));
+    }
+    v0
+}
+
+/// The number of `(kernel, measure)` pairs whose initial variance `V0 = ∫∫ k p p` is held by the
+/// process-wide cache of [`KernelEmbedding::kernel_variance`] for [`SgMeasure`].
+///
+/// `V0` is a 2D quadrature (≈ 1–100 ms for a glossy lobe); it depends only on the kernel and the
+/// measure, so it is computed once per pair and shared by every plan, glossy table node and
+/// view state that needs it (at most 4096 pairs are kept; the cache is cleared when full).
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::measure::{cached_kernel_variances, KernelEmbedding, SgMeasure};
+/// use adaptive_bmc::kernel::SeKernel;
+/// let k = SeKernel::new(0.437, 1.0)?;
+/// let m = SgMeasure::diffuse(0.71)?;
+/// let a = k.kernel_variance(&m);
+/// let n = cached_kernel_variances();
+/// assert_eq!(k.kernel_variance(&m), a); // from the cache
+/// assert!(cached_kernel_variances() >= n.min(1));
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[must_use]
+pub fn cached_kernel_variances() -> usize {
+    v0_cache()
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .values()
+        .map(Vec::len)
+        .sum()
+}
+
+impl SeKernel {
+    /// `V0` without the cache (see [`KernelEmbedding::kernel_variance`]).
+    fn uncached_kernel_variance(&self, measure: &SgMeasure) -> f64 {
         let two_pi = 2.0 * std::f64::consts::PI;
         let theta_breaks = measure.theta_breaks(self.sharpness());
         let half_pi = std::f64::consts::FRAC_PI_2;

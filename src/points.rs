@@ -28,8 +28,9 @@ use crate::{Error, Result};
 
 /// The density the directions of a [`PointSet`] were drawn with.
 ///
-/// Plain QMC/MC weights are `p(x_i) / (N pdf(x_i))`; for `Unknown` (user-supplied or optimised
-/// sets) QMC treats the set as uniform, with weight `2π/N` per unit of `p`.
+/// Plain QMC/MC weights are `p(x_i) / (N pdf(x_i))`; an `Unknown` set (user-supplied or
+/// optimised) has no QMC weights: [`QmcQuadrature::new`](crate::qmc::QmcQuadrature::new)
+/// refuses it with [`Error::UnknownDensity`]. BMC needs no density.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum SampleDensity {
     /// Uniform over the hemisphere: `pdf = 1/(2π)`.

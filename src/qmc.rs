@@ -1,8 +1,8 @@
 //! The quasi-Monte Carlo baseline with the same interface as BMC.
 //!
 //! `Î = (1/N) Σ f(x_i) p(x_i) / pdf(x_i)` over the samples of levels `1..=l`, where `pdf` is the
-//! density the point set was drawn with ([`SampleDensity`]; sets of unknown density are treated as
-//! uniform, `pdf = 1/(2π)`). The weights `p(x_i)/(N pdf(x_i))` are precomputed per level, so an
+//! density the point set was drawn with ([`SampleDensity`]; a set of unknown density, e.g. an
+//! optimised design, is refused with [`Error::UnknownDensity`] — it has no QMC weights). The weights `p(x_i)/(N pdf(x_i))` are precomputed per level, so an
 //! estimate is one dot product, exactly like BMC's constant-weight path.
 
 use glam::DVec3;
@@ -37,7 +37,16 @@ impl QmcQuadrature {
     /// A plan for `measure` over the given levels (level `l` uses all samples of levels `1..=l`).
     ///
     /// # Errors
-    /// [`Error::Missing`] if `levels` is empty; [`Error::DuplicateDirection`] if levels overlap.
+    /// [`Error::Missing`] if `levels` is empty; [`Error::UnknownDensity`] for a level whose
+    /// density is [`SampleDensity::Unknown`]; [`Error::DuplicateDirection`] if levels overlap.
+    ///
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// let set = PointSet::from_directions(vec![glam::DVec3::Z], SampleDensity::Unknown)?;
+    /// let r = QmcQuadrature::new(&SgMeasure::diffuse(1.0)?, vec![set]);
+    /// assert!(matches!(r, Err(Error::UnknownDensity { level: 1 })));
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
     pub fn new<M: Measure + ?Sized>(measure: &M, levels: Vec<PointSet>) -> Result<Self> {
         if levels.is_empty() {
             return Err(Error::Missing {
@@ -47,11 +56,12 @@ impl QmcQuadrature {
         let (union, level_ends) = PointSet::union_of_levels(&levels)?;
         // Per-direction p/pdf, with each direction's own level's density.
         let mut ratio = Vec::with_capacity(union.len());
-        for set in &levels {
+        for (i, set) in levels.iter().enumerate() {
             for &d in set.directions() {
                 let pdf = match set.density() {
                     SampleDensity::Cosine => cosine_hemisphere_pdf(d.z),
-                    SampleDensity::Uniform | SampleDensity::Unknown => uniform_hemisphere_pdf(),
+                    SampleDensity::Uniform => uniform_hemisphere_pdf(),
+                    SampleDensity::Unknown => return Err(Error::UnknownDensity { level: i + 1 }),
                 };
                 let p = measure.density(d);
                 ratio.push(if pdf > 0.0 { p / pdf } else { 0.0 });
