@@ -68,6 +68,7 @@ pub mod quadrature;
 pub mod refine;
 pub mod sg;
 pub(crate) mod special;
+pub mod visibility;
 pub mod warp;
 
 pub use error::{Error, Result};

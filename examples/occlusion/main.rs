@@ -1,0 +1,426 @@
+//! Occluded environment lighting: a triangle-mesh renderer (BVH, visibility, one indirect
+//! bounce) comparing the crate's estimators with QMC and MIS at equal rays per pixel
+//! (issue 11, `docs/occlusion.md`).
+//!
+//! ```text
+//! cargo run --release --example occlusion            # default scene and map, 16/40/80 rays
+//! cargo run --release --example occlusion -- --quick # small image, 16 and 40 rays (< 2 min)
+//! cargo run --release --example occlusion -- --all-maps /work/shared/data/envmaps
+//! ```
+//!
+//! Writes to `--out` (default `out/occlusion`): `results.csv`, per method and case an EXR, a PNG
+//! and a relative-error heat map, `relmse_vs_rays_*.png`, `relmse_vs_time_*.png`, and the
+//! reference cache in `cache/`.
+
+#[path = "../common/mod.rs"]
+mod common;
+mod renderer;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::Parser;
+use glam::DVec3;
+
+use common::envmap::{load_map, EnvMap, DEFAULT_MAP_FILE};
+use common::hdrimage::HdrImage;
+use common::image_out::{exposure_for_mean, write_exr, write_png, write_rgb8_png};
+use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series, PALETTE};
+use renderer::fixed::FixedPlans;
+use renderer::integrand::{Config, Integrand};
+use renderer::lighting::Lighting;
+use renderer::metrics::{errors, heat_map, reference_relmse, Errors};
+use renderer::render::{self, Method, Reference};
+use renderer::scene::{Primary, Scene};
+
+type AnyResult<T> = Result<T, Box<dyn std::error::Error>>;
+
+/// Command line.
+#[derive(Parser, Debug)]
+#[command(
+    about = "Occluded environment lighting: BQ over the visibility vs QMC and MIS at equal rays"
+)]
+struct Args {
+    /// Environment map (.hdr or .exr); default: the bundled potsdamer_platz_1k.hdr.
+    #[arg(long)]
+    env: Option<String>,
+    /// Run every .hdr/.exr map in this folder instead of --env.
+    #[arg(long)]
+    all_maps: Option<PathBuf>,
+    /// Bundled scene name (courtyard, roofed_plane) or an OBJ file (placed on a ground plane).
+    #[arg(long, default_value = "courtyard")]
+    scene: String,
+    /// Image width (height = 3/4 width).
+    #[arg(long, default_value_t = 128)]
+    width: usize,
+    /// Sample budgets per pixel (comma separated).
+    #[arg(long, default_value = "16,40,80", value_delimiter = ',')]
+    rays: Vec<usize>,
+    /// Configurations (direct, one_bounce).
+    #[arg(long, default_value = "direct,one_bounce", value_delimiter = ',')]
+    configs: Vec<String>,
+    /// Methods (default: all).
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Samples per pixel of the MIS reference.
+    #[arg(long, default_value_t = 8192)]
+    ref_spp: usize,
+    /// Small image, 16 and 40 rays, bundled map, direct and one bounce: a CI-sized run.
+    #[arg(long)]
+    quick: bool,
+    /// Output folder.
+    #[arg(long, default_value = "out/occlusion")]
+    out: PathBuf,
+    /// Seed of the fixed-direction rotations.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// One row of `results.csv`.
+struct Row {
+    scene: String,
+    map: String,
+    config: &'static str,
+    method: &'static str,
+    samples: usize,
+    rays_per_pixel: f64,
+    e: Errors,
+    seconds: f64,
+    /// Shading rays per second of the pass, millions.
+    mrays_per_s: f64,
+}
+
+const HEADER: &str = "scene,map,config,method,rays_per_pixel,rmse,relmse,median_rel,p99_rel,seconds,mrays_per_s,samples_per_pixel";
+
+impl Row {
+    fn csv(&self) -> String {
+        format!(
+            "{},{},{},{},{:.2},{:.6e},{:.6e},{:.6e},{:.6e},{:.3},{:.3},{}",
+            self.scene,
+            self.map,
+            self.config,
+            self.method,
+            self.rays_per_pixel,
+            self.e.rmse,
+            self.e.relmse,
+            self.e.median_rel,
+            self.e.p99_rel,
+            self.seconds,
+            self.mrays_per_s,
+            self.samples
+        )
+    }
+}
+
+fn main() -> AnyResult<()> {
+    let mut args = Args::parse();
+    if args.quick {
+        args.width = args.width.min(64);
+        args.rays = vec![16, 40];
+        args.ref_spp = args.ref_spp.min(2048);
+        args.all_maps = None;
+    }
+    let maps: Vec<String> = match &args.all_maps {
+        Some(dir) => {
+            let mut v: Vec<String> = std::fs::read_dir(dir)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "hdr" || x == "exr"))
+                .map(|p| p.to_string_lossy().into_owned())
+                .collect();
+            v.sort();
+            v
+        }
+        None => vec![args
+            .env
+            .clone()
+            .unwrap_or_else(|| DEFAULT_MAP_FILE.to_owned())],
+    };
+    let methods: Vec<Method> = if args.methods.is_empty() {
+        Method::ALL.to_vec()
+    } else {
+        args.methods
+            .iter()
+            .map(|m| Method::parse(m).ok_or_else(|| format!("unknown method {m}")))
+            .collect::<Result<_, _>>()?
+    };
+    let configs: Vec<Config> = args
+        .configs
+        .iter()
+        .map(|c| match c.as_str() {
+            "direct" => Ok(Config::Direct),
+            "one_bounce" => Ok(Config::OneBounce),
+            _ => Err(format!("unknown config {c} (direct, one_bounce)")),
+        })
+        .collect::<Result<_, _>>()?;
+    std::fs::create_dir_all(&args.out)?;
+    let height = (args.width * 3 / 4).max(2);
+    let scene = if args.scene.ends_with(".obj") {
+        Scene::from_obj(Path::new(&args.scene), args.width, height)?
+    } else {
+        Scene::bundled(&args.scene, args.width, height)?
+    };
+    let t = Instant::now();
+    let primary = scene.primary()?;
+    let mask = primary.surface_mask();
+    let surface = mask.iter().filter(|&&m| m).count();
+    let dropped: usize = scene.meshes.iter().map(|m| m.dropped).sum();
+    eprintln!(
+        "scene {}: {} triangles ({dropped} degenerate dropped), BVH + primary {:.2} s, {}×{} pixels, {surface} on surfaces",
+        scene.name,
+        scene.accel.len(),
+        t.elapsed().as_secs_f64(),
+        args.width,
+        height
+    );
+    let mut rows: Vec<Row> = Vec::new();
+    for map_path in &maps {
+        let map = load_map(map_path)?;
+        let name = Path::new(map_path)
+            .file_stem()
+            .map_or_else(|| map_path.clone(), |s| s.to_string_lossy().into_owned());
+        let t = Instant::now();
+        let hash = map.content_hash();
+        let light = Lighting::new(&name, map)?;
+        eprintln!(
+            "{name}: split clamp {:.3} ({:.2} % of the sphere, {:.1} % of the energy, {} cells); SG fit of the remainder: {} lobes, rel. L2 {:.3}; {:.1} s",
+            light.split.clamp,
+            100.0 * light.split.share,
+            100.0 * light.split.energy,
+            light.split.cells.len(),
+            light.mixture.lobes().len(),
+            light.fit_relative_l2,
+            t.elapsed().as_secs_f64()
+        );
+        for &config in &configs {
+            let ig = Integrand {
+                scene: &scene,
+                light: &light,
+                config,
+            };
+            let reference = load_or_render_reference(&args, &ig, &primary, &name, hash)?;
+            let ref_rel = reference_relmse(&reference.image.pixels, &reference.stderr, &mask);
+            let case = format!("{}_{}_{}", scene.name, name, config.name());
+            let dir = args.out.join(&case);
+            std::fs::create_dir_all(&dir)?;
+            let exposure = exposure_for_mean(&reference.image, Some(&mask), 0.18);
+            write_exr(dir.join("reference.exr"), &reference.image)?;
+            write_png(dir.join("reference.png"), &reference.image, exposure)?;
+            let mut case_rows = Vec::new();
+            for &n in &args.rays {
+                let mut images: HashMap<Method, render::Rendered> = HashMap::new();
+                if methods
+                    .iter()
+                    .any(|m| matches!(m, Method::Aqmc | Method::Abmc))
+                {
+                    let t = Instant::now();
+                    let plans = FixedPlans::new(&ig, n, args.seed)?;
+                    eprintln!(
+                        "  {case} n={n}: fixed plans (ℓ {:.3}, η {:.0e}) {:.1} s",
+                        plans.hyper.0,
+                        plans.hyper.1,
+                        t.elapsed().as_secs_f64()
+                    );
+                    let (q, b) = render::render_fixed(&ig, &primary, &plans);
+                    images.insert(Method::Aqmc, q);
+                    images.insert(Method::Abmc, b);
+                }
+                for &m in &methods {
+                    if matches!(m, Method::Aqmc | Method::Abmc) {
+                        continue;
+                    }
+                    let label = format!("{} {n}", m.name());
+                    let r = render::render(&ig, &primary, m, n, 0, Some(&label));
+                    images.insert(m, r);
+                }
+                for &m in &methods {
+                    let r = &images[&m];
+                    let e = errors(&r.image.pixels, &reference.image.pixels, &mask);
+                    if r.non_finite > 0 {
+                        eprintln!(
+                            "  warning: {} non-finite estimates of {} set to 0",
+                            r.non_finite,
+                            m.name()
+                        );
+                    }
+                    let stem = format!("{}_{n}", m.name());
+                    write_exr(dir.join(format!("{stem}.exr")), &r.image)?;
+                    write_png(dir.join(format!("{stem}.png")), &r.image, exposure)?;
+                    write_rgb8_png(
+                        dir.join(format!("{stem}_relerr.png")),
+                        &heat_map(&r.image, &reference.image, &mask),
+                    )?;
+                    case_rows.push(Row {
+                        scene: scene.name.clone(),
+                        map: name.clone(),
+                        config: config.name(),
+                        method: m.name(),
+                        samples: n,
+                        rays_per_pixel: r.rays as f64 / surface.max(1) as f64,
+                        e,
+                        seconds: r.seconds,
+                        mrays_per_s: r.rays as f64 / r.seconds.max(1e-9) / 1e6,
+                    });
+                }
+            }
+            let best = case_rows
+                .iter()
+                .map(|r| r.e.relmse)
+                .fold(f64::INFINITY, f64::min);
+            eprintln!(
+                "  {case}: reference {} spp, its own relMSE {:.2e} = {:.3}× (RMSE-equivalent) the best method's {:.2e}{}",
+                reference.spp,
+                ref_rel,
+                (ref_rel / best).sqrt(),
+                best,
+                if (ref_rel / best).sqrt() <= 0.1 { "" } else { "  (above the 1/10 target)" }
+            );
+            print_table(&case_rows);
+            plots(&args.out, &case, &case_rows)?;
+            rows.extend(case_rows);
+            write_csv(&args.out.join("results.csv"), &rows)?;
+        }
+    }
+    write_csv(&args.out.join("results.csv"), &rows)?;
+    eprintln!("wrote {}", args.out.join("results.csv").display());
+    Ok(())
+}
+
+fn write_csv(path: &Path, rows: &[Row]) -> std::io::Result<()> {
+    let mut s = String::from(HEADER);
+    s.push('\n');
+    for r in rows {
+        s.push_str(&r.csv());
+        s.push('\n');
+    }
+    std::fs::write(path, s)
+}
+
+fn print_table(rows: &[Row]) {
+    println!(
+        "{:<24} {:>5} {:>7} {:>11} {:>11} {:>10} {:>10} {:>8}",
+        "case", "n", "rays/px", "relMSE", "RMSE", "median", "p99", "s"
+    );
+    for r in rows {
+        println!(
+            "{:<24} {:>5} {:>7.1} {:>11.4e} {:>11.4e} {:>10.4} {:>10.4} {:>8.2}",
+            format!("{}/{}", r.config, r.method),
+            r.samples,
+            r.rays_per_pixel,
+            r.e.relmse,
+            r.e.rmse,
+            r.e.median_rel,
+            r.e.p99_rel,
+            r.seconds
+        );
+    }
+}
+
+fn plots(out: &Path, case: &str, rows: &[Row]) -> std::io::Result<()> {
+    let mut names: Vec<&str> = rows.iter().map(|r| r.method).collect();
+    names.dedup();
+    names.sort();
+    names.dedup();
+    for (kind, xl) in [("rays", "rays per pixel"), ("time", "seconds per frame")] {
+        let series: Vec<Series> = names
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let pts = rows
+                    .iter()
+                    .filter(|r| r.method == *m)
+                    .map(|r| {
+                        (
+                            if kind == "rays" {
+                                r.rays_per_pixel
+                            } else {
+                                r.seconds
+                            },
+                            r.e.relmse,
+                        )
+                    })
+                    .collect();
+                Series::new(*m, pts)
+                    .color(PALETTE[i % PALETTE.len()])
+                    .line(if i < PALETTE.len() {
+                        LineStyle::Solid
+                    } else {
+                        LineStyle::Dashed
+                    })
+                    .marker(Marker::Circle)
+            })
+            .collect();
+        let spec = PlotSpec {
+            title: format!("relMSE vs {kind}: {case}"),
+            x_label: xl.to_owned(),
+            y_label: "relMSE".to_owned(),
+            log_y: true,
+            ..PlotSpec::default()
+        };
+        write_plot(
+            out.join(format!("relmse_vs_{kind}_{case}.png")),
+            &spec,
+            &series,
+        )?;
+    }
+    Ok(())
+}
+
+/// The reference from `out/cache`, or rendered and cached (keyed by scene, map content, config,
+/// size and samples).
+fn load_or_render_reference(
+    args: &Args,
+    ig: &Integrand,
+    primary: &Primary,
+    map_name: &str,
+    map_hash: u64,
+) -> AnyResult<Reference> {
+    let cache = args.out.join("cache");
+    std::fs::create_dir_all(&cache)?;
+    let key = format!(
+        "ref_v1_{}_{}_{:016x}_{}_{}x{}_{}",
+        ig.scene.name,
+        map_name,
+        map_hash,
+        ig.config.name(),
+        primary.width,
+        primary.height,
+        args.ref_spp
+    );
+    let img_path = cache.join(format!("{key}.exr"));
+    let err_path = cache.join(format!("{key}_stderr.exr"));
+    if img_path.exists() && err_path.exists() {
+        if let (Ok(a), Ok(b)) = (EnvMap::load(&img_path), EnvMap::load(&err_path)) {
+            if a.width == primary.width && a.height == primary.height {
+                let px = |m: &EnvMap, k: usize| m.texel(k / m.width, k % m.width);
+                let image = HdrImage::from_pixels(
+                    a.width,
+                    a.height,
+                    (0..a.width * a.height).map(|k| px(&a, k)).collect(),
+                );
+                let stderr = (0..b.width * b.height).map(|k| px(&b, k).x).collect();
+                eprintln!("  reference from cache {}", img_path.display());
+                return Ok(Reference {
+                    image,
+                    stderr,
+                    spp: args.ref_spp,
+                });
+            }
+        }
+    }
+    let t = Instant::now();
+    let r = render::reference(ig, primary, args.ref_spp, 16);
+    eprintln!(
+        "  reference {} spp rendered in {:.1} s",
+        r.spp,
+        t.elapsed().as_secs_f64()
+    );
+    write_exr(&img_path, &r.image)?;
+    let e = HdrImage::from_pixels(
+        primary.width,
+        primary.height,
+        r.stderr.iter().map(|&s| DVec3::splat(s)).collect(),
+    );
+    write_exr(&err_path, &e)?;
+    Ok(r)
+}

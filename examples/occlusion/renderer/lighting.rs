@@ -1,0 +1,357 @@
+//! The environment as the occlusion renderer sees it: a **piecewise-constant** lat-long map
+//! (nearest texel, so texel sums are exact integrals and the light split is exact), its samplers,
+//! the compact-light split, and the SG mixture fitted to the remainder.
+//!
+//! * `radiance(ω)` = the texel containing ω.
+//! * Split (THEORY §11.3): clamp level `t` on luminance; remainder `R = L·min(1, t/Y)`, lights
+//!   `S = L − R`. Rule: `t` is the luminance above which the brightest texels cover
+//!   [`LIGHT_SHARE`] of the sphere, but at least [`MIN_CLAMP_RATIO`] × the mean luminance (so an
+//!   overcast map has no lights). The light texels are grouped into cells of `c × c` texels
+//!   (`c = max(1, width/512)`) for the BQ measure (power and centroid per cell).
+//! * Samplers: pbrt-v4's MIS-compensated density ∝ `max(Y − Ȳ, 0)` per solid angle on the full
+//!   map (`mis`) and on the remainder (`mis_split`), the light texels ∝ `Y_S` (NEE), and the
+//!   common module's uniform-floored sampler for `mis_basic`.
+//! * Known radiance of the BQ measure and of `mis_cv`'s control variate: the remainder `R` as
+//!   [`KNOWN_CELLS`] × [`KNOWN_CELLS`]/2 cells (power and centroid per cell); the split lights are
+//!   left to Monte Carlo, which samples them well. (Measured alternative: the SG mixture fitted to
+//!   the remainder, with its misfit left to MIS, was worse than plain MIS: see
+//!   `docs/occlusion.md`.) The SG mixture (`envprior::fit_sg_mixture`, 256 × 128 grid) is still
+//!   fitted: the fixed-direction plans use it as the control of their held-out references.
+
+use adaptive_bmc::envprior::{fit_sg_mixture, EnvFitOptions};
+use adaptive_bmc::prior::SgMixture;
+use adaptive_bmc::visibility::{KnownRadiance, PointLight};
+use glam::DVec3;
+use std::f64::consts::{PI, TAU};
+
+use crate::common::envmap::{dir_to_uv, luminance, EnvMap};
+use crate::common::envsampling::EnvSampler;
+
+/// Share of the sphere's solid angle the light texels may cover.
+pub const LIGHT_SHARE: f64 = 0.002;
+/// The clamp is at least this multiple of the mean luminance.
+pub const MIN_CLAMP_RATIO: f64 = 4.0;
+
+/// Columns of the cell grid (rows = half) that carries the known radiance into the BQ measure.
+pub const KNOWN_CELLS: usize = 128;
+
+/// The map as `cw × cw/2` point lights: each cell's power `Σ L_t Ω_t` at its luminance-weighted
+/// centroid (first order in the cell size, THEORY §11.7).
+pub fn map_cells(map: &EnvMap, cw: usize) -> Vec<PointLight> {
+    let (w, h) = (map.width, map.height);
+    let cw = cw.min(w).max(1);
+    let ch = (cw / 2).min(h).max(1);
+    let mut power = vec![DVec3::ZERO; cw * ch];
+    let mut dir = vec![DVec3::ZERO; cw * ch];
+    let mut centre = vec![DVec3::ZERO; cw * ch];
+    for i in 0..h {
+        let om = map.pixel_solid_angle(i);
+        let ci = i * ch / h;
+        for j in 0..w {
+            let c = ci * cw + j * cw / w;
+            let l = map.texel(i, j);
+            let d = map.pixel_center_dir(i, j);
+            power[c] += l * om;
+            dir[c] += d * (luminance(l) * om);
+            centre[c] += d * om;
+        }
+    }
+    (0..cw * ch)
+        .filter(|&c| power[c].max_element() > 0.0)
+        .map(|c| PointLight {
+            direction: if dir[c].length_squared() > 0.0 {
+                dir[c].normalize()
+            } else {
+                centre[c].normalize()
+            },
+            power: power[c],
+        })
+        .collect()
+}
+
+/// A piecewise-constant density over the texels of a lat-long grid, uniform in solid angle
+/// inside each texel.
+#[derive(Clone, Debug)]
+pub struct TexelDistribution {
+    width: usize,
+    height: usize,
+    marginal: Vec<f64>,
+    conditional: Vec<f64>,
+    /// Density per solid angle of each texel.
+    pdf: Vec<f64>,
+    cos_edges: Vec<f64>,
+}
+
+fn finish_cdf(c: &mut [f64]) -> f64 {
+    let total = *c.last().unwrap_or(&0.0);
+    if total > 0.0 {
+        for v in c.iter_mut() {
+            *v /= total;
+        }
+    } else {
+        let n = c.len() - 1;
+        for (i, v) in c.iter_mut().enumerate() {
+            *v = i as f64 / n.max(1) as f64;
+        }
+    }
+    total
+}
+
+fn pick(cdf: &[f64], u: f64) -> (usize, f64) {
+    let n = cdf.len() - 1;
+    let i = cdf.partition_point(|&c| c <= u).clamp(1, n) - 1;
+    let w = cdf[i + 1] - cdf[i];
+    let du = if w > 0.0 { (u - cdf[i]) / w } else { 0.5 };
+    (i, du.clamp(0.0, 1.0 - 1e-12))
+}
+
+impl TexelDistribution {
+    /// A density ∝ `weight[i·w + j]` per solid angle (weights ≥ 0); all-zero weights give the
+    /// uniform sphere.
+    pub fn new(width: usize, height: usize, weight: &[f64]) -> Self {
+        let cos_edges: Vec<f64> = (0..=height)
+            .map(|i| (i as f64 * PI / height as f64).cos())
+            .collect();
+        let omega = |i: usize| TAU / width as f64 * (cos_edges[i] - cos_edges[i + 1]);
+        let all_zero = weight.iter().all(|&w| w.is_nan() || w <= 0.0);
+        let wt = |k: usize| if all_zero { 1.0 } else { weight[k].max(0.0) };
+        let mut conditional = vec![0.0; height * (width + 1)];
+        let mut marginal = vec![0.0; height + 1];
+        for i in 0..height {
+            let row = &mut conditional[i * (width + 1)..(i + 1) * (width + 1)];
+            for j in 0..width {
+                row[j + 1] = row[j] + wt(i * width + j);
+            }
+            let s = finish_cdf(row);
+            marginal[i + 1] = marginal[i] + s * omega(i);
+        }
+        let total = finish_cdf(&mut marginal);
+        let pdf = (0..width * height)
+            .map(|k| if total > 0.0 { wt(k) / total } else { 0.0 })
+            .collect();
+        Self {
+            width,
+            height,
+            marginal,
+            conditional,
+            pdf,
+            cos_edges,
+        }
+    }
+
+    /// A direction and its pdf per solid angle.
+    pub fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
+        let (i, du) = pick(&self.marginal, u[0]);
+        let w = self.width;
+        let (j, dv) = pick(&self.conditional[i * (w + 1)..(i + 1) * (w + 1)], u[1]);
+        let (c0, c1) = (self.cos_edges[i], self.cos_edges[i + 1]);
+        let z = (c0 + (c1 - c0) * du).clamp(-1.0, 1.0);
+        let phi = TAU * (j as f64 + dv) / w as f64;
+        let s = (1.0 - z * z).max(0.0).sqrt();
+        (
+            DVec3::new(s * phi.cos(), s * phi.sin(), z),
+            self.pdf[i * w + j],
+        )
+    }
+
+    /// The pdf per solid angle at `dir`.
+    pub fn pdf(&self, dir: DVec3) -> f64 {
+        let (u, v) = dir_to_uv(dir);
+        let i = ((v * self.height as f64) as usize).min(self.height - 1);
+        let j = ((u * self.width as f64) as usize).min(self.width - 1);
+        self.pdf[i * self.width + j]
+    }
+}
+
+/// The split of the map into compact lights and a remainder.
+#[derive(Clone, Debug)]
+pub struct Split {
+    /// The clamp level (luminance).
+    pub clamp: f64,
+    /// Share of the sphere covered by light texels.
+    pub share: f64,
+    /// Share of the map's energy `∫ Y dω` in the lights.
+    pub energy: f64,
+    /// Light texels: (texel index, direction of its centre, S radiance, solid angle).
+    pub texels: Vec<(usize, DVec3, DVec3, f64)>,
+    /// Cells for the BQ measure.
+    pub cells: Vec<PointLight>,
+}
+
+/// Everything about the environment the estimators use.
+pub struct Lighting {
+    /// Name (file stem).
+    pub name: String,
+    /// The map (nearest-texel radiance).
+    pub map: EnvMap,
+    /// Remainder texels (RGB), row-major.
+    remainder: Vec<DVec3>,
+    /// Light-part texels (RGB), row-major (zero off the lights).
+    light: Vec<DVec3>,
+    /// The split.
+    pub split: Split,
+    /// The SG mixture fitted to the remainder (world frame).
+    pub mixture: SgMixture,
+    /// The remainder as [`KNOWN_CELLS`] cells (the BQ measure).
+    pub known: KnownRadiance,
+    /// Compensated density of the full map.
+    pub mis_env: TexelDistribution,
+    /// Compensated density of the remainder.
+    pub mis_remainder: TexelDistribution,
+    /// NEE over the light texels (∝ Y_S).
+    pub nee: TexelDistribution,
+    /// Today's sampler (bilinear-blurred luminance + 10 % uniform) for `mis_basic`.
+    pub basic: EnvSampler,
+    /// Mean luminance over the sphere.
+    pub mean_luminance: f64,
+    /// Relative L2 error of the mixture fit on the remainder.
+    pub fit_relative_l2: f64,
+}
+
+fn compensated(w: usize, h: usize, y: &[f64], omega: &[f64]) -> TexelDistribution {
+    let total: f64 = (0..w * h).map(|k| y[k] * omega[k / w]).sum();
+    let mean = total / (4.0 * PI);
+    let weight: Vec<f64> = y.iter().map(|&v| (v - mean).max(0.0)).collect();
+    TexelDistribution::new(w, h, &weight)
+}
+
+impl Lighting {
+    /// Prepares a map: sanitises texels (NaN/inf/negative → 0, counted), splits, fits.
+    pub fn new(name: &str, mut map: EnvMap) -> Result<Lighting, adaptive_bmc::Error> {
+        let (w, h) = (map.width, map.height);
+        let mut bad = 0usize;
+        for t in map.texels.iter_mut() {
+            for c in t.iter_mut() {
+                if !(c.is_finite() && *c >= 0.0) {
+                    *c = 0.0;
+                    bad += 1;
+                }
+            }
+        }
+        if bad > 0 {
+            eprintln!("{name}: {bad} non-finite or negative texel channels set to 0");
+        }
+        let omega: Vec<f64> = (0..h).map(|i| map.pixel_solid_angle(i)).collect();
+        let rgb: Vec<DVec3> = (0..w * h).map(|k| map.texel(k / w, k % w)).collect();
+        let y: Vec<f64> = rgb.iter().map(|&c| luminance(c)).collect();
+        let total_y: f64 = (0..w * h).map(|k| y[k] * omega[k / w]).sum();
+        let mean_luminance = total_y / (4.0 * PI);
+        // Clamp: the brightest texels covering LIGHT_SHARE of the sphere.
+        let mut order: Vec<usize> = (0..w * h).collect();
+        order.sort_by(|&a, &b| y[b].total_cmp(&y[a]));
+        let mut acc = 0.0;
+        let mut t = f64::INFINITY;
+        for &k in &order {
+            acc += omega[k / w];
+            if acc > LIGHT_SHARE * 4.0 * PI {
+                t = y[k];
+                break;
+            }
+        }
+        let clamp = t.max(MIN_CLAMP_RATIO * mean_luminance);
+        let mut remainder = rgb.clone();
+        let mut light = vec![DVec3::ZERO; w * h];
+        let mut texels = Vec::new();
+        let (mut share, mut energy) = (0.0, 0.0);
+        for k in 0..w * h {
+            if y[k] > clamp && clamp > 0.0 {
+                let r = rgb[k] * (clamp / y[k]);
+                remainder[k] = r;
+                light[k] = rgb[k] - r;
+                let (i, j) = (k / w, k % w);
+                texels.push((k, map.pixel_center_dir(i, j), light[k], omega[i]));
+                share += omega[i];
+                energy += luminance(light[k]) * omega[i];
+            }
+        }
+        share /= 4.0 * PI;
+        energy /= total_y.max(1e-300);
+        // Cells of c × c texels: power and power-weighted centroid.
+        let c = (w / 512).max(1);
+        let (cw, ch) = (w.div_ceil(c), h.div_ceil(c));
+        let mut cell_power = vec![DVec3::ZERO; cw * ch];
+        let mut cell_dir = vec![DVec3::ZERO; cw * ch];
+        for &(k, d, s, om) in &texels {
+            let cell = (k / w / c) * cw + (k % w) / c;
+            cell_power[cell] += s * om;
+            cell_dir[cell] += d * (luminance(s) * om).max(1e-300);
+        }
+        let cells: Vec<PointLight> = (0..cw * ch)
+            .filter(|&q| cell_power[q].max_element() > 0.0)
+            .map(|q| PointLight {
+                direction: cell_dir[q].normalize(),
+                power: cell_power[q],
+            })
+            .collect();
+        let remainder_map = EnvMap {
+            texels: remainder
+                .iter()
+                .map(|c| [c.x as f32, c.y as f32, c.z as f32])
+                .collect(),
+            ..map.clone()
+        };
+        let fit = fit_sg_mixture(
+            |d| remainder_map.lookup_nearest(d),
+            &EnvFitOptions {
+                width: 256,
+                height: 128,
+                ..EnvFitOptions::default()
+            },
+        )?;
+        let known = KnownRadiance::new(None, map_cells(&remainder_map, KNOWN_CELLS))?;
+        let y_rem: Vec<f64> = remainder.iter().map(|&c| luminance(c)).collect();
+        let y_light: Vec<f64> = light.iter().map(|&c| luminance(c)).collect();
+        Ok(Lighting {
+            name: name.to_owned(),
+            mis_env: compensated(w, h, &y, &omega),
+            mis_remainder: compensated(w, h, &y_rem, &omega),
+            nee: TexelDistribution::new(w, h, &y_light),
+            basic: EnvSampler::new(&map),
+            map,
+            remainder,
+            light,
+            split: Split {
+                clamp,
+                share,
+                energy,
+                texels,
+                cells,
+            },
+            mixture: fit.mixture,
+            known,
+            mean_luminance,
+            fit_relative_l2: fit.relative_l2,
+        })
+    }
+
+    fn index(&self, dir: DVec3) -> usize {
+        let (i, j) = self.map.pixel_of_dir(dir);
+        i * self.map.width + j
+    }
+
+    /// Radiance `L(ω)` (nearest texel).
+    pub fn radiance(&self, dir: DVec3) -> DVec3 {
+        self.map.lookup_nearest(dir)
+    }
+
+    /// The remainder `R(ω)`.
+    pub fn remainder(&self, dir: DVec3) -> DVec3 {
+        self.remainder[self.index(dir)]
+    }
+
+    /// The light part `S(ω)`.
+    pub fn light(&self, dir: DVec3) -> DVec3 {
+        self.light[self.index(dir)]
+    }
+
+    /// Whether the split found any light.
+    pub fn has_lights(&self) -> bool {
+        !self.split.texels.is_empty()
+    }
+
+    /// The known radiance of the BQ measure pointwise: the remainder `R` (the split lights are
+    /// left to Monte Carlo; [`KnownRadiance::integral`] is the cell sum of `R`).
+    pub fn known_value(&self, dir: DVec3) -> DVec3 {
+        self.remainder(dir)
+    }
+}

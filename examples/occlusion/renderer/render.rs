@@ -1,0 +1,238 @@
+//! Image passes: one estimator over every pixel (rayon over rows, optional progress bar), the
+//! method list, and the high-sample MIS reference with its own error estimate.
+//!
+//! Background pixels show the environment; a non-finite estimate is written as 0 and counted
+//! (never a NaN pixel).
+
+use std::time::Instant;
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::common::hdrimage::HdrImage;
+use crate::common::render::progress_bar;
+
+use super::estimators::{self, PixelValue, Stream};
+use super::fixed::{self, FixedPlans};
+use super::integrand::Integrand;
+use super::scene::{Pixel, Primary};
+
+/// The estimators of the study.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// QMC on the paper's fixed cosine directions, two levels.
+    Aqmc,
+    /// The paper's BMC on the same samples.
+    Abmc,
+    /// QMC on lobe-warped fixed directions.
+    AqmcLobe,
+    /// pbrt-v4-grade MIS.
+    Mis,
+    /// The previous renderer's MIS.
+    MisBasic,
+    /// NEE on the split lights + MIS on the remainder.
+    MisSplit,
+    /// MIS with the unoccluded known integrand as control variate.
+    MisCv,
+    /// BQ over the visibility on the MIS samples.
+    BqVisibility,
+    /// The crate's recommended configuration: split lights by NEE, BQ over the visibility for
+    /// the remainder on the split's samples.
+    AbmcEnv,
+}
+
+impl Method {
+    /// Every method, in table order.
+    pub const ALL: [Method; 9] = [
+        Method::Aqmc,
+        Method::Abmc,
+        Method::AqmcLobe,
+        Method::MisBasic,
+        Method::Mis,
+        Method::MisSplit,
+        Method::MisCv,
+        Method::BqVisibility,
+        Method::AbmcEnv,
+    ];
+
+    /// The name in `results.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Aqmc => "aqmc",
+            Method::Abmc => "abmc",
+            Method::AqmcLobe => "aqmc_lobe",
+            Method::Mis => "mis",
+            Method::MisBasic => "mis_basic",
+            Method::MisSplit => "mis_split",
+            Method::MisCv => "mis_cv",
+            Method::BqVisibility => "bq_visibility",
+            Method::AbmcEnv => "abmc_env",
+        }
+    }
+
+    /// Parses a name.
+    pub fn parse(s: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == s)
+    }
+
+    fn salt(self) -> u64 {
+        // mis / mis_cv / bq_visibility share the MIS stream, mis_split / abmc_env the split
+        // stream: same samples, so their differences are the estimators', not the samples'.
+        match self {
+            Method::Mis | Method::MisCv | Method::BqVisibility => 0x6d15,
+            Method::MisBasic => 0xba51c,
+            Method::MisSplit | Method::AbmcEnv => 0x5b11,
+            _ => 0xf1fed,
+        }
+    }
+}
+
+/// One rendered image with its cost.
+pub struct Rendered {
+    /// The image.
+    pub image: HdrImage,
+    /// Rays cast (shading rays; primary rays excluded, the same for every method).
+    pub rays: u64,
+    /// Wall-clock seconds of the pass.
+    pub seconds: f64,
+    /// Non-finite estimates replaced by 0.
+    pub non_finite: usize,
+    /// Pixels refined to level 2 (fixed-direction methods).
+    pub refined: Option<Vec<bool>>,
+}
+
+fn assemble(ig: &Integrand, primary: &Primary, values: Vec<PixelValue>, seconds: f64) -> Rendered {
+    let (width, height, pixels) = (primary.width, primary.height, &primary.pixels);
+    let mut image = HdrImage::new(width, height);
+    let mut rays = 0;
+    let mut non_finite = 0;
+    for (k, (p, v)) in pixels.iter().zip(values).enumerate() {
+        image.pixels[k] = match p {
+            Pixel::Background(d) => ig.light.radiance(*d),
+            Pixel::Surface(_) => {
+                rays += u64::from(v.rays);
+                if v.value.is_finite() {
+                    v.value
+                } else {
+                    non_finite += 1;
+                    DVec3::ZERO
+                }
+            }
+        };
+    }
+    Rendered {
+        image,
+        rays,
+        seconds,
+        non_finite,
+        refined: None,
+    }
+}
+
+/// Renders one per-pixel method (`replicate` picks the random streams).
+pub fn render(
+    ig: &Integrand,
+    primary: &Primary,
+    method: Method,
+    n: usize,
+    replicate: u64,
+    label: Option<&str>,
+) -> Rendered {
+    let (width, height, pixels) = (primary.width, primary.height, &primary.pixels);
+    let bq = estimators::visibility_rule();
+    let pb = label.map_or_else(indicatif::ProgressBar::hidden, |l| {
+        progress_bar(height as u64, l)
+    });
+    let t = Instant::now();
+    let values: Vec<PixelValue> = (0..height)
+        .into_par_iter()
+        .flat_map_iter(|y| {
+            let row: Vec<PixelValue> = (0..width)
+                .map(|x| {
+                    let k = y * width + x;
+                    let Pixel::Surface(sp) = &pixels[k] else {
+                        return PixelValue::default();
+                    };
+                    let mut s = if method == Method::MisBasic {
+                        Stream::random(k, method.salt(), replicate)
+                    } else {
+                        Stream::sobol(k, method.salt(), replicate)
+                    };
+                    match method {
+                        Method::Mis => estimators::mis(ig, sp, n, &mut s),
+                        Method::MisBasic => estimators::mis_basic(ig, sp, n, &mut s),
+                        Method::MisSplit => estimators::mis_split(ig, sp, n, &mut s),
+                        Method::MisCv => estimators::mis_cv(ig, sp, n, &mut s),
+                        Method::BqVisibility => estimators::bq_visibility(ig, sp, n, &mut s, &bq),
+                        Method::AbmcEnv => estimators::abmc_env(ig, sp, n, &mut s, &bq),
+                        Method::AqmcLobe => fixed::aqmc_lobe(ig, sp, n),
+                        Method::Aqmc | Method::Abmc => {
+                            unreachable!("fixed-plan methods render through render_fixed")
+                        }
+                    }
+                })
+                .collect();
+            pb.inc(1);
+            row
+        })
+        .collect();
+    pb.finish_and_clear();
+    assemble(ig, primary, values, t.elapsed().as_secs_f64())
+}
+
+/// Renders `aqmc` and `abmc` in one pass (same samples); both get the pass's time.
+pub fn render_fixed(ig: &Integrand, primary: &Primary, plans: &FixedPlans) -> (Rendered, Rendered) {
+    let t = Instant::now();
+    let (q, b, refined) = plans.render(ig, &primary.pixels);
+    let s = t.elapsed().as_secs_f64();
+    let mut rq = assemble(ig, primary, q, s);
+    let mut rb = assemble(ig, primary, b, s);
+    rq.refined = Some(refined.clone());
+    rb.refined = Some(refined);
+    (rq, rb)
+}
+
+/// A reference: the mean of `replicates` independent `mis` renders of `spp` samples each, and the
+/// per-pixel standard error of that mean (luminance).
+pub struct Reference {
+    /// The mean image.
+    pub image: HdrImage,
+    /// Per-pixel standard error of the mean (luminance).
+    pub stderr: Vec<f64>,
+    /// Samples per pixel in total.
+    pub spp: usize,
+}
+
+/// Renders the reference.
+pub fn reference(ig: &Integrand, primary: &Primary, spp: usize, replicates: usize) -> Reference {
+    let (width, height) = (primary.width, primary.height);
+    let per = (spp / replicates).max(2);
+    let mut sum = vec![DVec3::ZERO; width * height];
+    let mut sum2 = vec![0.0; width * height];
+    let pb = progress_bar(replicates as u64, "reference");
+    for r in 0..replicates {
+        let img = render(ig, primary, Method::Mis, per, 1000 + r as u64, None);
+        for (k, c) in img.image.pixels.iter().enumerate() {
+            sum[k] += *c;
+            let y = crate::common::envmap::luminance(*c);
+            sum2[k] += y * y;
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let rn = replicates as f64;
+    let mut image = HdrImage::new(width, height);
+    let mut stderr = vec![0.0; width * height];
+    for k in 0..width * height {
+        let m = sum[k] / rn;
+        image.pixels[k] = m;
+        let ym = crate::common::envmap::luminance(m);
+        let var = ((sum2[k] / rn - ym * ym) * rn / (rn - 1.0).max(1.0)).max(0.0);
+        stderr[k] = (var / rn).sqrt();
+    }
+    Reference {
+        image,
+        stderr,
+        spp: per * replicates,
+    }
+}

@@ -1,0 +1,173 @@
+//! BQ over the visibility (`src/visibility.rs`) against closed forms and brute-force integrals.
+
+use adaptive_bmc::envprior::constant_mixture;
+use adaptive_bmc::prelude::*;
+use adaptive_bmc::prior::RgbLobe;
+use adaptive_bmc::visibility::{KnownRadiance, LengthScale, PointLight, VisibilityQuadrature};
+use glam::DVec3;
+
+fn sky() -> KnownRadiance {
+    KnownRadiance::new(Some(constant_mixture(DVec3::ONE).unwrap()), Vec::new()).unwrap()
+}
+
+fn dirs(n: usize) -> Vec<DVec3> {
+    Fibonacci.generate(n).unwrap().directions().to_vec()
+}
+
+/// A product Gauss-free midpoint rule on the hemisphere (θ, φ), fine enough for smooth integrands.
+fn hemisphere_sum(n: usize, f: impl Fn(DVec3) -> f64) -> f64 {
+    let (nt, np) = (n, 4 * n);
+    let mut s = 0.0;
+    for i in 0..nt {
+        let t = (i as f64 + 0.5) * std::f64::consts::FRAC_PI_2 / nt as f64;
+        for j in 0..np {
+            let p = (j as f64 + 0.5) * std::f64::consts::TAU / np as f64;
+            let w = DVec3::new(t.sin() * p.cos(), t.sin() * p.sin(), t.cos());
+            s += f(w) * t.sin();
+        }
+    }
+    s * (std::f64::consts::FRAC_PI_2 / nt as f64) * (std::f64::consts::TAU / np as f64)
+}
+
+#[test]
+fn unoccluded_is_exact_and_fully_occluded_is_near_zero() {
+    let bq = VisibilityQuadrature::new(LengthScale::Fixed(0.4), 1e-6).unwrap();
+    let m = SgMeasure::diffuse(0.7).unwrap();
+    let x = dirs(40);
+    let e = bq
+        .integrate(&Frame::default(), &m, &sky(), &x, &vec![1.0; 40])
+        .unwrap();
+    assert!((e.mean - DVec3::splat(0.7)).abs().max_element() < 1e-13);
+    assert_eq!(e.unoccluded, e.mean);
+    let e = bq
+        .integrate(&Frame::default(), &m, &sky(), &x, &vec![0.0; 40])
+        .unwrap();
+    assert!(e.mean.max_element() < 0.01 * 0.7, "{:?}", e.mean);
+}
+
+#[test]
+fn embedding_matches_brute_force() {
+    // Mixture of a constant and a coloured lobe, plus one point light, against a glossy measure.
+    let mix = SgMixture::new(vec![
+        RgbLobe {
+            shape: SphericalGaussian::new(DVec3::Z, 0.0, 1.0).unwrap(),
+            color: DVec3::new(0.2, 0.3, 0.4),
+        },
+        RgbLobe {
+            shape: SphericalGaussian::new(DVec3::new(0.6, 0.0, 0.8), 8.0, 1.0).unwrap(),
+            color: DVec3::new(2.0, 1.0, 0.5),
+        },
+    ])
+    .unwrap();
+    let light = PointLight {
+        direction: DVec3::new(0.0, 0.6, 0.8),
+        power: DVec3::new(0.5, 0.4, 0.1),
+    };
+    let known = KnownRadiance::new(Some(mix.clone()), vec![light]).unwrap();
+    let measure = SgMeasure::glossy(
+        SphericalGaussian::new(DVec3::new(0.3, 0.0, 0.954).normalize(), 20.0, 3.0).unwrap(),
+    )
+    .plus(&SgMeasure::diffuse(0.5).unwrap());
+    let kernel = SeKernel::new(0.3, 1.0).unwrap();
+    let x = DVec3::new(0.2, 0.1, 0.97).normalize();
+    let frame = Frame::default();
+    let z = VisibilityQuadrature::embedding(&kernel, &frame, &measure, &known, x);
+    for c in 0..3 {
+        let brute = hemisphere_sum(400, |w| {
+            kernel.eval(x, w) * mix.value(w)[c] * measure.density(w)
+        }) + kernel.eval(x, light.direction)
+            * light.power[c]
+            * measure.density(light.direction);
+        assert!(
+            (z[c] - brute).abs() < 1e-4 * brute.abs(),
+            "channel {c}: {} vs {brute}",
+            z[c]
+        );
+    }
+    // ∫μ likewise.
+    let i = known.integral(&frame, &measure);
+    for c in 0..3 {
+        let brute = hemisphere_sum(400, |w| mix.value(w)[c] * measure.density(w))
+            + light.power[c] * measure.density(light.direction);
+        assert!((i[c] - brute).abs() < 1e-4 * brute, "{c}");
+    }
+}
+
+#[test]
+fn converges_to_a_partially_occluded_integral() {
+    // Uniform sky, diffuse measure, V = 0 above elevation cos θ > 0.8 (a cap): the exact answer is
+    // ρ (1 − (1 − 0.8²)) ... i.e. ∫ cos/π over θ with cos θ ≤ 0.8 = 0.8² = 0.64 (times ρ).
+    let bq = VisibilityQuadrature::new(LengthScale::default_grid(), 1e-4).unwrap();
+    let m = SgMeasure::diffuse(1.0).unwrap();
+    let x = dirs(300);
+    let v: Vec<f64> = x
+        .iter()
+        .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
+        .collect();
+    let e = bq.integrate(&Frame::default(), &m, &sky(), &x, &v).unwrap();
+    assert!((e.mean.x - 0.64).abs() < 0.01, "{}", e.mean.x);
+    // A tilted frame: the cap is in world coordinates now, the answer is the same.
+    let frame = Frame::from_normal(DVec3::new(0.6, 0.0, 0.8)).unwrap();
+    let e2 = bq.integrate(&frame, &m, &sky(), &x, &v).unwrap();
+    assert!((e2.mean.x - 0.64).abs() < 0.01, "{}", e2.mean.x);
+}
+
+#[test]
+fn recommended_rule_estimates_lie_in_the_feasible_box() {
+    let bq = VisibilityQuadrature::recommended();
+    let m = SgMeasure::diffuse(0.8).unwrap();
+    let x = dirs(24);
+    // An adversarial alternating pattern.
+    let v: Vec<f64> = (0..24).map(|i| (i % 2) as f64).collect();
+    let e = bq.integrate(&Frame::default(), &m, &sky(), &x, &v).unwrap();
+    assert!(e.mean.min_element() >= 0.0 && e.mean.max_element() <= 0.8 + 1e-12);
+    assert!([0.01, 0.03, 0.1, 0.3].contains(&e.noise_ratio));
+}
+
+#[test]
+fn bad_input_is_a_typed_error() {
+    let bq = VisibilityQuadrature::new(LengthScale::Fixed(0.4), 1e-6).unwrap();
+    let m = SgMeasure::diffuse(0.8).unwrap();
+    let f = Frame::default();
+    let x = dirs(4);
+    assert!(matches!(
+        bq.integrate(&f, &m, &sky(), &[], &[]),
+        Err(Error::Empty { .. })
+    ));
+    assert!(matches!(
+        bq.integrate(&f, &m, &sky(), &x, &[1.0; 3]),
+        Err(Error::LengthMismatch { .. })
+    ));
+    assert!(matches!(
+        bq.integrate(&f, &m, &sky(), &x, &[1.0, f64::NAN, 1.0, 1.0]),
+        Err(Error::NonFiniteSample { index: 1, .. })
+    ));
+    let mut bad = x.clone();
+    bad[2] = DVec3::new(f64::NAN, 0.0, 1.0);
+    assert!(matches!(
+        bq.integrate(&f, &m, &sky(), &bad, &[1.0; 4]),
+        Err(Error::NonFiniteDirection { index: 2, .. })
+    ));
+    bad[2] = DVec3::new(0.0, 0.0, 2.0);
+    assert!(matches!(
+        bq.integrate(&f, &m, &sky(), &bad, &[1.0; 4]),
+        Err(Error::NonUnitDirection { index: 2, .. })
+    ));
+    assert!(VisibilityQuadrature::new(LengthScale::Fixed(-1.0), 1e-6).is_err());
+    assert!(VisibilityQuadrature::new(LengthScale::MaxLikelihood(vec![]), 1e-6).is_err());
+    assert!(VisibilityQuadrature::new(LengthScale::Fixed(0.3), f64::NAN).is_err());
+    assert!(VisibilityQuadrature::with_noise_grid(LengthScale::Fixed(0.3), vec![]).is_err());
+    let l = PointLight {
+        direction: DVec3::Z,
+        power: DVec3::new(-1.0, 0.0, 0.0),
+    };
+    assert!(KnownRadiance::new(None, vec![l]).is_err());
+    let l = PointLight {
+        direction: DVec3::new(0.0, 0.0, 0.5),
+        power: DVec3::ONE,
+    };
+    assert!(matches!(
+        KnownRadiance::new(None, vec![l]),
+        Err(Error::NonUnitDirection { .. })
+    ));
+}
