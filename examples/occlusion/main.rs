@@ -183,11 +183,11 @@ fn main() -> AnyResult<()> {
         let hash = map.content_hash();
         let light = Lighting::new(&name, map)?;
         eprintln!(
-            "{name}: split clamp {:.3} ({:.2} % of the sphere, {:.1} % of the energy, {} cells); SG fit of the remainder: {} lobes, rel. L2 {:.3}; {:.1} s",
-            light.split.clamp,
-            100.0 * light.split.share,
-            100.0 * light.split.energy,
-            light.split.cells.len(),
+            "{name}: split clamp {:.3} ({:.2} % of the sphere, {:.1} % of the energy, {} lights); SG fit of the remainder: {} lobes, rel. L2 {:.3}; {:.1} s",
+            light.split.clamp_level(),
+            100.0 * light.split.sphere_share(),
+            100.0 * light.split.energy_share(),
+            light.split.lights().len(),
             light.mixture.lobes().len(),
             light.fit_relative_l2,
             t.elapsed().as_secs_f64()

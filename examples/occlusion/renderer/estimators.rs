@@ -219,7 +219,11 @@ fn split_samples(
     let mut nee = Vec::with_capacity(n_light);
     let o = ig.origin(sp);
     for i in 0..n_light {
-        let (world, p) = ig.light.nee.sample(stream.get2(i as u32, 8));
+        let u_select = stream.get2(i as u32, 10)[0];
+        let Some(ls) = ig.light.split.sample(u_select, stream.get2(i as u32, 8)) else {
+            continue;
+        };
+        let (world, p) = (ls.direction, ls.pdf);
         let local = sp.frame.to_local(world);
         let rho = brdf.eval_cos(sp.wo, local);
         if !(rho > 0.0 && p > 0.0) {
@@ -229,7 +233,7 @@ fn split_samples(
         let vis = if ig.scene.accel.occluded(o, world, 0.0) {
             0.0
         } else {
-            value += ig.light.light(world) * (rho / (p * n_light as f64));
+            value += ls.radiance * (rho / (p * n_light as f64));
             1.0
         };
         nee.push((local, vis));

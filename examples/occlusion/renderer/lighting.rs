@@ -3,11 +3,10 @@
 //! the compact-light split, and the SG mixture fitted to the remainder.
 //!
 //! * `radiance(ω)` = the texel containing ω.
-//! * Split (THEORY §11.3): clamp level `t` on luminance; remainder `R = L·min(1, t/Y)`, lights
-//!   `S = L − R`. Rule: `t` is the luminance above which the brightest texels cover
-//!   [`LIGHT_SHARE`] of the sphere, but at least [`MIN_CLAMP_RATIO`] × the mean luminance (so an
-//!   overcast map has no lights). The light texels are grouped into cells of `c × c` texels
-//!   (`c = max(1, width/512)`) for the BQ measure (power and centroid per cell).
+//! * Split (THEORY §11.3): the crate's `lights::LightSplit` with its default `ClampRule` (the
+//!   same rule as `paper_fig1`: light texels cover ≤ 0.2 % of the sphere, clamp ≥ 8× the mean
+//!   luminance, no split below 0.5 % of the energy), nearest-texel reconstruction; remainder
+//!   `R = L·min(1, t/Y)`, lights `S = L − R`; NEE by the split's own sampler and pdf.
 //! * Samplers: pbrt-v4's MIS-compensated density ∝ `max(Y − Ȳ, 0)` per solid angle on the full
 //!   map (`mis`) and on the remainder (`mis_split`), the light texels ∝ `Y_S` (NEE), and the
 //!   common module's uniform-floored sampler for `mis_basic`.
@@ -19,6 +18,7 @@
 //!   fitted: the fixed-direction plans use it as the control of their held-out references.
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFitOptions};
+use adaptive_bmc::lights::{LatLongMap, LightSplit, Reconstruction, SplitOptions};
 use adaptive_bmc::prior::SgMixture;
 use adaptive_bmc::visibility::{KnownRadiance, PointLight};
 use glam::DVec3;
@@ -26,11 +26,6 @@ use std::f64::consts::{PI, TAU};
 
 use crate::common::envmap::{dir_to_uv, luminance, EnvMap};
 use crate::common::envsampling::EnvSampler;
-
-/// Share of the sphere's solid angle the light texels may cover.
-pub const LIGHT_SHARE: f64 = 0.002;
-/// The clamp is at least this multiple of the mean luminance.
-pub const MIN_CLAMP_RATIO: f64 = 4.0;
 
 /// Columns of the cell grid (rows = half) that carries the known radiance into the BQ measure.
 pub const KNOWN_CELLS: usize = 128;
@@ -163,33 +158,14 @@ impl TexelDistribution {
     }
 }
 
-/// The split of the map into compact lights and a remainder.
-#[derive(Clone, Debug)]
-pub struct Split {
-    /// The clamp level (luminance).
-    pub clamp: f64,
-    /// Share of the sphere covered by light texels.
-    pub share: f64,
-    /// Share of the map's energy `∫ Y dω` in the lights.
-    pub energy: f64,
-    /// Light texels: (texel index, direction of its centre, S radiance, solid angle).
-    pub texels: Vec<(usize, DVec3, DVec3, f64)>,
-    /// Cells for the BQ measure.
-    pub cells: Vec<PointLight>,
-}
-
 /// Everything about the environment the estimators use.
 pub struct Lighting {
     /// Name (file stem).
     pub name: String,
     /// The map (nearest-texel radiance).
     pub map: EnvMap,
-    /// Remainder texels (RGB), row-major.
-    remainder: Vec<DVec3>,
-    /// Light-part texels (RGB), row-major (zero off the lights).
-    light: Vec<DVec3>,
-    /// The split.
-    pub split: Split,
+    /// The split (nearest-texel reconstruction).
+    pub split: LightSplit,
     /// The SG mixture fitted to the remainder (world frame).
     pub mixture: SgMixture,
     /// The remainder as [`KNOWN_CELLS`] cells (the BQ measure).
@@ -198,8 +174,6 @@ pub struct Lighting {
     pub mis_env: TexelDistribution,
     /// Compensated density of the remainder.
     pub mis_remainder: TexelDistribution,
-    /// NEE over the light texels (∝ Y_S).
-    pub nee: TexelDistribution,
     /// Today's sampler (bilinear-blurred luminance + 10 % uniform) for `mis_basic`.
     pub basic: EnvSampler,
     /// Mean luminance over the sphere.
@@ -236,60 +210,21 @@ impl Lighting {
         let y: Vec<f64> = rgb.iter().map(|&c| luminance(c)).collect();
         let total_y: f64 = (0..w * h).map(|k| y[k] * omega[k / w]).sum();
         let mean_luminance = total_y / (4.0 * PI);
-        // Clamp: the brightest texels covering LIGHT_SHARE of the sphere.
-        let mut order: Vec<usize> = (0..w * h).collect();
-        order.sort_by(|&a, &b| y[b].total_cmp(&y[a]));
-        let mut acc = 0.0;
-        let mut t = f64::INFINITY;
-        for &k in &order {
-            acc += omega[k / w];
-            if acc > LIGHT_SHARE * 4.0 * PI {
-                t = y[k];
-                break;
-            }
-        }
-        let clamp = t.max(MIN_CLAMP_RATIO * mean_luminance);
-        let mut remainder = rgb.clone();
-        let mut light = vec![DVec3::ZERO; w * h];
-        let mut texels = Vec::new();
-        let (mut share, mut energy) = (0.0, 0.0);
-        for k in 0..w * h {
-            if y[k] > clamp && clamp > 0.0 {
-                let r = rgb[k] * (clamp / y[k]);
-                remainder[k] = r;
-                light[k] = rgb[k] - r;
-                let (i, j) = (k / w, k % w);
-                texels.push((k, map.pixel_center_dir(i, j), light[k], omega[i]));
-                share += omega[i];
-                energy += luminance(light[k]) * omega[i];
-            }
-        }
-        share /= 4.0 * PI;
-        energy /= total_y.max(1e-300);
-        // Cells of c × c texels: power and power-weighted centroid.
-        let c = (w / 512).max(1);
-        let (cw, ch) = (w.div_ceil(c), h.div_ceil(c));
-        let mut cell_power = vec![DVec3::ZERO; cw * ch];
-        let mut cell_dir = vec![DVec3::ZERO; cw * ch];
-        for &(k, d, s, om) in &texels {
-            let cell = (k / w / c) * cw + (k % w) / c;
-            cell_power[cell] += s * om;
-            cell_dir[cell] += d * (luminance(s) * om).max(1e-300);
-        }
-        let cells: Vec<PointLight> = (0..cw * ch)
-            .filter(|&q| cell_power[q].max_element() > 0.0)
-            .map(|q| PointLight {
-                direction: cell_dir[q].normalize(),
-                power: cell_power[q],
-            })
-            .collect();
+        let ll = LatLongMap::new(w, h, map.texels.clone())?;
+        let split = LightSplit::new(
+            &ll,
+            &SplitOptions {
+                reconstruction: Reconstruction::Nearest,
+                ..SplitOptions::default()
+            },
+        )?;
         let remainder_map = EnvMap {
-            texels: remainder
-                .iter()
-                .map(|c| [c.x as f32, c.y as f32, c.z as f32])
-                .collect(),
+            texels: split.remainder().texels().to_vec(),
             ..map.clone()
         };
+        let remainder: Vec<DVec3> = (0..w * h)
+            .map(|k| remainder_map.texel(k / w, k % w))
+            .collect();
         let fit = fit_sg_mixture(
             |d| remainder_map.lookup_nearest(d),
             &EnvFitOptions {
@@ -300,33 +235,18 @@ impl Lighting {
         )?;
         let known = KnownRadiance::new(None, map_cells(&remainder_map, KNOWN_CELLS))?;
         let y_rem: Vec<f64> = remainder.iter().map(|&c| luminance(c)).collect();
-        let y_light: Vec<f64> = light.iter().map(|&c| luminance(c)).collect();
         Ok(Lighting {
             name: name.to_owned(),
             mis_env: compensated(w, h, &y, &omega),
             mis_remainder: compensated(w, h, &y_rem, &omega),
-            nee: TexelDistribution::new(w, h, &y_light),
             basic: EnvSampler::new(&map),
             map,
-            remainder,
-            light,
-            split: Split {
-                clamp,
-                share,
-                energy,
-                texels,
-                cells,
-            },
+            split,
             mixture: fit.mixture,
             known,
             mean_luminance,
             fit_relative_l2: fit.relative_l2,
         })
-    }
-
-    fn index(&self, dir: DVec3) -> usize {
-        let (i, j) = self.map.pixel_of_dir(dir);
-        i * self.map.width + j
     }
 
     /// Radiance `L(ω)` (nearest texel).
@@ -336,17 +256,17 @@ impl Lighting {
 
     /// The remainder `R(ω)`.
     pub fn remainder(&self, dir: DVec3) -> DVec3 {
-        self.remainder[self.index(dir)]
+        self.split.remainder_radiance(dir)
     }
 
     /// The light part `S(ω)`.
     pub fn light(&self, dir: DVec3) -> DVec3 {
-        self.light[self.index(dir)]
+        self.split.light_radiance(dir)
     }
 
     /// Whether the split found any light.
     pub fn has_lights(&self) -> bool {
-        !self.split.texels.is_empty()
+        !self.split.is_empty()
     }
 
     /// The known radiance of the BQ measure pointwise: the remainder `R` (the split lights are
