@@ -193,10 +193,7 @@ impl FixedPlans {
                 let refine = criterion.should_refine(&LevelInfo {
                     level: 1,
                     values: &values,
-                    estimate: Estimate {
-                        mean: DVec3::ZERO,
-                        variance: DVec3::ZERO,
-                    },
+                    estimate: Estimate::new(DVec3::ZERO, DVec3::ZERO),
                     scaled_std: None,
                 });
                 let mut stream = Stream::random(k, 0xf2, 0);
