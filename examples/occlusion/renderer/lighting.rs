@@ -27,8 +27,9 @@ use std::f64::consts::{PI, TAU};
 use crate::common::envmap::{dir_to_uv, luminance, EnvMap};
 use crate::common::envsampling::EnvSampler;
 
-/// Columns of the cell grid (rows = half) that carries the known radiance into the BQ measure.
-pub const KNOWN_CELLS: usize = 128;
+/// Columns of the cell grid (rows = half) that carries the known radiance into the BQ measure
+/// (64 × 32 gave the same relMSE within 1 % as 128 × 64 on two maps, at 2.5× less cost).
+pub const KNOWN_CELLS: usize = 64;
 
 /// The map as `cw × cw/2` point lights: each cell's power `Σ L_t Ω_t` at its luminance-weighted
 /// centroid (first order in the cell size, THEORY §11.7).
