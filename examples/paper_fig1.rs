@@ -24,6 +24,7 @@ use adaptive_bmc::envprior::{fit_sg_mixture, EnvFit, EnvFitOptions};
 use adaptive_bmc::hyper::{
     self, fibonacci_sphere, FitOptions, FittedHyper, MeanModel, TrainingSet,
 };
+use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
 use adaptive_bmc::prelude::*;
 use clap::Parser;
 use common::abmc::{
@@ -112,6 +113,17 @@ struct MapContext {
     reference: HdrImage,
     env_fit: EnvFit,
     average: DVec3,
+    split: SplitContext,
+}
+
+/// The map split into compact lights and a bounded remainder (`adaptive_bmc::lights`, the
+/// crate's default clamp rule), with the remainder's samplers and SG-mixture fit.
+struct SplitContext {
+    split: LightSplit,
+    remainder: EnvMap,
+    sampler: EnvSampler,
+    light: EnvSampler,
+    env_fit: EnvFit,
 }
 
 fn main() -> AnyResult<()> {
@@ -202,7 +214,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
     let mut rows = Vec::new();
     let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
     for cfg in &configs {
-        let plans = build_plans(args, &ctx, cfg)?;
+        let (plans, split_plans) = build_plans(args, &ctx, cfg)?;
         let mut mask = vec![false; ctx.surface.len()];
         let mut images = Vec::new();
         for method in [
@@ -235,6 +247,30 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             ("mis", &|| render_mis_pbrt(&sc, &mask, lo, hi)),
             ("mis_basic", &|| render_mis(&sc, &mask, lo, hi)),
         ];
+        // The split rows: the lights' exact integral (no samples: no visibility here) plus an
+        // estimator of the remainder at the same samples per pixel.
+        let ss = ctx.split_scenario(args.seed);
+        for method in [Method::AbmcEnv, Method::AbmcLobe] {
+            let t = Instant::now();
+            let (img, _) = render_with(&ss, &split_plans, method, Some(&mask));
+            let name = match method {
+                Method::AbmcLobe => "abmc_split",
+                m => m.name(),
+            };
+            rows.push(row(&ctx, name, cfg, &img, &mask, t.elapsed().as_secs_f64()));
+            images.push((name, img));
+        }
+        let t = Instant::now();
+        let img = render_mis_pbrt(&ss, &mask, lo, hi);
+        rows.push(row(
+            &ctx,
+            "mis_split",
+            cfg,
+            &img,
+            &mask,
+            t.elapsed().as_secs_f64(),
+        ));
+        images.push(("mis_split", img));
         for (name, draw) in mis_rows {
             let t = Instant::now();
             let img = draw();
@@ -335,7 +371,9 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         t.elapsed().as_secs_f64()
     );
     let average = env_fit.average;
+    let split = split_map(&name, &map)?;
     Ok(MapContext {
+        split,
         sampler: EnvSampler::new(&map),
         light: EnvSampler::compensated(&map),
         reference: reference.radiance,
@@ -349,6 +387,38 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
     })
 }
 
+/// Splits the map's compact lights off by the crate's default rule (the same rule the occlusion
+/// renderer uses) and fits the SG-mixture prior on the remainder.
+fn split_map(name: &str, map: &EnvMap) -> AnyResult<SplitContext> {
+    let t = Instant::now();
+    let ll = LatLongMap::new(map.width, map.height, map.texels.clone())?;
+    let split = LightSplit::new(&ll, &SplitOptions::default())?;
+    let remainder = EnvMap {
+        name: format!("{}_remainder", map.name),
+        width: map.width,
+        height: map.height,
+        texels: split.remainder().texels().to_vec(),
+    };
+    let env_fit = fit_sg_mixture(|d| remainder.lookup(d), &EnvFitOptions::default())?;
+    eprintln!(
+        "{name}: light split: {} lights, {:.3} % of the sphere, {:.1} % of the energy (clamp {:.3e}); remainder SG mixture {} lobes, relative L2 {:.3} ({:.1} s)",
+        split.lights().len(),
+        100.0 * split.sphere_share(),
+        100.0 * split.energy_share(),
+        split.clamp_level(),
+        env_fit.mixture.lobes().len(),
+        env_fit.relative_l2,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(SplitContext {
+        sampler: EnvSampler::new(&remainder),
+        light: EnvSampler::compensated(&remainder),
+        remainder,
+        split,
+        env_fit,
+    })
+}
+
 impl MapContext {
     fn scenario(&self, seed: u64) -> Scenario<'_> {
         Scenario {
@@ -359,6 +429,21 @@ impl MapContext {
             pixels: &self.frame,
             mixture: &self.env_fit.mixture,
             seed,
+            lights: None,
+        }
+    }
+
+    /// The split scenario: the remainder as the environment, the lights added exactly.
+    fn split_scenario(&self, seed: u64) -> Scenario<'_> {
+        Scenario {
+            map: &self.split.remainder,
+            sampler: &self.split.sampler,
+            light: &self.split.light,
+            scene: &self.scene,
+            pixels: &self.frame,
+            mixture: &self.split.env_fit.mixture,
+            seed,
+            lights: Some(&self.split.split),
         }
     }
 }
@@ -380,10 +465,23 @@ fn fit(
     )
 }
 
-fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> {
-    let t = Instant::now();
+/// The environment a set of plans models: the whole map, or the remainder of the light split.
+struct Environment<'a> {
+    map: &'a EnvMap,
+    mixture: &'a SgMixture,
+    average: DVec3,
+}
+
+/// Fits one prior pair per material (constant mean, SG-mixture residual) by the crate's default
+/// rule on the levels' union, for radiance `env`; also returns a description of the fit.
+fn fit_priors(
+    args: &Args,
+    ctx: &MapContext,
+    cfg: &Config,
+    env: &Environment,
+) -> AnyResult<(Vec<common::abmc::PriorPair>, String)> {
     let union = cfg.levels[0].concat(&cfg.levels[1])?;
-    let f = |d: DVec3| ctx.map.lookup(d);
+    let f = |d: DVec3| env.map.lookup(d);
     let normals = fibonacci_sphere(256, 0.5);
     // The held-out rule scores integrals of a measure: by default the diffuse one, and the
     // fitted prior is shared by every sphere (the GP models the radiance, not the BRDF); with
@@ -405,18 +503,13 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
                 continue;
             }
         }
-        let training =
-            samples
-                .clone()
-                .with_references(&measure, 4096, Some(&ctx.env_fit.mixture), f)?;
-        let h_const = fit(&training, &measure, MeanModel::Constant(ctx.average))?;
-        let h_mix = fit(
-            &training,
-            &measure,
-            MeanModel::Mixture(ctx.env_fit.mixture.clone()),
-        )?;
+        let training = samples
+            .clone()
+            .with_references(&measure, 4096, Some(env.mixture), f)?;
+        let h_const = fit(&training, &measure, MeanModel::Constant(env.average))?;
+        let h_mix = fit(&training, &measure, MeanModel::Mixture(env.mixture.clone()))?;
         priors.push((
-            h_const.prior(ConstantMean(ctx.average))?,
+            h_const.prior(ConstantMean(env.average))?,
             h_mix.prior(ConstantMean::ZERO)?,
         ));
         fitted.push(format!(
@@ -432,24 +525,44 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<Plans> 
             h_mix.noise_ratio
         ));
     }
+    Ok((priors, fitted.join(", ")))
+}
+
+/// The plans of one configuration: on the whole map (the paper's rows) and on the remainder of
+/// the light split (the split rows), with one colour-entropy threshold.
+fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans, Plans)> {
+    let t = Instant::now();
+    let whole = Environment {
+        map: &ctx.map,
+        mixture: &ctx.env_fit.mixture,
+        average: ctx.average,
+    };
+    let rest = Environment {
+        map: &ctx.split.remainder,
+        mixture: &ctx.split.env_fit.mixture,
+        average: ctx.split.env_fit.average,
+    };
+    let (priors, fitted) = fit_priors(args, ctx, cfg, &whole)?;
+    let (split_priors, split_fitted) = fit_priors(args, ctx, cfg, &rest)?;
     let fit_seconds = t.elapsed().as_secs_f64();
     let mut plans = Plans::new(&ctx.scene, &cfg.levels, &priors)?;
+    let mut split_plans = Plans::new(&ctx.scene, &cfg.levels, &split_priors)?;
     plans.threshold = match args.threshold {
         Some(t) => ColorEntropy::new(t)?.threshold(),
         None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
     };
+    split_plans.threshold = plans.threshold;
     eprintln!(
-        "{}: {} {}+{}: constant/SG-mixture mean: {}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
+        "{}: {} {}+{}: constant/SG-mixture mean: {fitted}; on the remainder: {split_fitted}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
         ctx.name,
         cfg.point_set,
         cfg.n1,
         cfg.n2,
-        fitted.join(", "),
         plans.threshold,
         fit_seconds,
         t.elapsed().as_secs_f64() - fit_seconds
     );
-    Ok(plans)
+    Ok((plans, split_plans))
 }
 
 fn row(

@@ -75,6 +75,7 @@ fn abmc_and_aqmc_land_near_the_exact_radiance() {
         pixels: &pixels,
         mixture: &mix,
         seed: 3,
+        lights: None,
     };
     let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
     let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
@@ -184,4 +185,74 @@ fn lobe_bins_integrate_the_lobe_mass() {
             );
         }
     }
+}
+
+/// The split plumbing: a smooth sky plus a small, very bright sun. MIS on the remainder plus the
+/// lights' exact integral (`mis_split`) and `abmc_env` land on the same radiance as a
+/// high-sample MIS of the whole map, and `abmc_env` beats the whole-map MIS at equal samples.
+#[test]
+fn split_rows_agree_with_the_whole_map() {
+    use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
+    let (_, scene, mix) = setup();
+    let sun = DVec3::new(0.4, -0.3, 0.85).normalize();
+    let map = EnvMap::from_dir_fn(512, 256, |d| {
+        mix.value(d)
+            + if d.dot(sun) > 0.9995 {
+                DVec3::splat(2e3)
+            } else {
+                DVec3::ZERO
+            }
+    });
+    let pixels = scene.trace();
+    let ll = LatLongMap::new(map.width, map.height, map.texels.clone()).unwrap();
+    let split = LightSplit::new(&ll, &SplitOptions::default()).unwrap();
+    assert_eq!(split.lights().len(), 1);
+    let rest = EnvMap {
+        name: "rest".into(),
+        width: map.width,
+        height: map.height,
+        texels: split.remainder().texels().to_vec(),
+    };
+    let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
+    let (rs, rl) = (EnvSampler::new(&rest), EnvSampler::compensated(&rest));
+    let whole = Scenario {
+        map: &map,
+        sampler: &sampler,
+        light: &light,
+        scene: &scene,
+        pixels: &pixels,
+        mixture: &mix,
+        seed: 9,
+        lights: None,
+    };
+    let sc = Scenario {
+        map: &rest,
+        sampler: &rs,
+        light: &rl,
+        mixture: &mix,
+        lights: Some(&split),
+        ..whole
+    };
+    let all = vec![true; pixels.pixels.len()];
+    let reference = common::abmc::render_mis_pbrt(&whole, &all, 4096, 4096);
+    let surface = pixels.surface_mask();
+    let rel = |img: &common::hdrimage::HdrImage| {
+        common::metrics::ErrorStats::of(&img.pixels, &reference.pixels, Some(&surface)).relmse
+    };
+    let mis = rel(&common::abmc::render_mis_pbrt(&whole, &all, 40, 40));
+    let mis_split = rel(&common::abmc::render_mis_pbrt(&sc, &all, 40, 40));
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
+    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
+    let priors = vec![(prior(ConstantMean::grey(0.5)), prior(ConstantMean::ZERO)); 4];
+    let plans = Plans::new(&scene, &levels, &priors).unwrap();
+    let (env, _) = common::abmc::render_with(&sc, &plans, Method::AbmcEnv, Some(&all));
+    let abmc_env = rel(&env);
+    println!(
+        "relMSE vs 4096-spp MIS: mis {mis:.3e}, mis_split {mis_split:.3e}, abmc_env {abmc_env:.3e}"
+    );
+    // Measured: mis 1.24e-3, mis_split 1.23e-3 (the compensated density already finds this
+    // sun), abmc_env 1.7e-4.
+    assert!(abmc_env < 0.5 * mis, "{abmc_env} vs {mis}");
+    assert!(abmc_env < 1e-2, "{abmc_env}");
+    assert!(mis_split < 1e-2, "{mis_split}");
 }

@@ -7,6 +7,7 @@
 
 use std::sync::Arc;
 
+use adaptive_bmc::lights::LightSplit;
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::quadrature::KeyHasher;
 use adaptive_bmc::refine::LevelInfo;
@@ -39,6 +40,32 @@ pub struct Scenario<'a> {
     pub mixture: &'a SgMixture,
     /// Seed of the per-pixel rotation of the diffuse sample set.
     pub seed: u64,
+    /// The compact lights split out of the environment, if this scenario renders a split: then
+    /// `map` (and `sampler`, `light`, `mixture`) describe the remainder, and every surface pixel
+    /// adds the lights' exact integral against its material ([`light_integral`]), which costs no
+    /// samples here (no visibility). `None`: `map` is the whole environment.
+    pub lights: Option<&'a LightSplit>,
+}
+
+impl Scenario<'_> {
+    /// The environment radiance seen by a camera ray (remainder + lights for a split).
+    pub fn background(&self, dir: DVec3) -> DVec3 {
+        let l = self.lights.map_or(DVec3::ZERO, |s| s.light_radiance(dir));
+        self.map.lookup(dir) + l
+    }
+}
+
+/// `∫ S p` of the split's light part against the pixel's material (texel quadrature,
+/// `LightSplit::integrate`); 0 without a split.
+pub fn light_integral(sc: &Scenario, s: &Shading) -> DVec3 {
+    match sc.lights {
+        Some(split) if !split.is_empty() => {
+            let m = sc.scene.material(s);
+            let r = s.mirror();
+            split.integrate(|w| m.density(s.normal, r, w))
+        }
+        _ => DVec3::ZERO,
+    }
 }
 
 /// The example's glossy BRDF × cos as the library's view-dependent measure: in the canonical
@@ -111,6 +138,10 @@ pub enum Method {
     AbmcLobe,
     /// AQMC on the same lobe-adapted directions, `(1/N) Σ f p / pdf` with the warp's exact pdf.
     AqmcLobe,
+    /// The recommended configuration (`abmc_env`): BMC with the SG-mixture prior mean on the
+    /// lobe-adapted directions; rendered on a split scenario, so it models the remainder and the
+    /// lights are added exactly.
+    AbmcEnv,
 }
 
 impl Method {
@@ -123,12 +154,13 @@ impl Method {
             Method::AqmcSgCv => "aqmc_sgcv",
             Method::AbmcLobe => "abmc_lobe",
             Method::AqmcLobe => "aqmc_lobe",
+            Method::AbmcEnv => "abmc_env",
         }
     }
 
     /// Whether the method samples the lobe-adapted directions.
     pub fn lobe_adapted(self) -> bool {
-        matches!(self, Method::AbmcLobe | Method::AqmcLobe)
+        matches!(self, Method::AbmcLobe | Method::AqmcLobe | Method::AbmcEnv)
     }
 }
 
@@ -320,7 +352,7 @@ pub fn render_with(
     let out: Vec<(DVec3, bool)> = par_pixels(w, h, None, |x, y| {
         let k = y * w + x;
         let s = match &sc.pixels.pixels[k] {
-            Pixel::Background { dir } => return (sc.map.lookup(*dir), false),
+            Pixel::Background { dir } => return (sc.background(*dir), false),
             Pixel::Surface(s) => s,
         };
         let pf = pixel_frame(sc.scene, s, k, sc.seed);
@@ -358,7 +390,10 @@ pub fn render_with(
                 values.push(sc.map.lookup(wd));
             }
         }
-        let sg = matches!(method, Method::AbmcSgPrior | Method::AqmcSgCv);
+        let sg = matches!(
+            method,
+            Method::AbmcSgPrior | Method::AqmcSgCv | Method::AbmcEnv
+        );
         // The SG-mixture prior mean (or control variate) in this pixel's frame.
         let (mean_integral, residual) = if sg {
             // Render time: the mixture's integral by the fast SG route (the same for both
@@ -385,6 +420,10 @@ pub fn render_with(
             (DVec3::ZERO, Vec::new())
         };
         let est = match (&pf, method) {
+            (PixelFrame::Glossy(_, cos, _), Method::AbmcEnv) => lobe_bin
+                .expect("lobe plans of a glossy material")
+                .estimate(true, *cos, &residual)
+                .map(|e| mean_integral + e),
             (PixelFrame::Glossy(_, cos, _), Method::AbmcLobe) => lobe_bin
                 .expect("lobe plans of a glossy material")
                 .estimate(false, *cos, &values),
@@ -406,7 +445,7 @@ pub fn render_with(
             (PixelFrame::Diffuse(..), Method::Aqmc | Method::AqmcLobe) => {
                 plans.qmc.estimate_rgb(&values).map(|e| e.mean)
             }
-            (PixelFrame::Diffuse(..), Method::AbmcSgPrior) => plans
+            (PixelFrame::Diffuse(..), Method::AbmcSgPrior | Method::AbmcEnv) => plans
                 .bmc_zero
                 .estimate_rgb(&residual)
                 .map(|e| mean_integral + e.mean),
@@ -438,7 +477,7 @@ pub fn render_with(
                 Ok(mean_integral + sum / nn)
             }
         };
-        (est.expect("finite samples"), refine)
+        (est.expect("finite samples") + light_integral(sc, s), refine)
     });
     let mut img = HdrImage::new(w, h);
     let mut mask = vec![false; w * h];
@@ -457,12 +496,13 @@ pub fn render_mis_pbrt(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -
     let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {
         let k = y * w + x;
         match &sc.pixels.pixels[k] {
-            Pixel::Background { dir } => sc.map.lookup(*dir),
+            Pixel::Background { dir } => sc.background(*dir),
             Pixel::Surface(s) => {
                 let lobe = mis::MaterialLobe::new(sc.scene.material(s), s.normal, s.mirror());
                 let stream = mis::SobolStream::for_pixel(sc.seed, k as u64);
                 let n = if mask[k] { n_hi } else { n_lo };
                 mis::estimate(sc.light, &lobe, &stream, n, |d| sc.map.lookup(d))
+                    + light_integral(sc, s)
             }
         }
     });
@@ -477,7 +517,7 @@ pub fn render_mis(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -> Hdr
     let px: Vec<DVec3> = par_pixels(w, h, None, |x, y| {
         let k = y * w + x;
         match &sc.pixels.pixels[k] {
-            Pixel::Background { dir } => sc.map.lookup(*dir),
+            Pixel::Background { dir } => sc.background(*dir),
             Pixel::Surface(s) => {
                 let mut rng = SplitMix64::new(hash_seed(sc.seed ^ 0x6d15, k as u64));
                 let spp = if mask[k] { n_hi } else { n_lo };
@@ -491,6 +531,7 @@ pub fn render_mis(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -> Hdr
                     &mut rng,
                 )
                 .mean
+                    + light_integral(sc, s)
             }
         }
     });
