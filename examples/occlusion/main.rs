@@ -52,7 +52,7 @@ struct Args {
     #[arg(long, default_value = "courtyard")]
     scene: String,
     /// Image width (height = 3/4 width).
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 96)]
     width: usize,
     /// Sample budgets per pixel (comma separated).
     #[arg(long, default_value = "16,40,80", value_delimiter = ',')]
@@ -64,7 +64,7 @@ struct Args {
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
     /// Samples per pixel of the MIS reference.
-    #[arg(long, default_value_t = 8192)]
+    #[arg(long, default_value_t = 4096)]
     ref_spp: usize,
     /// Small image, 16 and 40 rays, bundled map, direct and one bounce: a CI-sized run.
     #[arg(long)]
@@ -116,9 +116,9 @@ impl Row {
 fn main() -> AnyResult<()> {
     let mut args = Args::parse();
     if args.quick {
-        args.width = args.width.min(64);
+        args.width = args.width.min(48);
         args.rays = vec![16, 40];
-        args.ref_spp = args.ref_spp.min(2048);
+        args.ref_spp = args.ref_spp.min(1024);
         args.all_maps = None;
     }
     let maps: Vec<String> = match &args.all_maps {
