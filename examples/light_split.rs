@@ -10,8 +10,14 @@
 //! `--rule SHARE,CONTRAST,MIN_ENERGY` (repeatable) replaces the default rule
 //! (`ClampRule::default()`: 0.002, 8, 0.005). Columns: `map, rule, w, h, clamp,
 //! clamp_over_mean, lights, texels, sphere_share, energy_share, remainder_max_over_mean,
-//! brightest_light_share` (the brightest light's share of the light part's power). Maps are read
-//! with `image`; NaN/inf/negative channels are set to 0 ([`LatLongMap::sanitized`]).
+//! brightest_light_share` (the brightest light's share of the light part's power), then the
+//! cost of the light integral at one shading point: `nodes` (the exact rule's quadrature nodes),
+//! `us_exact_diffuse` (µs per `integrate_measure` with a Lambertian measure, mean over 64
+//! normals), `clusters` (`clusters(0.06)`, the radius the docs give for a diffuse lobe),
+//! `us_clusters_diffuse` and `clusters_rel_error` (the largest relative error over those
+//! normals where the exact value is above 1 % of its maximum).
+//! Maps are read with `image`; NaN/inf/negative channels are set to 0
+//! ([`LatLongMap::sanitized`]).
 
 use adaptive_bmc::hyper::luminance;
 use adaptive_bmc::lights::{
@@ -47,6 +53,43 @@ fn parse_rule(s: &str) -> Res<ClampRule> {
     })
 }
 
+/// µs per exact diffuse light integral; the cluster count, µs per clustered integral and its
+/// worst relative error.
+fn integral_cost(split: &LightSplit) -> Res<(f64, usize, f64, f64)> {
+    use adaptive_bmc::frame::Frame;
+    use adaptive_bmc::measure::SgMeasure;
+    let frames: Vec<Frame> = adaptive_bmc::hyper::fibonacci_sphere(64, 0.5)
+        .into_iter()
+        .map(Frame::from_normal)
+        .collect::<Result<_, _>>()?;
+    let diffuse = SgMeasure::diffuse(1.0)?;
+    let clusters = split.clusters(0.06)?;
+    let start = std::time::Instant::now();
+    let exact: Vec<f64> = frames
+        .iter()
+        .map(|f| luminance(split.integrate_measure(f, &diffuse)))
+        .collect();
+    let us = start.elapsed().as_secs_f64() * 1e6 / frames.len() as f64;
+    let reps = 100;
+    let start = std::time::Instant::now();
+    let mut fast = Vec::new();
+    for _ in 0..reps {
+        fast = frames
+            .iter()
+            .map(|f| luminance(clusters.integrate_measure(f, &diffuse)))
+            .collect();
+    }
+    let us_cl = start.elapsed().as_secs_f64() * 1e6 / (reps * frames.len()) as f64;
+    let scale = exact.iter().copied().fold(0.0, f64::max);
+    let worst = exact
+        .iter()
+        .zip(&fast)
+        .filter(|(e, _)| **e > 0.01 * scale)
+        .map(|(e, v)| (v - e).abs() / e)
+        .fold(0.0, f64::max);
+    Ok((us, clusters.len(), us_cl, worst))
+}
+
 fn main() -> Res<()> {
     let mut paths = Vec::new();
     let mut rules = Vec::new();
@@ -69,7 +112,7 @@ fn main() -> Res<()> {
         ];
     }
     paths.retain(|p| p.extension().is_some_and(|e| e == "hdr" || e == "exr"));
-    println!("map,rule,w,h,clamp,clamp_over_mean,lights,texels,sphere_share,energy_share,remainder_max_over_mean,brightest_light_share");
+    println!("map,rule,w,h,clamp,clamp_over_mean,lights,texels,sphere_share,energy_share,remainder_max_over_mean,brightest_light_share,nodes,us_exact_diffuse,clusters,us_clusters_diffuse,clusters_rel_error");
     for path in &paths {
         let map = load(path)?;
         let r = Reconstruction::Bilinear;
@@ -92,8 +135,9 @@ fn main() -> Res<()> {
                 .first()
                 .map_or(0.0, |l| l.power / split.power());
             let name = path.file_stem().unwrap_or_default().to_string_lossy();
+            let (us, clustered, us_cl, cl_err) = integral_cost(&split)?;
             println!(
-                "{name},{}/{}/{},{},{},{:.5},{:.3},{},{},{:.6},{:.4},{:.3},{:.3}",
+                "{name},{}/{}/{},{},{},{:.5},{:.3},{},{},{:.6},{:.4},{:.3},{:.3},{},{us:.1},{clustered},{us_cl:.2},{cl_err:.1e}",
                 rule.sphere_share,
                 rule.min_contrast,
                 rule.min_energy_share,
@@ -107,6 +151,7 @@ fn main() -> Res<()> {
                 split.energy_share(),
                 rem_max / rem_mean.max(1e-300),
                 brightest,
+                split.nodes().len(),
             );
         }
     }

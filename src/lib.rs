@@ -86,7 +86,8 @@ pub mod prelude {
     pub use crate::hemisphere::Route;
     pub use crate::kernel::{Kernel, SeKernel};
     pub use crate::lights::{
-        Clamp, ClampRule, LatLongMap, Light, LightSample, LightSplit, Reconstruction, SplitOptions,
+        Clamp, ClampRule, LatLongMap, Light, LightClusters, LightSample, LightSplit,
+        Reconstruction, SplitOptions,
     };
     pub use crate::linalg::JitterPolicy;
     pub use crate::measure::{KernelEmbedding, Measure, SgMeasure};

@@ -45,9 +45,11 @@
 //!   `pdf(ω) = Y(S(ω)) / Σ_k P_k` per solid angle — the light part's own luminance, normalised;
 //! * `∫ S p` for any `p` is a sum over the cells where `S ≠ 0` (texels, or the dual cells between
 //!   texel centres for the bilinear map, where `S` is one bilinear patch) of an `m × m`
-//!   Gauss–Legendre rule in `(cos θ, φ)` resp. `(θ, φ)` with the exact Jacobian
-//!   ([`LightNode`]; `m` = [`SplitOptions::quadrature_order`], default 3). The rule is exact up
-//!   to `p`'s variation inside a cell; measured errors are in [`SplitOptions::quadrature_order`].
+//!   Gauss–Legendre rule in `(θ, φ)` with the Jacobian `sin θ`
+//!   ([`LightNode`]; `m` = [`SplitOptions::quadrature_order`], default 3), with cells that a
+//!   support boundary of `p` (a horizon) crosses refined adaptively. Measured errors (≤ 5e-6
+//!   relative at the default order for a κ = 1000 lobe, ≤ 5e-7 across a horizon) are in
+//!   [`SplitOptions::quadrature_order`].
 //!
 //! # The clamp rule
 //!
@@ -735,19 +737,22 @@ pub struct SplitOptions {
     /// Gauss–Legendre points per axis and cell of the light part's quadrature ([`LightNode`]),
     /// in `1..=16`. Default 3.
     ///
-    /// Measured relative error of `∫ S p` against an independent 24 × 24-point rule per
+    /// Measured relative error of `∫ S p` against an independent adaptive 16 × 16-point rule per
     /// half-texel (`cargo test --release --test lights quadrature_order_error -- --nocapture`;
     /// a 256 × 128 map with a sun of radius 1.5°, a lamp and a polar light):
     ///
     /// | `p` | reconstruction | m = 1 | m = 2 | m = 3 | m = 4 | m = 6 |
     /// |---|---|---|---|---|---|---|
-    /// | vMF lobe κ = 1000 on the sun (width ≈ 2.5 texels) | nearest | 3.4e-2 | 2.4e-4 | 1.1e-6 | 3.6e-9 | 2e-14 |
+    /// | vMF lobe κ = 1000 on the sun (width ≈ 2.5 texels) | nearest | 3.4e-2 | 2.4e-4 | 1.1e-6 | 3.8e-9 | 2e-14 |
     /// | same | bilinear | 3.5e-2 | 6.9e-4 | 5.2e-6 | 2.4e-8 | 2e-13 |
-    /// | clamped cosine whose horizon crosses the lamp | nearest | 1.8e-2 | 1.9e-3 | 5.8e-4 | 2.6e-4 | 8.4e-5 |
-    /// | same | bilinear | 5.1e-2 | 6.5e-3 | 5.8e-3 | 1.8e-3 | 8.3e-4 |
+    /// | clamped cosine whose horizon crosses the lamp and the polar light | nearest | 1.4e-2 | 4.0e-7 | 4.5e-7 | 6.0e-8 | 4.5e-8 |
+    /// | same | bilinear | 6.1e-2 | 1.5e-6 | 1.6e-7 | 1.1e-8 | 5.4e-9 |
     ///
-    /// Smooth weights converge spectrally; a kink of `p` inside a bright cell (the horizon of a
-    /// cosine-weighted measure) limits the rule to first/second order there.
+    /// Smooth weights converge spectrally. A cell on which `p` is zero at some of its nodes or
+    /// corners and not at others (a horizon, the edge of a Phong lobe) is halved up to
+    /// [`MAX_REFINEMENT_DEPTH`] times at integration time, which removes the first-order error
+    /// of the kink (without the refinement: 5.8e-4 nearest, 5.8e-3 bilinear at m = 3). With
+    /// `m = 1` no cell can be seen to straddle a boundary.
     pub quadrature_order: usize,
 }
 
@@ -792,6 +797,7 @@ pub struct LightNode {
 pub struct Light {
     texels: Range<usize>,
     nodes: Range<usize>,
+    cells: Range<usize>,
     texel_cdf: Vec<f64>,
     /// Its power `Σ_k P_k` (luminance integral `∫ Y(S) dω` over the light).
     pub power: f64,
@@ -832,6 +838,8 @@ pub struct LightSplit {
     lights: Vec<Light>,
     light_cdf: Vec<f64>,
     nodes: Vec<LightNode>,
+    cells: Vec<Cell>,
+    rule: Vec<(f64, f64)>,
     power: f64,
     map_energy: f64,
     sphere_share: f64,
@@ -992,6 +1000,7 @@ impl LightSplit {
             lights.push(Light {
                 texels: start..texels.len(),
                 nodes: 0..0,
+                cells: 0..0,
                 texel_cdf: cdf,
                 power,
                 radiance_integral: integral,
@@ -1017,6 +1026,8 @@ impl LightSplit {
             lights,
             light_cdf,
             nodes: Vec::new(),
+            cells: Vec::new(),
+            rule: Vec::new(),
             power,
             map_energy,
             sphere_share: sphere / (4.0 * PI),
@@ -1026,32 +1037,18 @@ impl LightSplit {
     }
 
     fn build_nodes(&mut self, w: usize, h: usize, order: usize) {
-        let gl = gauss_legendre(order);
-        // Nodes on [0, 1] with weights summing to 1.
-        let gx: Vec<(f64, f64)> = gl
-            .nodes
-            .iter()
-            .zip(&gl.weights)
-            .map(|(x, wt)| (0.5 * (x + 1.0), 0.5 * wt))
-            .collect();
-        let mut per_light: Vec<Vec<LightNode>> = vec![Vec::new(); self.lights.len()];
+        let rule = unit_rule(order);
+        let mut per_light: Vec<Vec<Cell>> = vec![Vec::new(); self.lights.len()];
         match self.reconstruction {
             Reconstruction::Nearest => {
                 for t in &self.texels {
-                    let z0 = (t.row as f64 * PI / h as f64).cos();
-                    let z1 = ((t.row + 1) as f64 * PI / h as f64).cos();
-                    let scale = texel_solid_angle(w, h, t.row);
-                    for &(a, wa) in &gx {
-                        let z = z0 + (z1 - z0) * a;
-                        let r = (1.0 - z * z).max(0.0).sqrt();
-                        for &(b, wb) in &gx {
-                            let phi = TAU * (t.col as f64 + b) / w as f64;
-                            per_light[t.light].push(LightNode {
-                                direction: DVec3::new(r * phi.cos(), r * phi.sin(), z),
-                                weight: t.radiance * (wa * wb * scale),
-                            });
-                        }
-                    }
+                    per_light[t.light].push(Cell {
+                        a: t.row as i64,
+                        b: t.col,
+                        rect: [0.0, 1.0, 0.0, 1.0],
+                        nodes: 0..0,
+                        corners: [DVec3::ZERO; 4],
+                    });
                 }
             }
             Reconstruction::Bilinear => {
@@ -1060,64 +1057,99 @@ impl LightSplit {
                 let mut cells: Vec<(i64, usize)> = Vec::new();
                 for t in &self.texels {
                     for a in [t.row as i64 - 1, t.row as i64] {
-                        let cols = if w == 1 {
-                            vec![0]
-                        } else {
-                            vec![(t.col + w - 1) % w, t.col]
-                        };
-                        for b in cols {
-                            cells.push((a, b));
+                        cells.push((a, t.col));
+                        if w > 1 {
+                            cells.push((a, (t.col + w - 1) % w));
                         }
                     }
                 }
                 cells.sort_unstable();
                 cells.dedup();
-                let hi = h as i64 - 1;
                 for (a, b) in cells {
-                    let i = [a.clamp(0, hi) as usize, (a + 1).clamp(0, hi) as usize];
-                    let j = [b, (b + 1) % w];
-                    let s = |ii: usize, jj: usize| -> DVec3 {
-                        let m = self.slot[ii * w + jj];
-                        if m == NO_SLOT {
-                            DVec3::ZERO
-                        } else {
-                            self.texels[m as usize].radiance
-                        }
-                    };
-                    let light = [(i[0], j[0]), (i[0], j[1]), (i[1], j[0]), (i[1], j[1])]
+                    let corners = self.cell_corners(a, b);
+                    let light = corners
                         .iter()
                         .map(|&(ii, jj)| self.slot[ii * w + jj])
                         .find(|&m| m != NO_SLOT)
                         .map(|m| self.texels[m as usize].light)
                         .expect("a dual cell next to a light texel has a light corner");
-                    let ylo = (a as f64).max(-0.5);
-                    let yhi = ((a + 1) as f64).min(h as f64 - 0.5);
-                    let jac = TAU / w as f64 * (PI / h as f64) * (yhi - ylo);
-                    let corners = [s(i[0], j[0]), s(i[0], j[1]), s(i[1], j[0]), s(i[1], j[1])];
-                    for &(ya, wy) in &gx {
-                        let y = ylo + (yhi - ylo) * ya;
-                        let fy = y - a as f64;
-                        let theta = PI * (y + 0.5) / h as f64;
-                        let (st, ct) = theta.sin_cos();
-                        for &(xb, wx) in &gx {
-                            let top = corners[0] * (1.0 - xb) + corners[1] * xb;
-                            let bottom = corners[2] * (1.0 - xb) + corners[3] * xb;
-                            let value = top * (1.0 - fy) + bottom * fy;
-                            let phi = TAU * (b as f64 + xb + 0.5) / w as f64;
-                            per_light[light].push(LightNode {
-                                direction: DVec3::new(st * phi.cos(), st * phi.sin(), ct),
-                                weight: value * (wx * wy * jac * st),
-                            });
-                        }
-                    }
+                    let ylo = (a as f64).max(-0.5) - a as f64;
+                    let yhi = ((a + 1) as f64).min(h as f64 - 0.5) - a as f64;
+                    per_light[light].push(Cell {
+                        a,
+                        b,
+                        rect: [ylo, yhi, 0.0, 1.0],
+                        nodes: 0..0,
+                        corners: [DVec3::ZERO; 4],
+                    });
                 }
             }
         }
-        for (l, nodes) in self.lights.iter_mut().zip(per_light) {
-            let start = self.nodes.len();
-            self.nodes.extend(nodes);
-            l.nodes = start..self.nodes.len();
+        let mut nodes = Vec::new();
+        let mut all_cells = Vec::new();
+        let mut ranges = Vec::with_capacity(per_light.len());
+        let g = self.geometry();
+        for cells in per_light {
+            let (n_start, c_start) = (nodes.len(), all_cells.len());
+            for mut cell in cells {
+                let n0 = nodes.len();
+                cell_nodes(&g, &cell, cell.rect, &rule, &mut |direction, weight| {
+                    nodes.push(LightNode { direction, weight });
+                });
+                cell.nodes = n0..nodes.len();
+                cell.corners = corner_dirs(&g, &cell, cell.rect);
+                all_cells.push(cell);
+            }
+            ranges.push((n_start..nodes.len(), c_start..all_cells.len()));
         }
+        self.nodes = nodes;
+        self.cells = all_cells;
+        for (l, (n, c)) in self.lights.iter_mut().zip(ranges) {
+            l.nodes = n;
+            l.cells = c;
+        }
+        self.rule = rule;
+    }
+
+    /// The texels at the four corners of dual cell `(a, b)` (bilinear), clamped at the poles.
+    fn cell_corners(&self, a: i64, b: usize) -> [(usize, usize); 4] {
+        let (w, h) = (self.width(), self.height());
+        let hi = h as i64 - 1;
+        let i = [a.clamp(0, hi) as usize, (a + 1).clamp(0, hi) as usize];
+        let j = [b, (b + 1) % w];
+        [(i[0], j[0]), (i[0], j[1]), (i[1], j[0]), (i[1], j[1])]
+    }
+
+    fn geometry(&self) -> Geometry<'_> {
+        Geometry { split: self }
+    }
+
+    /// `∫ S p` over a list of cells, refining (up to [`MAX_REFINEMENT_DEPTH`] times, 2 × 2 per
+    /// level) every cell on which `p` vanishes at some nodes but not at others — a support
+    /// boundary such as a horizon crosses it, where the plain rule is only first order.
+    fn integrate_cells(&self, cells: &[Cell], p: &dyn Fn(DVec3) -> f64) -> DVec3 {
+        let mut acc = DVec3::ZERO;
+        let g = self.geometry();
+        for cell in cells {
+            let nodes = &self.nodes[cell.nodes.clone()];
+            let mut sum = DVec3::ZERO;
+            let (mut zero, mut nonzero) = (false, false);
+            for n in nodes {
+                let v = p(n.direction);
+                if v == 0.0 {
+                    zero = true;
+                } else {
+                    nonzero = true;
+                    sum += n.weight * v;
+                }
+            }
+            acc += if straddles(p, &cell.corners, zero, nonzero) {
+                refine_cell(&g, cell, cell.rect, &self.rule, p, MAX_REFINEMENT_DEPTH)
+            } else {
+                sum
+            };
+        }
+        acc
     }
 
     /// The reconstruction the split is exact for.
@@ -1277,7 +1309,7 @@ impl LightSplit {
     /// `∫ S(ω) p(ω) dω` over the light part for a weight `p` of world directions (e.g. a BRDF ×
     /// cosine already carried to world space), by the texel quadrature ([`LightNode`]).
     pub fn integrate(&self, p: impl Fn(DVec3) -> f64) -> DVec3 {
-        integrate_nodes(&self.nodes, p)
+        self.integrate_cells(&self.cells, &p)
     }
 
     /// `∫ S p` over light `k` only.
@@ -1285,7 +1317,7 @@ impl LightSplit {
     /// # Panics
     /// If `k ≥ lights().len()`.
     pub fn integrate_light(&self, k: usize, p: impl Fn(DVec3) -> f64) -> DVec3 {
-        integrate_nodes(self.light_nodes(k), p)
+        self.integrate_cells(&self.cells[self.lights[k].cells.clone()], &p)
     }
 
     /// `∫_H S(ω) p(ω) dω` for a crate measure (e.g. [`SgMeasure`](crate::measure::SgMeasure))
@@ -1301,26 +1333,79 @@ impl LightSplit {
     /// The errors of [`Brdf::validate`]; [`Error::NonFiniteDirection`],
     /// [`Error::NonUnitDirection`] (tolerance 1e-6) or [`Error::BelowHorizon`] for `wo`.
     pub fn integrate_brdf(&self, frame: &Frame, brdf: &Brdf, wo: DVec3) -> Result<DVec3> {
-        brdf.validate()?;
-        if !wo.is_finite() {
-            return Err(Error::NonFiniteDirection {
-                index: 0,
-                value: wo.to_array(),
-            });
-        }
-        let length = wo.length();
-        if !((length - 1.0).abs() <= 1e-6) {
-            return Err(Error::NonUnitDirection {
-                index: 0,
-                length,
-                tolerance: 1e-6,
-            });
-        }
-        if !(wo.z > 0.0) {
-            return Err(Error::BelowHorizon { index: 0, z: wo.z });
-        }
-        let wo = wo / length;
+        let wo = validate_brdf_view(brdf, wo)?;
         Ok(self.integrate(|w| brdf.eval_cos(wo, frame.to_local(w))))
+    }
+
+    /// A reduced rule for render time ([`LightClusters`]): the quadrature nodes of each light
+    /// merged into clusters of chordal radius at most `max_radius` about their luminance-weighted
+    /// mean direction, each carried by one node with the summed RGB weight, so that `∫ S p` costs
+    /// one evaluation of `p` per cluster. The first-order error term vanishes (for the
+    /// luminance); the second is about `r²/4` times `p`'s relative curvature (`≈ κ` for a lobe of
+    /// sharpness κ): `max_radius ≈ 0.06/√(κ + 1)` gives ≈ 1e-3 (measured in `tests/lights.rs`,
+    /// `clusters_error`; per map in `examples/light_split.rs`). Clusters within their radius of
+    /// a shading point's horizon are split into their sub-clusters, down to single nodes. A `max_radius` of 0 keeps
+    /// every node; clusters never span two lights.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a negative or NaN `max_radius`.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::frame::Frame;
+    /// use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
+    /// use adaptive_bmc::measure::SgMeasure;
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let sun = DVec3::new(0.3, 0.2, 0.9).normalize();
+    /// let map = LatLongMap::from_fn(256, 128, 1, |w| {
+    ///     DVec3::splat(if w.dot(sun) > 0.999 { 1e4 } else { 0.5 })
+    /// })?;
+    /// let split = LightSplit::new(&map, &SplitOptions::default())?;
+    /// let clusters = split.clusters(0.04)?; // a diffuse lobe: κ ≈ 1
+    /// assert!(clusters.len() < split.nodes().len());
+    /// let frame = Frame::from_normal(DVec3::new(0.0, 0.6, 0.8))?;
+    /// let p = SgMeasure::diffuse(1.0)?;
+    /// let exact = split.integrate_measure(&frame, &p);
+    /// let fast = clusters.integrate_measure(&frame, &p);
+    /// assert!(((fast - exact) / exact).abs().max_element() < 1e-3);
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn clusters(&self, max_radius: f64) -> Result<LightClusters> {
+        if !(max_radius >= 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "max_radius",
+                value: max_radius,
+                reason: "must be >= 0",
+            });
+        }
+        let mut tree = Vec::new();
+        let mut roots = Vec::with_capacity(self.lights.len());
+        for l in &self.lights {
+            let mut nodes = self.nodes[l.nodes.clone()].to_vec();
+            if !nodes.is_empty() {
+                roots.push(build_tree(&mut nodes, &mut tree));
+            }
+        }
+        // The render-time cut: the highest tree nodes whose radius is within `max_radius`.
+        let mut cut = Vec::new();
+        let mut stack = roots;
+        while let Some(k) = stack.pop() {
+            match tree[k].children {
+                Some((a, b)) if tree[k].radius > max_radius => {
+                    stack.push(b);
+                    stack.push(a);
+                }
+                _ => cut.push(k),
+            }
+        }
+        cut.reverse();
+        Ok(LightClusters {
+            nodes: cut.iter().map(|&k| tree[k].node).collect(),
+            cut,
+            tree,
+        })
     }
 
     /// The first-order "centroid" rule: `Σ_lights p(direction) · ∫ S` over each light. One
@@ -1429,13 +1514,323 @@ impl LightSplit {
     }
 }
 
-fn integrate_nodes(nodes: &[LightNode], p: impl Fn(DVec3) -> f64) -> DVec3 {
-    let mut acc = DVec3::ZERO;
-    for n in nodes {
-        let v = p(n.direction);
-        if v != 0.0 {
-            acc += n.weight * v;
+/// A node of the cluster tree: the merged node of its members, their chordal radius about it,
+/// and its two halves (none for a single member).
+#[derive(Clone, Debug, PartialEq)]
+struct TreeNode {
+    node: LightNode,
+    radius: f64,
+    children: Option<(usize, usize)>,
+}
+
+/// Builds the cluster tree of `nodes` by recursive median splits along the coordinate of largest
+/// extent; returns the root's index in `tree`.
+fn build_tree(nodes: &mut [LightNode], tree: &mut Vec<TreeNode>) -> usize {
+    let weight: DVec3 = nodes.iter().fold(DVec3::ZERO, |a, n| a + n.weight);
+    let mean: DVec3 = nodes
+        .iter()
+        .fold(DVec3::ZERO, |a, n| a + n.direction * lum(n.weight).max(0.0));
+    let direction = mean.try_normalize().unwrap_or(nodes[0].direction);
+    let radius = nodes
+        .iter()
+        .map(|n| (n.direction - direction).length_squared())
+        .fold(0.0, f64::max)
+        .sqrt();
+    let me = tree.len();
+    tree.push(TreeNode {
+        node: LightNode { direction, weight },
+        radius,
+        children: None,
+    });
+    if nodes.len() > 1 {
+        let (lo, hi) = nodes.iter().fold(
+            (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+            |(lo, hi), n| (lo.min(n.direction), hi.max(n.direction)),
+        );
+        let extent = hi - lo;
+        let axis = if extent.x >= extent.y && extent.x >= extent.z {
+            0
+        } else if extent.y >= extent.z {
+            1
+        } else {
+            2
+        };
+        let mid = nodes.len() / 2;
+        nodes.select_nth_unstable_by(mid, |a, b| a.direction[axis].total_cmp(&b.direction[axis]));
+        let (left, right) = nodes.split_at_mut(mid);
+        let a = build_tree(left, tree);
+        let b = build_tree(right, tree);
+        tree[me].children = Some((a, b));
+    }
+    me
+}
+
+/// The light part's quadrature nodes merged into clusters ([`LightSplit::clusters`]): one node
+/// per cluster for render-time integrals, kept in a binary cluster tree so that a cluster a
+/// shading point's horizon crosses is integrated by its sub-clusters, recursively, down to the
+/// single nodes next to the horizon.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LightClusters {
+    nodes: Vec<LightNode>,
+    cut: Vec<usize>,
+    tree: Vec<TreeNode>,
+}
+
+impl LightClusters {
+    /// One node per cluster (direction = luminance-weighted mean, weight = summed RGB weight).
+    #[must_use]
+    pub fn nodes(&self) -> &[LightNode] {
+        &self.nodes
+    }
+
+    /// The number of clusters.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Whether there are no clusters (an empty split).
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    /// `∫ S p` for a weight `p` of world directions that vanishes below the horizon of the world
+    /// normal `normal` (and is smooth above it): one evaluation per cluster, member nodes for the
+    /// clusters within their radius of that horizon.
+    pub fn integrate(&self, normal: DVec3, p: impl Fn(DVec3) -> f64) -> DVec3 {
+        let mut acc = DVec3::ZERO;
+        let mut stack = Vec::new();
+        for &root in &self.cut {
+            stack.push(root);
+            while let Some(k) = stack.pop() {
+                let t = &self.tree[k];
+                // |n·m − n·c| ≤ |m − c| ≤ radius for every member m.
+                match t.children {
+                    Some((a, b)) if t.node.direction.dot(normal).abs() <= t.radius => {
+                        stack.push(a);
+                        stack.push(b);
+                    }
+                    _ => {
+                        let v = p(t.node.direction);
+                        if v != 0.0 {
+                            acc += t.node.weight * v;
+                        }
+                    }
+                }
+            }
         }
+        acc
+    }
+
+    /// [`integrate`](Self::integrate) for a crate measure in the local frame of `frame`.
+    pub fn integrate_measure<M: Measure + ?Sized>(&self, frame: &Frame, measure: &M) -> DVec3 {
+        self.integrate(frame.normal(), |w| measure.density(frame.to_local(w)))
+    }
+
+    /// [`integrate`](Self::integrate) for a BRDF with the view `wo` in the local frame of
+    /// `frame`.
+    ///
+    /// # Errors
+    /// As [`LightSplit::integrate_brdf`].
+    pub fn integrate_brdf(&self, frame: &Frame, brdf: &Brdf, wo: DVec3) -> Result<DVec3> {
+        let wo = validate_brdf_view(brdf, wo)?;
+        Ok(self.integrate(frame.normal(), |w| brdf.eval_cos(wo, frame.to_local(w))))
+    }
+}
+
+fn validate_brdf_view(brdf: &Brdf, wo: DVec3) -> Result<DVec3> {
+    brdf.validate()?;
+    if !wo.is_finite() {
+        return Err(Error::NonFiniteDirection {
+            index: 0,
+            value: wo.to_array(),
+        });
+    }
+    let length = wo.length();
+    if !((length - 1.0).abs() <= 1e-6) {
+        return Err(Error::NonUnitDirection {
+            index: 0,
+            length,
+            tolerance: 1e-6,
+        });
+    }
+    if !(wo.z > 0.0) {
+        return Err(Error::BelowHorizon { index: 0, z: wo.z });
+    }
+    Ok(wo / length)
+}
+
+/// The most times [`LightSplit::integrate`] halves a cell that a support boundary of `p` crosses.
+pub const MAX_REFINEMENT_DEPTH: usize = 4;
+
+/// One cell of the light part on which `S` is smooth: a texel (nearest; `a` = row, `b` = column)
+/// or a dual cell between texel centres (bilinear; rows `a, a+1`, columns `b, b+1`). `rect` is
+/// `[y0, y1, x0, x1]` in the cell's unit coordinates (`y` = the fraction of the row's θ range for nearest, a
+/// texel-centre offset for bilinear; `x` = azimuth fraction of the column / dual column).
+#[derive(Clone, Debug, PartialEq)]
+struct Cell {
+    a: i64,
+    b: usize,
+    rect: [f64; 4],
+    nodes: Range<usize>,
+    corners: [DVec3; 4],
+}
+
+/// Gauss–Legendre nodes on `[0, 1]` with weights summing to 1.
+fn unit_rule(order: usize) -> Vec<(f64, f64)> {
+    let gl = gauss_legendre(order);
+    gl.nodes
+        .iter()
+        .zip(&gl.weights)
+        .map(|(x, wt)| (0.5 * (x + 1.0), 0.5 * wt))
+        .collect()
+}
+
+/// What a cell rule needs from the split (so the rule can also run on sub-cells at integration
+/// time).
+struct Geometry<'a> {
+    split: &'a LightSplit,
+}
+
+impl Geometry<'_> {
+    fn s(&self, i: usize, j: usize) -> DVec3 {
+        self.split.texel_s(i, j, None).radiance
+    }
+}
+
+/// Emits the `m × m` nodes of `rule` on the sub-rectangle `rect` of `cell`.
+fn cell_nodes(
+    g: &Geometry<'_>,
+    cell: &Cell,
+    rect: [f64; 4],
+    rule: &[(f64, f64)],
+    emit: &mut dyn FnMut(DVec3, DVec3),
+) {
+    let split = g.split;
+    let (w, h) = (split.width(), split.height());
+    let [y0, y1, x0, x1] = rect;
+    match split.reconstruction {
+        Reconstruction::Nearest => {
+            // In (θ, φ) with the Jacobian sin θ: smooth up to the poles (in cos θ, directions
+            // carry a √(1 − z²) singularity there).
+            let i = cell.a as usize;
+            let s = g.s(i, cell.b);
+            let dtheta = PI / h as f64;
+            let scale = dtheta * (y1 - y0) * TAU / w as f64 * (x1 - x0);
+            for &(a, wa) in rule {
+                let theta = dtheta * (i as f64 + y0 + (y1 - y0) * a);
+                let (st, ct) = theta.sin_cos();
+                for &(b, wb) in rule {
+                    let phi = TAU * (cell.b as f64 + x0 + (x1 - x0) * b) / w as f64;
+                    emit(
+                        DVec3::new(st * phi.cos(), st * phi.sin(), ct),
+                        s * (wa * wb * scale * st),
+                    );
+                }
+            }
+        }
+        Reconstruction::Bilinear => {
+            let c = split.cell_corners(cell.a, cell.b);
+            let corners = [
+                g.s(c[0].0, c[0].1),
+                g.s(c[1].0, c[1].1),
+                g.s(c[2].0, c[2].1),
+                g.s(c[3].0, c[3].1),
+            ];
+            let jac = TAU / w as f64 * (PI / h as f64) * (y1 - y0) * (x1 - x0);
+            for &(ya, wy) in rule {
+                let fy = y0 + (y1 - y0) * ya;
+                let theta = PI * (cell.a as f64 + fy + 0.5) / h as f64;
+                let (st, ct) = theta.sin_cos();
+                for &(xb, wx) in rule {
+                    let fx = x0 + (x1 - x0) * xb;
+                    let top = corners[0] * (1.0 - fx) + corners[1] * fx;
+                    let bottom = corners[2] * (1.0 - fx) + corners[3] * fx;
+                    let value = top * (1.0 - fy) + bottom * fy;
+                    let phi = TAU * (cell.b as f64 + fx + 0.5) / w as f64;
+                    emit(
+                        DVec3::new(st * phi.cos(), st * phi.sin(), ct),
+                        value * (wx * wy * jac * st),
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// The directions of the four corners of `rect` of `cell`.
+fn corner_dirs(g: &Geometry<'_>, cell: &Cell, rect: [f64; 4]) -> [DVec3; 4] {
+    let (w, h) = (g.split.width() as f64, g.split.height() as f64);
+    let [y0, y1, x0, x1] = rect;
+    let (dy, dx) = match g.split.reconstruction {
+        Reconstruction::Nearest => (0.0, 0.0),
+        Reconstruction::Bilinear => (0.5, 0.5),
+    };
+    let d = |y: f64, x: f64| {
+        let theta = PI * (cell.a as f64 + y + dy) / h;
+        let phi = TAU * (cell.b as f64 + x + dx) / w;
+        let (st, ct) = theta.sin_cos();
+        DVec3::new(st * phi.cos(), st * phi.sin(), ct)
+    };
+    [d(y0, x0), d(y0, x1), d(y1, x0), d(y1, x1)]
+}
+
+/// Whether `p` vanishes at some but not all of the corners (given the nodes' verdict so far).
+fn straddles(
+    p: &dyn Fn(DVec3) -> f64,
+    corners: &[DVec3; 4],
+    mut zero: bool,
+    mut nonzero: bool,
+) -> bool {
+    for &c in corners {
+        if zero && nonzero {
+            break;
+        }
+        if p(c) == 0.0 {
+            zero = true;
+        } else {
+            nonzero = true;
+        }
+    }
+    zero && nonzero
+}
+
+/// `∫ S p` over `rect` of `cell` by 2 × 2 sub-cells, recursing into the sub-cells on which `p`
+/// is zero at some nodes and not at others.
+fn refine_cell(
+    g: &Geometry<'_>,
+    cell: &Cell,
+    rect: [f64; 4],
+    rule: &[(f64, f64)],
+    p: &dyn Fn(DVec3) -> f64,
+    depth: usize,
+) -> DVec3 {
+    let [y0, y1, x0, x1] = rect;
+    let (ym, xm) = (0.5 * (y0 + y1), 0.5 * (x0 + x1));
+    let mut acc = DVec3::ZERO;
+    for sub in [
+        [y0, ym, x0, xm],
+        [y0, ym, xm, x1],
+        [ym, y1, x0, xm],
+        [ym, y1, xm, x1],
+    ] {
+        let mut sum = DVec3::ZERO;
+        let (mut zero, mut nonzero) = (false, false);
+        cell_nodes(g, cell, sub, rule, &mut |d, wt| {
+            let v = p(d);
+            if v == 0.0 {
+                zero = true;
+            } else {
+                nonzero = true;
+                sum += wt * v;
+            }
+        });
+        acc += if depth > 1 && straddles(p, &corner_dirs(g, cell, sub), zero, nonzero) {
+            refine_cell(g, cell, sub, rule, p, depth - 1)
+        } else {
+            sum
+        };
     }
     acc
 }

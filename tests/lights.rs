@@ -166,45 +166,70 @@ fn radiance_integral_is_exact_and_nodes_reproduce_it() {
     }
 }
 
-/// An independent reference for `∫ S p`: every cell on which `S` is smooth (texels for nearest,
-/// dual cells between texel centres for bilinear) integrated by a 24 × 24 Gauss–Legendre rule in
-/// (θ, φ), with `S` evaluated through the public lookup (direction → texel coordinates).
-fn reference_integral(split: &LightSplit, w: usize, h: usize, p: &dyn Fn(DVec3) -> f64) -> DVec3 {
-    let (x, wt) = common::gauss_legendre(24);
-    let mut rows = std::collections::BTreeSet::new();
-    for t in split.texels() {
-        rows.insert((t.row, t.col));
+/// `∫ f` over a (θ, φ) rectangle by a 16 × 16 Gauss–Legendre rule (Jacobian sin θ), halved
+/// recursively (to depth 6) where `f` is zero at some nodes and not at others.
+fn adaptive_rect(
+    f: &dyn Fn(DVec3) -> DVec3,
+    th: (f64, f64),
+    ph: (f64, f64),
+    depth: usize,
+) -> DVec3 {
+    let (x, wt) = common::gauss_legendre(16);
+    let (mut acc, mut zero, mut nonzero) = (DVec3::ZERO, false, false);
+    for (a, wa) in x.iter().zip(&wt) {
+        let t = th.0 + (th.1 - th.0) * 0.5 * (a + 1.0);
+        for (b, wb) in x.iter().zip(&wt) {
+            let p = ph.0 + (ph.1 - ph.0) * 0.5 * (b + 1.0);
+            let d = DVec3::new(t.sin() * p.cos(), t.sin() * p.sin(), t.cos());
+            let v = f(d);
+            if v == DVec3::ZERO {
+                zero = true;
+            } else {
+                nonzero = true;
+            }
+            acc += v * (wa * wb * 0.25 * (th.1 - th.0) * (ph.1 - ph.0) * t.sin());
+        }
     }
+    if zero && nonzero && depth > 0 {
+        let (tm, pm) = (0.5 * (th.0 + th.1), 0.5 * (ph.0 + ph.1));
+        return adaptive_rect(f, (th.0, tm), (ph.0, pm), depth - 1)
+            + adaptive_rect(f, (th.0, tm), (pm, ph.1), depth - 1)
+            + adaptive_rect(f, (tm, th.1), (ph.0, pm), depth - 1)
+            + adaptive_rect(f, (tm, th.1), (pm, ph.1), depth - 1);
+    }
+    acc
+}
+
+/// An independent reference for `∫ S p`: every half-texel next to a light texel (split at the
+/// texel's centre lines, so that no piece straddles a kink of the bilinear reconstruction)
+/// integrated by [`adaptive_rect`], with `S` evaluated through the public lookup (direction →
+/// texel coordinates) rather than the split's own cells.
+fn reference_integral(split: &LightSplit, w: usize, h: usize, p: &dyn Fn(DVec3) -> f64) -> DVec3 {
     let mut cells = std::collections::BTreeSet::new();
-    for &(i, j) in &rows {
+    for t in split.texels() {
         for di in -1i64..=1 {
             for dj in -1i64..=1 {
-                let ii = i as i64 + di;
+                let ii = t.row as i64 + di;
                 if ii >= 0 && ii < h as i64 {
-                    cells.insert((ii, (j as i64 + dj).rem_euclid(w as i64)));
+                    cells.insert((ii, (t.col as i64 + dj).rem_euclid(w as i64)));
                 }
             }
         }
     }
+    let f = |d: DVec3| split.light_radiance(d) * p(d);
     let mut acc = DVec3::ZERO;
-    // Integrate over half-texel sub-cells: texel (i, j) split at its centre lines, so that no
-    // sub-cell straddles a kink of the bilinear reconstruction.
     for (i, j) in cells {
         for (t0, t1) in [(0.0, 0.5), (0.5, 1.0)] {
             for (p0, p1) in [(0.0, 0.5), (0.5, 1.0)] {
-                let th0 = (i as f64 + t0) * PI / h as f64;
-                let th1 = (i as f64 + t1) * PI / h as f64;
-                let ph0 = (j as f64 + p0) * TAU / w as f64;
-                let ph1 = (j as f64 + p1) * TAU / w as f64;
-                for (a, wa) in x.iter().zip(&wt) {
-                    let th = th0 + (th1 - th0) * 0.5 * (a + 1.0);
-                    for (b, wb) in x.iter().zip(&wt) {
-                        let ph = ph0 + (ph1 - ph0) * 0.5 * (b + 1.0);
-                        let d = DVec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos());
-                        let jac = 0.25 * (th1 - th0) * (ph1 - ph0) * th.sin();
-                        acc += split.light_radiance(d) * (p(d) * wa * wb * jac);
-                    }
-                }
+                let th = (
+                    (i as f64 + t0) * PI / h as f64,
+                    (i as f64 + t1) * PI / h as f64,
+                );
+                let ph = (
+                    (j as f64 + p0) * TAU / w as f64,
+                    (j as f64 + p1) * TAU / w as f64,
+                );
+                acc += adaptive_rect(&f, th, ph, 6);
             }
         }
     }
@@ -213,8 +238,8 @@ fn reference_integral(split: &LightSplit, w: usize, h: usize, p: &dyn Fn(DVec3) 
 
 /// The texel rule's error against the independent reference, per order, for a vMF lobe of
 /// sharpness 1000 aimed at the sun (p varies on the scale of 2.5 texels of a 256 × 128 map) and
-/// a diffuse cosine whose horizon cuts the seam lamp. Printed (run with `--nocapture`); the
-/// default order must stay below 1e-4 relative.
+/// a diffuse cosine whose horizon cuts the seam lamp and the polar light. Printed (run with
+/// `--nocapture`); the default order must stay below 1e-5 relative.
 #[test]
 fn quadrature_order_error() {
     let (w, h) = (256, 128);
@@ -225,10 +250,11 @@ fn quadrature_order_error() {
         kappa / (TAU * (1.0 - (-2.0 * kappa).exp())) * (kappa * (d.dot(sun) - 1.0)).exp()
     };
     let seam = uv_to_direction(0.0, 0.6);
-    let normal = DVec3::new(seam.x, seam.y, 0.0)
-        .normalize()
-        .cross(DVec3::Z)
-        .normalize();
+    // A horizon through the seam lamp and the polar light, crossing texels and dual cells
+    // mid-way (not along their edges).
+    let normal = (DVec3::new(seam.x, seam.y, 0.0).normalize().cross(DVec3::Z)
+        + DVec3::new(0.03, 0.0, 0.02))
+    .normalize();
     let frame = Frame::from_normal(normal).unwrap();
     let diffuse = SgMeasure::diffuse(1.0).unwrap();
     let cosine = move |d: DVec3| diffuse.density(frame.to_local(d));
@@ -249,8 +275,8 @@ fn quadrature_order_error() {
                 let v = split.integrate(p);
                 let err = (lum(v) - lum(reference)).abs() / lum(reference);
                 line += &format!(" m={order}: {err:.1e}");
-                // Smooth p: ~1e-6 at order 3; a horizon kink inside a bright cell: ~5e-4.
-                let limit = if name == "vmf1000" { 1e-5 } else { 1e-2 };
+                // Smooth p: ~5e-6 at order 3; cells a horizon crosses are refined.
+                let limit = 1e-5;
                 if order == 3 {
                     assert!(err < limit, "{r:?} {name} order 3: {err:e}");
                 }
@@ -666,4 +692,67 @@ fn lookup_follows_the_renderer_convention() {
         .lookup(uv_to_direction(2.0 / 16.0, 0.01), Reconstruction::Bilinear)
         .x;
     assert!((v - 0.5 * (map.texel(0, 0).x + map.texel(0, 1).x)).abs() < 1e-9);
+}
+
+/// The clustered render-time rule against the exact integral, for a diffuse and two glossy
+/// measures over 64 normals (clusters at the horizon fall back to their members), at the radius
+/// the docs recommend (≈ 0.06/√(κ + 1)) and 3× coarser. Printed.
+#[test]
+fn clusters_error() {
+    let map = test_map(256, 128);
+    let split = LightSplit::new(&map, &SplitOptions::default()).unwrap();
+    let sun = DVec3::new(0.5, 0.4, 0.5).normalize();
+    let normals = adaptive_bmc::hyper::fibonacci_sphere(64, 0.5);
+    for kappa in [0.0, 100.0, 1000.0] {
+        let mut line = format!("kappa {kappa}: {} fine nodes;", split.nodes().len());
+        for factor in [1.0, 3.0] {
+            let r = factor * 0.06 / (kappa + 1.0f64).sqrt();
+            let clusters = split.clusters(r).unwrap();
+            let mut worst = 0.0f64;
+            let mut scale = 0.0f64;
+            let mut errs = Vec::new();
+            for &n in &normals {
+                let frame = Frame::from_normal(n).unwrap();
+                let m = if kappa == 0.0 {
+                    SgMeasure::diffuse(1.0).unwrap()
+                } else {
+                    let axis = frame.to_local(sun);
+                    SgMeasure::glossy(SphericalGaussian::new(axis, kappa, 1.0).unwrap())
+                };
+                let exact = lum(split.integrate_measure(&frame, &m));
+                let fast = lum(clusters.integrate_measure(&frame, &m));
+                scale = scale.max(exact);
+                errs.push((fast - exact, exact));
+            }
+            // Relative to the value where it matters (above 1 % of the largest over normals).
+            for (e, x) in errs {
+                if x > 0.01 * scale {
+                    worst = worst.max(e.abs() / x);
+                }
+            }
+            line += &format!(
+                " r={r:.4}: {} clusters, worst error {worst:.1e};",
+                clusters.len()
+            );
+            if factor == 1.0 {
+                assert!(worst < 3e-3, "kappa {kappa}: {worst}");
+                assert!(clusters.len() < split.nodes().len());
+            }
+        }
+        println!("{line}");
+    }
+    // The full set at radius 0; total weight is preserved at any radius.
+    assert_eq!(split.clusters(0.0).unwrap().len(), split.nodes().len());
+    let total =
+        |v: &[adaptive_bmc::lights::LightNode]| v.iter().fold(DVec3::ZERO, |a, n| a + n.weight);
+    let c = split.clusters(0.3).unwrap();
+    let (a, b) = (total(c.nodes()), total(split.nodes()));
+    assert!((a - b).abs().max_element() <= 1e-12 * b.max_element());
+    assert!(matches!(
+        split.clusters(f64::NAN),
+        Err(Error::InvalidParameter {
+            name: "max_radius",
+            ..
+        })
+    ));
 }
