@@ -76,6 +76,7 @@ fn rule_name(r: Rule) -> &'static str {
         Rule::MaximumLikelihood => "ML-II",
         Rule::LeaveOneOut => "LOO",
         Rule::HeldOutIntegral => "held-out",
+        Rule::HeldOutRelative => "held-out-rel",
     }
 }
 
@@ -152,6 +153,7 @@ fn main() {
         Rule::MaximumLikelihood,
         Rule::LeaveOneOut,
         Rule::HeldOutIntegral,
+        Rule::HeldOutRelative,
     ];
     let means = [Mean::Avg, Mean::Gls, Mean::Mix];
     let mut summary = Vec::new();
@@ -314,7 +316,7 @@ fn main() {
                 // Sensitivity of the held-out fits to ℓ.
                 let mut line = String::new();
                 for (&(m, r), fit) in configs.iter().zip(&fits) {
-                    if r != Rule::HeldOutIntegral {
+                    if !r.needs_references() {
                         continue;
                     }
                     let base = if m == Mean::Mix { c_rmse } else { q_rmse };

@@ -196,7 +196,7 @@ impl MapCtx<'_> {
                     (spacing_length_scale(sobol.directions()).unwrap(), 3.0)
                 });
                 let opts = FitOptions {
-                    rule: Rule::HeldOutIntegral,
+                    rule: Rule::default(),
                     mean: self.mean_model(m),
                     length_scale_bounds: bounds,
                     ..FitOptions::default()

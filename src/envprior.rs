@@ -842,7 +842,7 @@ impl EnvironmentPrior {
         let mut training = TrainingSet::from_fn(points, &normals, &f)?;
         let mut fit = options.fit.clone();
         fit.mean = mean;
-        if fit.rule == hyper::Rule::HeldOutIntegral {
+        if fit.rule.needs_references() {
             let control = match &fit.mean {
                 MeanModel::Mixture(m) => Some(m),
                 _ => Some(&env_fit.mixture),

@@ -16,6 +16,9 @@
 //!   hemispheres are closest (RMSE) to dense-quadrature references computed by the crate itself
 //!   ([`TrainingSet::with_references`]). The samples only choose two numbers, so the training
 //!   normals act as held-out shading points for the evaluation normals.
+//! * [`Rule::HeldOutRelative`] (the default) — the same, scored by the relMSE of the held-out
+//!   integrals on luminance instead of their RMSE, so bright hemispheres cannot buy the score
+//!   with bias in the dim ones ("no shrinkage by default").
 //!
 //! All rules search `log ℓ` on a grid over `[ℓ_min, ℓ_max]` (default `ℓ_min` = half the median
 //! nearest-neighbour chordal distance of the sample directions, `ℓ_max = 3`) times a small log grid
@@ -311,15 +314,31 @@ pub enum Rule {
     LeaveOneOut,
     /// Smallest RMSE of the BMC integral on the training hemispheres against their references.
     HeldOutIntegral,
+    /// Smallest relMSE of the BMC integral on the training hemispheres against their references:
+    /// `mean_h (Y(Î_h) − Y(I_h))² / (Y(I_h)² + ε)` on luminance `Y`, with
+    /// `ε = 1e-2 · mean_h(Y(I_h))²` (THEORY §11.1). Every hemisphere counts by its relative error,
+    /// so the rule cannot buy the error of a few bright hemispheres with bias in all the others
+    /// (what [`Rule::HeldOutIntegral`] does on sun and lamp maps: η = 1, every estimate shrunk
+    /// towards the prior mean).
+    HeldOutRelative,
+}
+
+impl Rule {
+    /// Whether the rule scores against reference integrals ([`TrainingSet::with_references`]).
+    #[must_use]
+    pub fn needs_references(self) -> bool {
+        matches!(self, Rule::HeldOutIntegral | Rule::HeldOutRelative)
+    }
 }
 
 impl Default for Rule {
-    /// [`Rule::HeldOutIntegral`]. In the study of `docs/hyperparameters.md` (6 maps, n = 20/40/80,
-    /// 1024 normals, diffuse) it was the only rule better than QMC on most cases with every mean
-    /// (SG-mixture mean: 17/18 cases, median RMSE ratio 0.35; ML-II and LOO: ≈ 1.0 with the
-    /// constant means, because they pick ℓ at the bounds on maps with a sun or lamps).
+    /// [`Rule::HeldOutRelative`]: "no shrinkage by default". The absolute held-out rule
+    /// ([`Rule::HeldOutIntegral`], the previous default) won RMSE on sun and lamp maps by picking
+    /// η = 1, which left the median pixel 1.3–6× worse than QMC's; scoring the relative error
+    /// keeps the held-out idea (the training normals act as held-out shading points) without
+    /// that trade (measurements in `docs/hyperparameters.md`).
     fn default() -> Self {
-        Rule::HeldOutIntegral
+        Rule::HeldOutRelative
     }
 }
 
@@ -390,7 +409,8 @@ pub struct ScorePoint {
     pub length_scale: f64,
     /// `η`.
     pub noise_ratio: f64,
-    /// The rule's score (higher is better; `−RMSE` for [`Rule::HeldOutIntegral`]); `−∞` if the
+    /// The rule's score (higher is better; `−RMSE` for [`Rule::HeldOutIntegral`], `−relMSE` for
+    /// [`Rule::HeldOutRelative`]); `−∞` if the
     /// kernel matrix did not factor.
     pub score: f64,
 }
@@ -633,7 +653,7 @@ struct HeldOut {
 
 fn prepare_held_out(t: &TrainingSet, mean: &MeanModel, measure: &SgMeasure) -> Result<HeldOut> {
     let refs = t.references.as_ref().ok_or(Error::Missing {
-        what: "reference integrals (TrainingSet::with_references) for Rule::HeldOutIntegral",
+        what: "reference integrals (TrainingSet::with_references) for the held-out rules",
     })?;
     if refs.measure != *measure {
         return Err(Error::PlanMismatch {
@@ -697,13 +717,40 @@ fn score_held_out(points: &[DVec3], ho: &HeldOut, c: &Cand, ell: f64, gls: bool)
     -(se / ho.refs.len() as f64).sqrt()
 }
 
+/// `−relMSE` (luminance, ε = 1e-2·mean(Y(ref))²) of the held-out integrals.
+fn score_held_out_relative(points: &[DVec3], ho: &HeldOut, c: &Cand, ell: f64, gls: bool) -> f64 {
+    let Some(w) = weights_for(points, c, ell, &ho.measure, gls) else {
+        return f64::NEG_INFINITY;
+    };
+    let n = ho.refs.len() as f64;
+    let mean_ref = ho.refs.iter().map(|r| luminance(*r)).sum::<f64>() / n;
+    let eps = (RELMSE_EPS_FACTOR * mean_ref * mean_ref).max(f64::MIN_POSITIVE);
+    let mut total = 0.0;
+    for h in 0..ho.refs.len() {
+        let est: DVec3 = ho.mean_integrals[h]
+            + w.iter()
+                .zip(&ho.residuals[h])
+                .map(|(wi, r)| *wi * *r)
+                .sum::<DVec3>();
+        let r = luminance(ho.refs[h]);
+        let e = luminance(est) - r;
+        total += e * e / (r * r + eps);
+    }
+    -(total / n)
+}
+
+/// `ε` of the relative held-out score as a multiple of the squared mean reference luminance
+/// ([`Rule::HeldOutRelative`]).
+pub const RELMSE_EPS_FACTOR: f64 = 1e-2;
+
 /// Fits `(ℓ, η)` by `options.rule` and the closed-form `σ̂f²`.
 ///
 /// # Errors
 /// * [`Error::Empty`] if the training set has fewer than 2 sample directions or no hemisphere with
 ///   varying residuals;
 /// * [`Error::InvalidParameter`] for bad bounds, grid size or noise ratios;
-/// * [`Error::Missing`] for [`Rule::HeldOutIntegral`] without references;
+/// * [`Error::Missing`] for [`Rule::HeldOutIntegral`] or [`Rule::HeldOutRelative`] without
+///   references;
 /// * [`Error::NotPositiveDefinite`] if no candidate factors.
 pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> {
     let pts = &training.points;
@@ -748,7 +795,7 @@ pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> 
     }
     let gls = matches!(options.mean, MeanModel::Gls);
     let prepared = prepare(training, &options.mean, options.channels);
-    let held_out = if options.rule == Rule::HeldOutIntegral {
+    let held_out = if options.rule.needs_references() {
         Some(prepare_held_out(training, &options.mean, &options.measure)?)
     } else {
         if prepared.rows.is_empty() {
@@ -767,6 +814,9 @@ pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> 
                 Rule::LeaveOneOut => score_loo(&prepared, &c, gls),
                 Rule::HeldOutIntegral => {
                     score_held_out(pts, held_out.as_ref().expect("prepared"), &c, ell, gls)
+                }
+                Rule::HeldOutRelative => {
+                    score_held_out_relative(pts, held_out.as_ref().expect("prepared"), &c, ell, gls)
                 }
             },
         };

@@ -379,6 +379,12 @@ fn typed_errors_on_bad_input() {
         ..FitOptions::default()
     };
     assert!(matches!(hyper::fit(&t, &held), Err(Error::Missing { .. })));
+    // The default rule (relative held-out) needs references too.
+    assert_eq!(Rule::default(), Rule::HeldOutRelative);
+    assert!(matches!(
+        hyper::fit(&t, &FitOptions::default()),
+        Err(Error::Missing { .. })
+    ));
     let bad = FitOptions {
         noise_ratios: vec![-1.0],
         rule: Rule::MaximumLikelihood,
@@ -452,4 +458,51 @@ fn held_out_rule_prefers_a_sensible_length_scale_on_a_smooth_environment() {
         -fit.score
     );
     assert!(fit.length_scale > fit.length_scale_bounds.0 && fit.length_scale < 3.0);
+}
+
+/// The relative held-out rule's score is −relMSE (luminance, ε = 1e-2·mean(Y(ref))²) of the
+/// BMC estimates at the fitted (ℓ, η), computed here independently with a plan.
+#[test]
+fn relative_held_out_score_is_the_relmse_of_the_fitted_plan() {
+    let env = SgMixture::random(5, 8, (1.0, 30.0));
+    let measure = SgMeasure::diffuse(1.0).unwrap();
+    let pts = Sobol::new(HemisphereMap::Cosine).generate(20).unwrap();
+    let normals = fibonacci_sphere(32, 0.2);
+    let t = TrainingSet::from_fn(&pts, &normals, |d| env.value(d))
+        .unwrap()
+        .with_references(&measure, 1024, Some(&env), |d| env.value(d))
+        .unwrap();
+    let avg = DVec3::splat(0.5);
+    let fit = hyper::fit(
+        &t,
+        &FitOptions {
+            mean: MeanModel::Constant(avg),
+            ..FitOptions::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(fit.rule, Rule::HeldOutRelative);
+    let plan = BmcQuadrature::builder(fit.prior(ConstantMean(avg)).unwrap(), measure.clone())
+        .level(pts.clone())
+        .with_variance(false)
+        .build()
+        .unwrap();
+    let y = |c: DVec3| hyper::luminance(c);
+    let refs = t.references().unwrap();
+    let mean = refs.iter().map(|r| y(*r)).sum::<f64>() / refs.len() as f64;
+    let eps = 1e-2 * mean * mean;
+    let rel: f64 = refs
+        .iter()
+        .enumerate()
+        .map(|(h, r)| {
+            let e = y(plan.estimate_rgb(t.values(h)).unwrap().mean) - y(*r);
+            e * e / (y(*r) * y(*r) + eps)
+        })
+        .sum::<f64>()
+        / refs.len() as f64;
+    assert!(
+        (rel + fit.score).abs() <= 1e-6 * rel.max(1e-12),
+        "relMSE {rel} vs score {}",
+        fit.score
+    );
 }
