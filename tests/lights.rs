@@ -756,3 +756,61 @@ fn clusters_error() {
         })
     ));
 }
+
+/// The SG-mixture prior and the hyperparameter rule run on the remainder: the fitted mixture
+/// stays within the remainder's bound (no lobe chasing the sun), and everything is finite.
+#[test]
+fn environment_prior_fits_the_remainder() {
+    use adaptive_bmc::envprior::{EnvFitOptions, EnvPriorOptions, EnvironmentPrior};
+    use adaptive_bmc::points::PointGenerator;
+    use adaptive_bmc::warp::HemisphereMap;
+    let map = test_map(128, 64);
+    let split = LightSplit::new(&map, &SplitOptions::default()).unwrap();
+    let points = adaptive_bmc::points::Sobol::new(HemisphereMap::Uniform)
+        .generate(16)
+        .unwrap();
+    let options = EnvPriorOptions {
+        env_fit: EnvFitOptions {
+            width: 64,
+            height: 32,
+            lobes: 8,
+            narrow_lobes: 2,
+            ..EnvFitOptions::default()
+        },
+        training_normals: 24,
+        reference_samples: 256,
+        ..EnvPriorOptions::default()
+    };
+    let on_split = EnvironmentPrior::from_split(&split, &points, &options).unwrap();
+    let on_map = EnvironmentPrior::from_fn(
+        |d| map.lookup(d, Reconstruction::Bilinear),
+        &points,
+        &options,
+    )
+    .unwrap();
+    let t = split.clamp_level();
+    use adaptive_bmc::prior::PriorMean;
+    let dirs = adaptive_bmc::hyper::fibonacci_sphere(4000, 0.5);
+    let peak = |p: &EnvironmentPrior| {
+        let m = p.mixture();
+        dirs.iter()
+            .map(|&d| lum(PriorMean::<SgMeasure>::value(&m, d)))
+            .fold(0.0, f64::max)
+    };
+    let (ps, pm) = (peak(&on_split), peak(&on_map));
+    println!("mixture peak: remainder {ps:.3} (clamp {t:.3}), whole map {pm:.3}");
+    assert!(
+        ps.is_finite() && ps <= 1.5 * t,
+        "the remainder's mixture exceeds its bound"
+    );
+    assert!(pm > ps, "the whole map's mixture chases the lights");
+    // The remainder's average is the map's minus the lights' part.
+    let avg = on_split.env_fit.average;
+    let expect =
+        map.mean_radiance(Reconstruction::Bilinear) - split.radiance_integral() / (4.0 * PI);
+    assert!(
+        ((avg - expect) / expect).abs().max_element() < 0.02,
+        "{avg} vs {expect}"
+    );
+    assert!(on_split.hyper.length_scale > 0.0 && on_split.hyper.length_scale.is_finite());
+}
