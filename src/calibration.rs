@@ -440,9 +440,11 @@ impl Calibrator {
     ///
     /// 1. the inverse-gamma prior by empirical Bayes over every point's and channel's `q`
     ///    ([`ScalePrior::fit`]);
-    /// 2. the inflation `c` that makes the two-sided 68.27 % quantile of the held-out
-    ///    `|Î − I| / s` equal to the Student-t's, `t_ν⁻¹(0.84135)` (channels with a zero
-    ///    reference are skipped).
+    /// 2. the inflation `c` whose intervals `Î ± c·s` and `Î ± 2c·s` cover the held-out
+    ///    references as closely as the model says they should (`P(|t_ν| ≤ 1)` and
+    ///    `P(|t_ν| ≤ 2)`, ≈ 0.683 and 0.954), in least squares over the two coverages; channels
+    ///    with a zero reference are skipped. With heavy-tailed errors no single `c` matches both,
+    ///    and the fit splits the difference (1σ over-covers, 2σ under-covers).
     ///
     /// Step 2 is what makes the σ honest when the GP is misspecified (sun and lamp maps: samples
     /// that miss a light give a small `q` but a large error); it needs references accurate to a
@@ -488,16 +490,31 @@ impl Calibrator {
             });
         }
         let nu = 2.0 * base.prior.alpha + n as f64;
-        let target = student_t_quantile(0.5 + 0.5 * ONE_SIGMA, nu);
-        let q68 = quantile(&mut ratios, ONE_SIGMA);
-        if !(q68 > 0.0 && q68.is_finite()) {
+        // The model's own coverage of ±1 and ±2 scales (t_ν: ≈ 0.683 / 0.954 for large ν).
+        let p1 = 2.0 * student_t_cdf(1.0, nu) - 1.0;
+        let p2 = 2.0 * student_t_cdf(2.0, nu) - 1.0;
+        ratios.sort_by(f64::total_cmp);
+        let m = ratios.len() as f64;
+        let share = |x: f64| ratios.partition_point(|&r| r <= x) as f64 / m;
+        let loss = |c: f64| (share(c) - p1).powi(2) + (share(2.0 * c) - p2).powi(2);
+        // The loss is piecewise constant in c: scan a fine log grid, then take the midpoint (in
+        // log c) of the best run of grid points.
+        let grid: Vec<f64> = (0..=4000)
+            .map(|i| 10f64.powf(-4.0 + 8.0 * i as f64 / 4000.0))
+            .collect();
+        let losses: Vec<f64> = grid.iter().map(|&c| loss(c)).collect();
+        let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
+        let first = losses.iter().position(|&l| l == best).unwrap_or(0);
+        let last = first + losses[first..].iter().take_while(|&&l| l == best).count() - 1;
+        let c = (grid[first] * grid[last]).sqrt();
+        if !(c.is_finite() && c > 0.0) || share(f64::MAX) == 0.0 {
             return Err(Error::InvalidParameter {
                 name: "held-out points",
-                value: q68,
-                reason: "the held-out errors are all 0 or not finite",
+                value: c,
+                reason: "the held-out errors are not finite",
             });
         }
-        base.with_inflation(q68 / target)
+        base.with_inflation(c)
     }
 }
 
@@ -512,11 +529,13 @@ pub struct HeldOutOptions {
 }
 
 impl Default for HeldOutOptions {
-    /// 256 normals, 4096 reference samples (the hyperparameter rule's defaults).
+    /// 256 normals (the hyperparameter rule's), 16384 reference samples: the references must be
+    /// accurate to a small fraction of the errors being calibrated (4096, the hyperparameter
+    /// rule's count, left the n = 80 fits inflated by the references' own error on lamp maps).
     fn default() -> Self {
         Self {
             normals: 256,
-            reference_samples: 4096,
+            reference_samples: 16384,
         }
     }
 }
@@ -580,89 +599,103 @@ pub fn fit_environment<Q: Quadrature>(
     Calibrator::fit_held_out(&held)
 }
 
-/// One draw from a plan's GP prior with the signal variance multiplied by `scale`: the values at
-/// the first `plan.level_end(level)` directions (noise included) and the **exact** integral of
-/// the drawn function against the plan's measure, per channel (three independent channels). The
-/// joint covariance of `(Y, I)` is `scale · [[K + σn² I, z], [zᵀ, V0]]`; this is the ground truth
-/// for checking that a calibrated σ is calibrated where the model holds.
-///
-/// # Errors
-/// [`Error::LevelOutOfRange`]; [`Error::InvalidParameter`] unless `scale` is finite and > 0;
-/// [`Error::NotPositiveDefinite`] if the joint covariance does not factor.
-pub fn gp_draw<K, M, F, R>(
-    plan: &BmcQuadrature<K, M, F>,
-    level: usize,
-    scale: f64,
-    rng: &mut R,
-) -> Result<(Vec<DVec3>, DVec3)>
-where
-    K: crate::kernel::Kernel + crate::measure::KernelEmbedding<M> + Send + Sync,
-    M: Measure + Send + Sync,
-    F: Send + Sync,
-    R: rand::Rng + ?Sized,
-{
-    use rand_distr::{Distribution, StandardNormal};
-    if !(scale.is_finite() && scale > 0.0) {
-        return Err(Error::InvalidParameter {
-            name: "scale",
-            value: scale,
-            reason: "must be finite and > 0",
-        });
-    }
-    if level == 0 || level > plan.num_levels() {
-        return Err(Error::LevelOutOfRange {
-            level,
-            levels: plan.num_levels(),
-        });
-    }
-    let n = plan.level_end(level);
-    let dirs = &plan.directions()[..n];
-    let kernel = plan.prior().kernel();
-    let noise = plan.prior().noise_variance();
-    let measure = plan.measure();
-    let m = nalgebra::DMatrix::from_fn(n + 1, n + 1, |i, j| match (i < n, j < n) {
-        (true, true) => kernel.eval(dirs[i], dirs[j]) + if i == j { noise } else { 0.0 },
-        (true, false) => kernel.kernel_mean(measure, dirs[i]),
-        (false, true) => kernel.kernel_mean(measure, dirs[j]),
-        (false, false) => kernel.kernel_variance(measure),
-    }) * scale;
-    // The joint matrix is PSD; a relative jitter of 1e-12 on the integral's entry keeps it PD.
-    let mut m = m;
-    m[(n, n)] *= 1.0 + 1e-10;
-    let l = m
-        .cholesky()
-        .ok_or(Error::NotPositiveDefinite { jitter: 1e-10 })?
-        .l();
-    let mut values = vec![DVec3::ZERO; n];
-    let mut integral = DVec3::ZERO;
-    for c in 0..3 {
-        let e = nalgebra::DVector::from_fn(n + 1, |_, _| StandardNormal.sample(rng));
-        let x = &l * e;
-        for i in 0..n {
-            values[i][c] = x[i];
+/// Exact draws from a plan's GP prior: the values at the directions of levels `1..=level`
+/// (noise included) and the **exact** integral of the drawn function against the plan's measure,
+/// per channel (three independent channels), with the signal variance multiplied by a `scale`
+/// per draw. The joint covariance of `(Y, I)` is `scale · [[K + σn² I, z], [zᵀ, V0]]` (factored
+/// once here); this is the ground truth for checking that a calibrated σ is calibrated where the
+/// model holds.
+#[derive(Clone, Debug)]
+pub struct GpSampler {
+    factor: nalgebra::DMatrix<f64>,
+    mean: Vec<DVec3>,
+    mean_integral: DVec3,
+}
+
+impl GpSampler {
+    /// Factors the joint covariance for `plan`'s level `level`.
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`]; [`Error::NotPositiveDefinite`] if the joint covariance does
+    /// not factor.
+    pub fn new<K, M, F>(plan: &BmcQuadrature<K, M, F>, level: usize) -> Result<Self>
+    where
+        K: crate::kernel::Kernel + crate::measure::KernelEmbedding<M> + Send + Sync,
+        M: Measure + Send + Sync,
+        F: Send + Sync,
+    {
+        if level == 0 || level > plan.num_levels() {
+            return Err(Error::LevelOutOfRange {
+                level,
+                levels: plan.num_levels(),
+            });
         }
-        integral[c] = x[n];
+        let n = plan.level_end(level);
+        let dirs = &plan.directions()[..n];
+        let kernel = plan.prior().kernel();
+        let noise = plan.prior().noise_variance();
+        let measure = plan.measure();
+        let z: Vec<f64> = dirs
+            .iter()
+            .map(|&x| kernel.kernel_mean(measure, x))
+            .collect();
+        // The joint matrix is PSD; a relative jitter of 1e-10 on the integral's entry keeps it PD.
+        let v0 = kernel.kernel_variance(measure) * (1.0 + 1e-10);
+        let m = nalgebra::DMatrix::from_fn(n + 1, n + 1, |i, j| match (i < n, j < n) {
+            (true, true) => kernel.eval(dirs[i], dirs[j]) + if i == j { noise } else { 0.0 },
+            (true, false) => z[i],
+            (false, true) => z[j],
+            (false, false) => v0,
+        });
+        let factor = m
+            .cholesky()
+            .ok_or(Error::NotPositiveDefinite { jitter: 1e-10 })?
+            .l();
+        Ok(Self {
+            factor,
+            mean: plan.mean_at_points()[..n].to_vec(),
+            mean_integral: plan.mean_integral(),
+        })
     }
-    // A zero prior mean is drawn around; add the plan's mean at the points and its integral.
-    for (v, m) in values.iter_mut().zip(plan.mean_at_points()) {
-        *v += *m;
+
+    /// One draw with the signal variance times `scale` around the plan's prior mean: `(values,
+    /// exact integral)`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] unless `scale` is finite and > 0.
+    pub fn draw<R: rand::Rng + ?Sized>(
+        &self,
+        scale: f64,
+        rng: &mut R,
+    ) -> Result<(Vec<DVec3>, DVec3)> {
+        use rand_distr::{Distribution, StandardNormal};
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "scale",
+                value: scale,
+                reason: "must be finite and > 0",
+            });
+        }
+        let n = self.mean.len();
+        let sd = scale.sqrt();
+        let mut values = self.mean.clone();
+        let mut integral = self.mean_integral;
+        for c in 0..3 {
+            let e = nalgebra::DVector::from_fn(n + 1, |_, _| StandardNormal.sample(rng));
+            let x = &self.factor * e;
+            for i in 0..n {
+                values[i][c] += sd * x[i];
+            }
+            integral[c] += sd * x[n];
+        }
+        Ok((values, integral))
     }
-    Ok((values, integral + plan.mean_integral()))
 }
 
 /// `P(|Z| ≤ 1)` for a standard normal `Z`.
 pub const ONE_SIGMA: f64 = 0.682_689_492_137_085_9;
 /// `P(|Z| ≤ 2)` for a standard normal `Z`.
 pub const TWO_SIGMA: f64 = 0.954_499_736_103_641_6;
-
-/// The empirical `p`-quantile (linear interpolation between order statistics); sorts `xs`.
-fn quantile(xs: &mut [f64], p: f64) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    let h = p * (xs.len() - 1) as f64;
-    let i = h.floor() as usize;
-    let j = (i + 1).min(xs.len() - 1);
-    xs[i] + (h - i as f64) * (xs[j] - xs[i])
-}
 
 /// The standard normal CDF `Φ(x)`.
 #[must_use]

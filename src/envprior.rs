@@ -759,6 +759,9 @@ impl<Q: Quadrature> Quadrature for AtFrame<'_, Q> {
     fn scaled_std_dev(&self, values: &[DVec3]) -> Option<DVec3> {
         self.cv.base.scaled_std_dev(&self.residuals(values))
     }
+    fn scale_statistics(&self, values: &[DVec3]) -> Result<crate::calibration::ScaleStatistics> {
+        self.cv.base.scale_statistics(&self.residuals(values))
+    }
 }
 
 /// Which prior mean [`EnvironmentPrior::from_fn`] uses.

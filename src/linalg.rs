@@ -143,6 +143,22 @@ impl LowerFactor {
         }
     }
 
+    /// [`forward_from`](Self::forward_from)`(b, 0)` for three right-hand sides at once (one pass
+    /// over `L`), returning `‖L⁻¹ b‖²` per channel; `b` is overwritten by the solution.
+    pub(crate) fn forward_rgb_norm2(&self, b: &mut [glam::DVec3]) -> glam::DVec3 {
+        let m = b.len();
+        debug_assert!(m <= self.n);
+        let mut norm2 = glam::DVec3::ZERO;
+        for i in 0..m {
+            let row = self.row(i);
+            let s: glam::DVec3 = row[..i].iter().zip(&b[..i]).map(|(&l, &y)| l * y).sum();
+            let y = (b[i] - s) / row[i];
+            b[i] = y;
+            norm2 += y * y;
+        }
+        norm2
+    }
+
     /// Backward substitution `L[..m, ..m]ᵀ x = b` with `m = b.len()`, in place.
     pub(crate) fn backward(&self, b: &mut [f64]) {
         let m = b.len();

@@ -1,7 +1,7 @@
 //! Calibrated standard deviations (THEORY §11.5): exact coverage on GP draws, the GLS/REML
 //! variant, error targets, the clamp flag and the typed errors.
 
-use adaptive_bmc::calibration::{gp_draw, student_t_quantile, Calibrator, ScalePrior, ONE_SIGMA};
+use adaptive_bmc::calibration::{student_t_quantile, Calibrator, GpSampler, ScalePrior, ONE_SIGMA};
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::refine::{integrate_to_tolerance, ErrorTarget, Tolerance};
 use glam::DVec3;
@@ -25,12 +25,13 @@ fn student_t_covers_gp_draws_exactly() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(11);
     for &n in &[12usize, 40] {
         let p = plan(&[n], 0.5, 0.3);
+        let sampler = GpSampler::new(&p, 1).unwrap();
         let q1 = student_t_quantile(0.5 + 0.5 * ONE_SIGMA, n as f64);
         let (mut hit, mut hit_plan, mut total) = (0usize, 0usize, 0usize);
         let (mut hit_large, mut hit_plan_large, mut total_large) = (0usize, 0usize, 0usize);
         for _ in 0..3000 {
             let scale = 10f64.powf(rng.random_range(-1.0..1.0));
-            let (y, exact) = gp_draw(&p, 1, scale, &mut rng).unwrap();
+            let (y, exact) = sampler.draw(scale, &mut rng).unwrap();
             let e = Calibrator::default().calibrate(&p, &y).unwrap();
             assert_eq!(e.dof, Some(n as f64));
             let plan_e = p.estimate_rgb(&y).unwrap();
@@ -71,9 +72,10 @@ fn student_t_covers_gp_draws_exactly() {
 fn credible_interval_covers_at_its_level() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let p = plan(&[20], 0.4, 0.0);
+    let sampler = GpSampler::new(&p, 1).unwrap();
     let (mut hit, mut total) = (0usize, 0usize);
     for _ in 0..2000 {
-        let (y, exact) = gp_draw(&p, 1, 3.0, &mut rng).unwrap();
+        let (y, exact) = sampler.draw(3.0, &mut rng).unwrap();
         let e = Calibrator::default().calibrate(&p, &y).unwrap();
         let (lo, hi) = e.credible_interval(0.95).unwrap();
         for c in 0..3 {

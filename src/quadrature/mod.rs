@@ -335,21 +335,17 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     }
 
     /// `‖L⁻¹ r_c‖² = r_cᵀ Q⁻¹ r_c` per channel for the residuals `r = Y − F̄` of the first
-    /// `values.len()` directions (one forward substitution per channel with the plan's factor;
-    /// the calibration hook, THEORY §11.5). `scratch` is resized to `values.len()`.
-    pub(crate) fn residual_quad_form(&self, values: &[DVec3], scratch: &mut Vec<f64>) -> DVec3 {
-        let n = values.len();
+    /// `values.len()` directions (one fused 3-channel forward substitution with the plan's factor;
+    /// the calibration hook, THEORY §11.5). `scratch` is overwritten.
+    pub(crate) fn residual_quad_form(&self, values: &[DVec3], scratch: &mut Vec<DVec3>) -> DVec3 {
         scratch.clear();
-        scratch.resize(n, 0.0);
-        let mut out = DVec3::ZERO;
-        for c in 0..3 {
-            for i in 0..n {
-                scratch[i] = values[i][c] - self.mean_at_points[i][c];
-            }
-            self.factor.forward_from(scratch, 0);
-            out[c] = scratch.iter().map(|x| x * x).sum();
-        }
-        out
+        scratch.extend(
+            values
+                .iter()
+                .zip(&self.mean_at_points)
+                .map(|(y, m)| *y - *m),
+        );
+        self.factor.forward_rgb_norm2(scratch)
     }
 
     /// [`Quadrature::scale_statistics`] for a given posterior variance `v` (at the plan's σf²) of
