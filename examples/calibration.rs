@@ -154,19 +154,27 @@ fn summarize(env: &str, measure: &'static str, n: usize, method: &'static str, z
     }
 }
 
-/// Share of the credible intervals of each nominal level that contain the reference.
+/// Share of the credible intervals of each nominal level that contain the reference (the
+/// quantile factor is computed once per distinct `dof`).
 fn reliability(z: &[Z]) -> Vec<(f64, f64)> {
+    let mut cache: std::collections::HashMap<(u64, usize), f64> = Default::default();
     LEVELS
         .iter()
-        .map(|&l| {
+        .enumerate()
+        .map(|(li, &l)| {
             let hit = z
                 .iter()
                 .filter(|s| {
-                    let e = Estimate {
-                        dof: s.dof,
-                        ..Estimate::new(0.0, 1.0)
-                    };
-                    s.z() <= e.quantile_factor(l).unwrap()
+                    let key = (s.dof.map_or(0, f64::to_bits), li);
+                    let q = *cache.entry(key).or_insert_with(|| {
+                        Estimate {
+                            dof: s.dof,
+                            ..Estimate::new(0.0, 1.0)
+                        }
+                        .quantile_factor(l)
+                        .unwrap()
+                    });
+                    s.z() <= q
                 })
                 .count();
             (l, hit as f64 / z.len() as f64)
