@@ -1,7 +1,9 @@
 //! Per-shading-point apply cost, including the samples' radiance lookups from a synthetic
 //! 512×256 lat-long RGB f32 map with bilinear filtering, so the ratios show what a renderer sees.
 //!
-//! For n = 16, 40, 80: QMC mean (f32 weights); BMC diffuse (constant f32 weights); BMC glossy
+//! For n = 16, 40, 80: QMC mean (f32 weights); BMC diffuse (constant f32 weights, lookups fused
+//! into the sum by `integrate_rgb_f32`; `bmc_diffuse_two_pass`: fill the values, then
+//! `estimate_rgb_f32`); BMC glossy
 //! tabulated (`render_f32`, table pre-filled); BMC glossy on the fly (`render_f32`, fast route).
 //! The library's f64 paths on the same samples: `QmcQuadrature::estimate_rgb` (mean and sample
 //! variance) and `BmcQuadrature::estimate_rgb`. Two levels of n/2 + n/2: BMC diffuse level 2
@@ -147,6 +149,16 @@ fn bench_apply(c: &mut Criterion) {
         });
         let mut values: Vec<Vec3> = Vec::with_capacity(n);
         group.bench_function(format!("bmc_diffuse/n={n}"), |b| {
+            b.iter(|| {
+                k = (k + 1) & 255;
+                black_box(
+                    bmc.integrate_rgb_f32(1, frames[k], |d| map.lookup(d))
+                        .unwrap()
+                        .mean,
+                )
+            })
+        });
+        group.bench_function(format!("bmc_diffuse_two_pass/n={n}"), |b| {
             b.iter(|| {
                 k = (k + 1) & 255;
                 let [t, bt, nn] = frames[k];

@@ -388,7 +388,7 @@ fn check_duplicates(directions: &[DVec3]) -> Result<()> {
                     if let Some(list) = grid.get(&k) {
                         for &j in list {
                             let distance = (w - directions[j]).length();
-                            if distance <= TOL && found.map_or(true, |(f, _)| j < f) {
+                            if distance <= TOL && found.is_none_or(|(f, _)| j < f) {
                                 found = Some((j, distance));
                             }
                         }

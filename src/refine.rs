@@ -334,7 +334,7 @@ impl ErrorTarget {
 impl RefinementCriterion for ErrorTarget {
     fn should_refine(&self, info: &LevelInfo<'_>) -> bool {
         self.calibrated(info)
-            .map_or(true, |e| !self.tolerance.is_met(&e))
+            .is_none_or(|e| !self.tolerance.is_met(&e))
     }
     fn needs_scaled_std(&self) -> bool {
         true

@@ -192,3 +192,55 @@ fn double_integral_is_shared_between_plans() {
     assert!((a - b).abs() <= 1e-14 * a);
     assert_eq!(kernel.kernel_variance(&m), a);
 }
+
+#[test]
+fn fused_constant_weight_path_matches_two_pass() {
+    use glam::Vec3;
+    let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.3));
+    let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(0.9).unwrap())
+        .levels(Sobol::new(HemisphereMap::Cosine).levels(&[12, 20]).unwrap())
+        .build()
+        .unwrap();
+    let env = SgMixture::random(2, 6, (1.0, 20.0));
+    let f = Frame::from_normal(DVec3::new(0.3, -0.5, 0.81).normalize()).unwrap();
+    let frame = [
+        f.tangent().as_vec3(),
+        f.bitangent().as_vec3(),
+        f.normal().as_vec3(),
+    ];
+    let radiance = |w: Vec3| env.value(w.as_dvec3()).as_vec3();
+    for level in 1..=2 {
+        let n = plan.level_end(level);
+        let values: Vec<Vec3> = plan.directions()[..n]
+            .iter()
+            .map(|d| {
+                let d = d.as_vec3();
+                radiance(frame[0] * d.x + frame[1] * d.y + frame[2] * d.z)
+            })
+            .collect();
+        let a = plan.integrate_rgb_f32(level, frame, radiance).unwrap();
+        let b = plan.estimate_rgb_f32(&values).unwrap();
+        assert_eq!(a.mean, b.mean);
+        assert_eq!(a.variance, b.variance);
+    }
+    let mut calls = 0;
+    let r = plan.integrate_rgb_f32(2, frame, |_| {
+        calls += 1;
+        if calls == 5 {
+            Vec3::new(0.0, f32::NAN, 0.0)
+        } else {
+            Vec3::ONE
+        }
+    });
+    assert!(
+        matches!(r, Err(Error::NonFiniteSample { index: 4, .. })),
+        "{r:?}"
+    );
+    assert!(matches!(
+        plan.integrate_rgb_f32(3, frame, |_| Vec3::ONE),
+        Err(Error::LevelOutOfRange {
+            level: 3,
+            levels: 2
+        })
+    ));
+}

@@ -223,7 +223,7 @@ impl EnvMap {
     pub fn downsample(&self, factor: usize) -> Self {
         assert!(factor >= 1, "downsample factor must be ≥ 1");
         assert!(
-            self.width % factor == 0 && self.height % factor == 0,
+            self.width.is_multiple_of(factor) && self.height.is_multiple_of(factor),
             "map size {}×{} not divisible by {factor}",
             self.width,
             self.height

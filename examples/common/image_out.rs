@@ -65,7 +65,7 @@ pub fn write_png(path: impl AsRef<Path>, img: &HdrImage, exposure: f64) -> io::R
 pub fn exposure_for_mean(img: &HdrImage, mask: Option<&[bool]>, target: f64) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     for (k, c) in img.pixels.iter().enumerate() {
-        if mask.map_or(true, |m| m[k]) && c.is_finite() {
+        if mask.is_none_or(|m| m[k]) && c.is_finite() {
             sum += luminance(*c);
             n += 1;
         }
@@ -128,7 +128,7 @@ pub fn sampling_map(
     assert_eq!(oversampled.len(), width * height, "mask size mismatch");
     ImageBuffer::from_fn(width as u32, height as u32, |x, y| {
         let k = y as usize * width + x as usize;
-        Rgb(if !valid.map_or(true, |v| v[k]) {
+        Rgb(if !valid.is_none_or(|v| v[k]) {
             INVALID_COLOR
         } else if oversampled[k] {
             OVERSAMPLED_COLOR

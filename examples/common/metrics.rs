@@ -9,7 +9,7 @@ use glam::DVec3;
 
 /// Whether pixel `k` is counted under an optional mask.
 pub fn in_mask(mask: Option<&[bool]>, k: usize) -> bool {
-    mask.map_or(true, |m| m[k])
+    mask.is_none_or(|m| m[k])
 }
 
 fn check(a: &[DVec3], b: &[DVec3], mask: Option<&[bool]>) {

@@ -108,7 +108,7 @@ pub struct MisEstimate {
 /// Grid (gx, gy) with gx·gy = n and gy the largest divisor of n ≤ √n.
 pub fn grid_dims(n: usize) -> (usize, usize) {
     let mut gy = (n as f64).sqrt() as usize;
-    while gy > 1 && n % gy != 0 {
+    while gy > 1 && !n.is_multiple_of(gy) {
         gy -= 1;
     }
     let gy = gy.max(1);

@@ -114,7 +114,7 @@ impl<'a> Incremental<'a> {
                 continue;
             }
             let gain = self.r[c] * self.r[c] / self.d[c];
-            if best.map_or(true, |(_, g)| gain > g) {
+            if best.is_none_or(|(_, g)| gain > g) {
                 best = Some((c, gain));
             }
         }

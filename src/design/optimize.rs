@@ -150,7 +150,7 @@ pub fn optimize(
         let v_start = objective.variance(&x0)?;
         let (x, v, iters) = lbfgs(objective, x0, options)?;
         history.push((start.label(), v_start, v, iters));
-        if best.as_ref().map_or(true, |(_, bv, _)| v < *bv) {
+        if best.as_ref().is_none_or(|(_, bv, _)| v < *bv) {
             best = Some((x, v, start.label()));
         }
     }

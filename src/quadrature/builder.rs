@@ -143,6 +143,7 @@ where
         let mut plan = BmcQuadrature {
             prior: self.prior,
             measure: self.measure,
+            directions32: directions.iter().map(|d| d.as_vec3()).collect(),
             directions,
             level_ends,
             factor,

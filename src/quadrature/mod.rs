@@ -118,6 +118,8 @@ pub struct BmcQuadrature<K = SeKernel, M = SgMeasure, F = ConstantMean> {
     prior: GpPrior<K, F>,
     measure: M,
     directions: Vec<DVec3>,
+    /// The directions in f32, for the fused render-time path.
+    directions32: Vec<glam::Vec3>,
     level_ends: Vec<usize>,
     factor: LowerFactor,
     jitter: f64,
@@ -253,6 +255,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
             + w
             + self.z.len() * 8
             + (self.directions.len() + self.mean_at_points.len()) * 24
+            + self.directions32.len() * 12
     }
 
     /// The level-`l` estimate from f32 RGB samples with the f32 weights: the render-time path
@@ -270,6 +273,61 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         let mean = self.offsets[l].as_vec3() + acc;
         if !mean.is_finite() {
             return Err(find_non_finite(values.iter().map(|v| v.as_dvec3())));
+        }
+        let v = w.variance.unwrap_or(0.0) as f32;
+        Ok(Estimate::new(mean, glam::Vec3::splat(v)).with_clamped(w.clamped))
+    }
+
+    /// The level-`level` estimate with the radiance lookups fused into the weighted sum (one
+    /// pass, no value buffer): the render-time constant-weight path. Sample `i` is looked up at
+    /// the world direction `t·d.x + b·d.y + n·d.z` (f32), `d` the plan's `i`-th local direction
+    /// and `[t, b, n]` = `frame` (tangent, bitangent, normal, e.g. from
+    /// [`Frame`](crate::frame::Frame) as f32); the result equals
+    /// [`estimate_rgb_f32`](Self::estimate_rgb_f32) on the same values.
+    ///
+    /// # Errors
+    /// [`Error::LevelOutOfRange`]; [`Error::NonFiniteSample`] (the first non-finite radiance).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use glam::Vec3;
+    /// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+    /// let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+    ///     .level(Sobol::new(HemisphereMap::Cosine).generate(16)?)
+    ///     .build()?;
+    /// let frame = [Vec3::X, Vec3::Y, Vec3::Z];
+    /// let fused = plan.integrate_rgb_f32(1, frame, |w| Vec3::splat(1.0 + w.z))?;
+    /// let values: Vec<Vec3> = plan.directions().iter().map(|d| Vec3::splat(1.0 + d.z as f32)).collect();
+    /// assert_eq!(fused.mean, plan.estimate_rgb_f32(&values)?.mean);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn integrate_rgb_f32(
+        &self,
+        level: usize,
+        frame: [glam::Vec3; 3],
+        mut radiance: impl FnMut(glam::Vec3) -> glam::Vec3,
+    ) -> Result<Estimate<glam::Vec3>> {
+        let l = self.check_level(level)?;
+        let w = &self.weights[l];
+        let [t, b, n] = frame;
+        let mut acc = glam::Vec3::ZERO;
+        // `y.x + y.y + y.z` is NaN or ±inf iff a channel is (or the sum overflows f32, which
+        // the mean would too): one test per sample, the index kept for the error.
+        let mut bad = usize::MAX;
+        for (i, (&wi, &d)) in w.weights_f32.iter().zip(&self.directions32).enumerate() {
+            let y = radiance(t * d.x + b * d.y + n * d.z);
+            if !(y.x + y.y + y.z).is_finite() && bad == usize::MAX {
+                bad = i;
+            }
+            acc += wi * y;
+        }
+        let mean = self.offsets[l].as_vec3() + acc;
+        if bad != usize::MAX || !mean.is_finite() {
+            return Err(Error::NonFiniteSample {
+                index: bad.min(w.weights_f32.len() - 1),
+                value: f64::from(acc.x + acc.y + acc.z),
+            });
         }
         let v = w.variance.unwrap_or(0.0) as f32;
         Ok(Estimate::new(mean, glam::Vec3::splat(v)).with_clamped(w.clamped))

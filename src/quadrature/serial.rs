@@ -113,7 +113,7 @@ fn vec_bits(v: &[DVec3]) -> Vec<u64> {
 }
 
 fn from_vec_bits(v: &[u64]) -> Option<Vec<DVec3>> {
-    (v.len() % 3 == 0).then(|| {
+    v.len().is_multiple_of(3).then(|| {
         v.chunks_exact(3)
             .map(|c| {
                 DVec3::new(
@@ -257,6 +257,7 @@ impl BmcQuadrature {
         let out = BmcQuadrature {
             prior: prior.clone(),
             measure: measure.clone(),
+            directions32: directions.iter().map(|d| d.as_vec3()).collect(),
             directions,
             level_ends,
             factor,
