@@ -344,7 +344,7 @@ impl VisibilityQuadrature {
                     let s2 = (quad / n as f64).max(1e-300);
                     -0.5 * n as f64 * s2.ln() - 0.5 * factor.log_det(n)
                 };
-                if best.as_ref().map_or(true, |b| score > b.0) {
+                if best.as_ref().is_none_or(|b| score > b.0) {
                     best = Some((score, l, eta, factor));
                 }
             }

@@ -186,7 +186,7 @@ impl Mesh {
                 }));
             } else {
                 all_have_normals = false;
-                normals.extend(std::iter::repeat(DVec3::ZERO).take(nv));
+                normals.extend(std::iter::repeat_n(DVec3::ZERO, nv));
             }
             indices.extend(mesh.indices.chunks_exact(3).map(|t| {
                 [
