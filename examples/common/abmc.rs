@@ -213,7 +213,18 @@ impl Plans {
             .unwrap_or(0);
         let bmc_const = build(priors[diffuse_index].0.clone())?;
         let bmc_zero = build(priors[diffuse_index].1.clone())?;
-        let qmc = QmcQuadrature::new(&diffuse, levels.to_vec())?;
+        // An optimised design has no sampling density; its QMC row weights it as uniform
+        // (2π/N per unit of p), as the glossy `inv_pdf` below does.
+        let qmc_levels = levels
+            .iter()
+            .map(|l| match l.density() {
+                SampleDensity::Unknown => {
+                    PointSet::from_directions(l.directions().to_vec(), SampleDensity::Uniform)
+                }
+                _ => Ok(l.clone()),
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        let qmc = QmcQuadrature::new(&diffuse, qmc_levels)?;
         let glossy = scene
             .materials
             .iter()
