@@ -8,16 +8,17 @@ use common::envmap::{self, dir_to_uv, theta_phi_to_dir, uv_to_dir, EnvMap};
 use common::envsampling::EnvSampler;
 use common::hdrimage::{HdrImage, Rect};
 use common::reference::{self, ReferenceParams};
-use common::rng::SplitMix64;
+use common::rng::PixelRng;
 use common::scene::{self, MaterialKind, Scene, Shading, Sphere};
 use common::{csvout, font5x7, image_out, metrics, plot};
 use glam::DVec3;
+use rand::{Rng, SeedableRng};
 use std::f64::consts::{PI, TAU};
 use std::path::PathBuf;
 
-fn random_dir(rng: &mut SplitMix64) -> DVec3 {
-    let z = 1.0 - 2.0 * rng.next_f64();
-    let phi = TAU * rng.next_f64();
+fn random_dir(rng: &mut PixelRng) -> DVec3 {
+    let z = 1.0 - 2.0 * rng.random::<f64>();
+    let phi = TAU * rng.random::<f64>();
     let r = (1.0 - z * z).sqrt();
     DVec3::new(r * phi.cos(), r * phi.sin(), z)
 }
@@ -177,7 +178,7 @@ fn row_zero_is_the_zenith_sources_md_diffuse_integrals() {
 
 #[test]
 fn direction_uv_round_trip() {
-    let mut rng = SplitMix64::new(1);
+    let mut rng = PixelRng::seed_from_u64(1);
     for _ in 0..10_000 {
         let d = random_dir(&mut rng);
         let (u, v) = dir_to_uv(d);
@@ -245,7 +246,7 @@ fn env_pdf_integrates_to_one() {
 fn env_samples_follow_their_pdf() {
     let map = structured_map(16, 8, 500.0);
     let s = EnvSampler::new(&map);
-    let mut rng = SplitMix64::new(7);
+    let mut rng = PixelRng::seed_from_u64(7);
     let n = 400_000;
     let g = |d: DVec3| (1.0 + d.x).powi(2) + 3.0 * d.z.max(0.0).powi(3);
     let exact = 4.0 * PI + 4.0 * PI / 3.0 + 1.5 * PI;
@@ -255,7 +256,7 @@ fn env_samples_follow_their_pdf() {
     let (mut sum, mut sq) = (0.0, 0.0);
     let mut pdf_mismatch = 0;
     for _ in 0..n {
-        let (d, pdf) = s.sample(rng.next_2d());
+        let (d, pdf) = s.sample(rng.random::<[f64; 2]>());
         assert!((d.length() - 1.0).abs() < 1e-12);
         if (pdf - s.pdf(d)).abs() > 1e-9 * pdf {
             pdf_mismatch += 1;
@@ -273,7 +274,7 @@ fn env_samples_follow_their_pdf() {
     }
     assert!(pdf_mismatch < n / 1000, "{pdf_mismatch} pdf mismatches");
     for _ in 0..10_000 {
-        let (d, pdf, (tu, tv)) = s.sample_with_uv(rng.next_2d());
+        let (d, pdf, (tu, tv)) = s.sample_with_uv(rng.random::<[f64; 2]>());
         let (u, v) = dir_to_uv(d);
         assert!((tu - u).abs() < 1e-9 && (tv - v).abs() < 1e-9, "{d}");
         assert!(pdf > 0.0);
@@ -326,7 +327,7 @@ fn ks(mut xs: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
 
 #[test]
 fn vmf_sampling_matches_its_pdf() {
-    let mut rng = SplitMix64::new(3);
+    let mut rng = PixelRng::seed_from_u64(3);
     let n = 50_000;
     for lambda in [0.5, 20.0, 150.0, 1000.0, 1e5] {
         let r = random_dir(&mut rng);
@@ -334,7 +335,7 @@ fn vmf_sampling_matches_its_pdf() {
         let mut ts = Vec::with_capacity(n);
         let mut az = Vec::with_capacity(n);
         for _ in 0..n {
-            let (w, pdf) = scene::sample_lobe(r, lambda, rng.next_2d());
+            let (w, pdf) = scene::sample_lobe(r, lambda, rng.random::<[f64; 2]>());
             assert!((w.length() - 1.0).abs() < 1e-12);
             let want = scene::vmf_pdf(r, lambda, w);
             assert!(
@@ -364,12 +365,12 @@ fn vmf_sampling_matches_its_pdf() {
 
 #[test]
 fn cosine_sampling_matches_its_pdf() {
-    let mut rng = SplitMix64::new(5);
+    let mut rng = PixelRng::seed_from_u64(5);
     let nrm = random_dir(&mut rng);
     let n = 50_000;
     let mut c2 = Vec::with_capacity(n);
     for _ in 0..n {
-        let (w, pdf) = scene::sample_cosine(nrm, rng.next_2d());
+        let (w, pdf) = scene::sample_cosine(nrm, rng.random::<[f64; 2]>());
         assert!((w.length() - 1.0).abs() < 1e-12);
         assert!((pdf - scene::cosine_pdf(nrm, w)).abs() < 1e-12);
         c2.push(nrm.dot(w).powi(2));
@@ -415,7 +416,7 @@ fn shading_with_view_angle(normal: DVec3, degrees: f64) -> Shading {
 fn mis_converges_on_a_constant_map() {
     let map = EnvMap::constant(32, 16, DVec3::ONE);
     let sampler = EnvSampler::new(&map);
-    let mut rng = SplitMix64::new(11);
+    let mut rng = PixelRng::seed_from_u64(11);
     let nrm = DVec3::new(0.3, -0.5, 0.8).normalize();
     let diffuse = MaterialKind::Diffuse { albedo: 1.0 };
     let sh = shading_with_view_angle(nrm, 30.0);
@@ -471,7 +472,7 @@ fn mis_converges_on_a_constant_map() {
 fn mis_on_the_default_map_matches_sources_md() {
     let map = envmap::default_map().unwrap();
     let sampler = EnvSampler::new(&map);
-    let mut rng = SplitMix64::new(13);
+    let mut rng = PixelRng::seed_from_u64(13);
     let m = MaterialKind::Diffuse { albedo: 1.0 };
     let sh = shading_with_view_angle(DVec3::Z, 20.0);
     let e = reference::mis_estimate(&sh, &m, &map, &sampler, 16384, 8, &mut rng);

@@ -21,7 +21,7 @@ use super::lobe::LobePlans;
 use super::mis;
 use super::reference::mis_estimate;
 use super::render::par_pixels;
-use super::rng::{hash_seed, SplitMix64};
+use super::rng::pixel_rng;
 use super::scene::{Frame as Pixels, MaterialKind, Pixel, Scene, Shading};
 
 /// What the estimators see of one map and scene.
@@ -530,7 +530,7 @@ pub fn render_mis(sc: &Scenario, mask: &[bool], n_lo: usize, n_hi: usize) -> Hdr
         match &sc.pixels.pixels[k] {
             Pixel::Background { dir } => sc.background(*dir),
             Pixel::Surface(s) => {
-                let mut rng = SplitMix64::new(hash_seed(sc.seed ^ 0x6d15, k as u64));
+                let mut rng = pixel_rng(sc.seed ^ 0x6d15, k as u64);
                 let spp = if mask[k] { n_hi } else { n_lo };
                 mis_estimate(
                     s,

@@ -77,30 +77,15 @@ impl ResultRow {
     }
 }
 
-/// Quotes a CSV field if it contains a comma, quote or line break.
-pub fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_owned()
-    }
-}
-
-/// The CSV text (header + rows, `\n` line ends).
-pub fn to_csv(rows: &[ResultRow]) -> String {
-    let mut out = HEADER.join(",");
-    out.push('\n');
-    for r in rows {
-        let f: Vec<String> = r.fields().iter().map(|s| csv_field(s)).collect();
-        out.push_str(&f.join(","));
-        out.push('\n');
-    }
-    out
-}
-
-/// Writes `rows` as CSV to `path`.
+/// Writes `rows` as CSV to `path`: [`HEADER`], then one record per row (`\n` line ends; the
+/// `csv` crate quotes a field only where it must).
 pub fn write_csv(path: impl AsRef<Path>, rows: &[ResultRow]) -> io::Result<()> {
-    std::fs::write(path, to_csv(rows))
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(HEADER)?;
+    for r in rows {
+        w.write_record(r.fields())?;
+    }
+    w.flush()
 }
 
 /// The rows as an aligned plain-text table (text columns left-aligned,

@@ -437,12 +437,13 @@ pub fn write_plot(
         .ok_or_else(|| io::Error::other("plot buffer has the wrong size"))?;
     super::image_out::write_rgb8_png(path, &img)?;
     let csv_path = path.with_extension("csv");
-    let mut csv = String::from("series,x,y\n");
+    let mut csv = csv::Writer::from_path(&csv_path)?;
+    csv.write_record(["series", "x", "y"])?;
     for s in series {
         for (x, y) in &s.points {
-            csv.push_str(&format!("{},{x},{y}\n", super::csvout::csv_field(&s.name)));
+            csv.write_record([s.name.clone(), x.to_string(), y.to_string()])?;
         }
     }
-    std::fs::write(&csv_path, csv)?;
+    csv.flush()?;
     Ok(csv_path)
 }

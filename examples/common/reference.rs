@@ -13,7 +13,7 @@
 //! error the replicates' standard deviation / √R, per channel: an honest
 //! (unbiased-variance) error estimate that still credits the stratification.
 //!
-//! Randomness is SplitMix64 seeded per pixel, so renders are deterministic.
+//! Randomness is `rand_xoshiro`'s SplitMix64 seeded per pixel, so renders are deterministic.
 //! Background pixels are the map lookup in the ray direction (error 0).
 
 use super::envmap::{dir_to_uv, EnvMap};
@@ -21,9 +21,10 @@ use super::envsampling::EnvSampler;
 use super::hdrimage::HdrImage;
 use super::metrics::in_mask;
 use super::render::par_pixels;
-use super::rng::{fnv1a64, hash_seed, SplitMix64};
+use super::rng::{fnv1a64, pixel_rng, PixelRng};
 use super::scene::{Frame, MaterialKind, Pixel, Scene, Shading};
 use glam::DVec3;
+use rand::Rng;
 use std::io;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -117,14 +118,14 @@ pub fn grid_dims(n: usize) -> (usize, usize) {
 
 /// `n` jittered-stratified points in [0, 1)² (one uniform point in each cell
 /// of a [`grid_dims`] grid).
-pub fn jittered_points(n: usize, rng: &mut SplitMix64) -> Vec<[f64; 2]> {
+pub fn jittered_points(n: usize, rng: &mut PixelRng) -> Vec<[f64; 2]> {
     let (gx, gy) = grid_dims(n.max(1));
     let mut pts = Vec::with_capacity(n);
     for a in 0..gx {
         for b in 0..gy {
             pts.push([
-                (a as f64 + rng.next_f64()) / gx as f64,
-                (b as f64 + rng.next_f64()) / gy as f64,
+                (a as f64 + rng.random::<f64>()) / gx as f64,
+                (b as f64 + rng.random::<f64>()) / gy as f64,
             ]);
         }
     }
@@ -144,7 +145,7 @@ pub fn mis_replicate(
     sampler: &EnvSampler,
     n_env: usize,
     n_mat: usize,
-    rng: &mut SplitMix64,
+    rng: &mut PixelRng,
 ) -> (DVec3, DVec3) {
     let n = shading.normal;
     let r = shading.mirror();
@@ -201,7 +202,7 @@ pub fn mis_estimate(
     sampler: &EnvSampler,
     spp: usize,
     replicates: usize,
-    rng: &mut SplitMix64,
+    rng: &mut PixelRng,
 ) -> MisEstimate {
     assert!(spp >= 1 && replicates >= 1, "need at least one sample");
     let per = (spp / replicates).max(1);
@@ -265,7 +266,7 @@ pub fn render_reference(
         match &frame.pixels[k] {
             Pixel::Background { dir } => (map.lookup(*dir), DVec3::ZERO),
             Pixel::Surface(s) => {
-                let mut rng = SplitMix64::new(hash_seed(params.seed, k as u64));
+                let mut rng = pixel_rng(params.seed, k as u64);
                 let e = mis_estimate(
                     s,
                     scene.material(s),

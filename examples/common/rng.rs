@@ -1,41 +1,23 @@
-//! A tiny deterministic random number generator (SplitMix64) and seed hashing.
+//! Per-pixel random streams and stable hashes for the example renderers.
 //!
-//! Used instead of `rand` so that reference renders are bit-for-bit
-//! reproducible across platforms and crate versions (the seed of pixel `k` is
-//! `hash_seed(base, k)`).
+//! The generator is `rand_xoshiro`'s SplitMix64, used through `rand`'s [`Rng`](rand::Rng)
+//! trait (`rng.random::<f64>()`, `rng.random::<[f64; 2]>()`): `rand_xoshiro` promises
+//! value-stable streams, so reference renders are bit-for-bit reproducible across platforms
+//! and crate versions. The seed of pixel `k` is `hash_seed(base, k)` ([`pixel_rng`]), so a
+//! pixel's stream does not depend on the thread that renders it.
 
-/// SplitMix64 generator (Steele, Lea & Flood 2014). Passes BigCrush; plenty
-/// for Monte Carlo reference renders.
-#[derive(Clone, Debug)]
-pub struct SplitMix64 {
-    state: u64,
+use rand::SeedableRng;
+
+/// The example renderers' random generator (value-stable SplitMix64 from `rand_xoshiro`).
+pub type PixelRng = rand_xoshiro::SplitMix64;
+
+/// The generator of stream `index` (e.g. a pixel) under a base seed.
+pub fn pixel_rng(base: u64, index: u64) -> PixelRng {
+    PixelRng::seed_from_u64(hash_seed(base, index))
 }
 
-impl SplitMix64 {
-    /// A generator whose stream is fully determined by `seed`.
-    pub fn new(seed: u64) -> Self {
-        Self { state: seed }
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        mix64(self.state)
-    }
-
-    /// Uniform in [0, 1) with 53 bits of precision.
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// A pair of uniforms in [0, 1)².
-    pub fn next_2d(&mut self) -> [f64; 2] {
-        [self.next_f64(), self.next_f64()]
-    }
-}
-
-/// The SplitMix64 output finaliser (a good 64-bit bit mixer).
-pub fn mix64(mut z: u64) -> u64 {
+/// The SplitMix64 output finaliser (a bijective 64-bit bit mixer).
+fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)

@@ -23,7 +23,8 @@ use adaptive_bmc::visibility::VisibilityQuadrature;
 use glam::DVec3;
 
 use crate::common::envsampling::EnvSampler;
-use crate::common::rng::{hash_seed, SplitMix64};
+use crate::common::rng::{hash_seed, PixelRng};
+use rand::{Rng, SeedableRng};
 
 use super::bsdf;
 use super::integrand::{Integrand, RaySample};
@@ -34,8 +35,8 @@ use super::scene::ShadingPoint;
 pub enum Stream {
     /// `sobol_burley` with a per-pixel seed.
     Sobol(u32),
-    /// SplitMix64.
-    Random(SplitMix64),
+    /// SplitMix64 (`rand_xoshiro`).
+    Random(PixelRng),
 }
 
 impl Stream {
@@ -46,7 +47,7 @@ impl Stream {
 
     /// Independent randoms for pixel `k`.
     pub fn random(k: usize, salt: u64, replicate: u64) -> Stream {
-        Stream::Random(SplitMix64::new(hash_seed(
+        Stream::Random(PixelRng::seed_from_u64(hash_seed(
             hash_seed(salt, k as u64),
             replicate,
         )))
@@ -59,7 +60,7 @@ impl Stream {
                 f64::from(sobol_burley::sample(i, d, *seed)),
                 f64::from(sobol_burley::sample(i, d + 1, *seed)),
             ],
-            Stream::Random(r) => r.next_2d(),
+            Stream::Random(r) => r.random::<[f64; 2]>(),
         }
     }
 }
