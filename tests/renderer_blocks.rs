@@ -10,7 +10,7 @@ use common::hdrimage::{HdrImage, Rect};
 use common::reference::{self, ReferenceParams};
 use common::rng::PixelRng;
 use common::scene::{self, MaterialKind, Scene, Shading, Sphere};
-use common::{csvout, font5x7, image_out, metrics, plot};
+use common::{csvout, image_out, metrics, plot, text};
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use std::f64::consts::{PI, TAU};
@@ -648,35 +648,48 @@ fn metrics_on_hand_values() {
 // ---------------------------------------------------------------- output
 
 #[test]
-fn font_draws_glyph_pixels() {
-    let (w, h) = (40, 40);
-    let lit = |buf: &[u8]| buf.chunks(3).filter(|p| p == &[9, 8, 7]).count();
-    let bits: usize = ['E', 'x']
-        .iter()
-        .map(|&c| {
-            let g = font5x7::glyph(c).unwrap();
-            g.iter().map(|r| r.count_ones() as usize).sum::<usize>()
-        })
-        .sum();
-    assert_eq!(bits, 18 + 9);
-    let mut buf = vec![0u8; w * h * 3];
-    font5x7::draw_text(&mut buf, w, h, 2, 3, "E x", 2, [9, 8, 7], false);
-    assert_eq!(lit(&buf), 4 * bits);
-    // top-left pixel of 'E' (full top bar) at (2, 3)
-    assert_eq!(&buf[3 * (3 * w + 2)..3 * (3 * w + 2) + 3], &[9, 8, 7]);
-    let mut vbuf = vec![0u8; w * h * 3];
-    font5x7::draw_text(&mut vbuf, w, h, 2, 3, "E x", 2, [9, 8, 7], true);
-    assert_eq!(lit(&vbuf), 4 * bits);
-    // rotated: the text box is 14 wide and 34 tall; nothing drawn right of it
-    let text_w = font5x7::text_width("E x", 2);
-    assert_eq!(text_w, 34);
-    for y in 0..h {
-        for x in 2 + 14..w {
-            assert_eq!(vbuf[3 * (y * w + x)], 0, "({x},{y})");
+fn text_is_drawn_inside_its_box() {
+    let (w, h) = (80, 80);
+    let (x, y, size) = (5i64, 7i64, 16.0);
+    let (tw, th) = (text::text_width("E x", size), text::text_height(size));
+    assert!(
+        tw > text::text_width("E", size) && th >= 16 && th <= 20,
+        "{tw} × {th}"
+    );
+    assert_eq!(text::text_width("", size), 0);
+    // (changed pixels, pixels at least 3/4 covered, changed pixels outside the w_box × h_box box)
+    let census = |buf: &[u8], w_box: usize, h_box: usize| {
+        let (mut changed, mut full, mut outside) = (0, 0, 0);
+        for (k, p) in buf.chunks(3).enumerate() {
+            let (px, py) = ((k % w) as i64, (k / w) as i64);
+            if p != [0, 0, 0] {
+                changed += 1;
+                let inside =
+                    (x..x + w_box as i64).contains(&px) && (y..y + h_box as i64).contains(&py);
+                outside += usize::from(!inside);
+            }
+            full += usize::from(p[0] >= 150);
         }
-    }
-    assert_eq!(font5x7::glyph('é'), font5x7::glyph('?'));
-    assert_eq!(font5x7::glyph(' '), None);
+        (changed, full, outside)
+    };
+    let mut buf = vec![0u8; w * h * 3];
+    text::draw_text(&mut buf, w, h, x, y, "E x", size, [200, 100, 50], false);
+    let (changed, full, outside) = census(&buf, tw, th);
+    assert!(
+        full > 20 && changed > full,
+        "{changed} changed, {full} mostly covered"
+    );
+    assert_eq!(outside, 0);
+    let mut vbuf = vec![0u8; w * h * 3];
+    text::draw_text(&mut vbuf, w, h, x, y, "E x", size, [200, 100, 50], true);
+    let (vchanged, vfull, voutside) = census(&vbuf, th, tw);
+    assert_eq!(
+        (vchanged, vfull, voutside),
+        (changed, full, 0),
+        "rotation keeps every pixel"
+    );
+    // clipped, not out of bounds
+    text::draw_text(&mut buf, w, h, -10, 75, "clipped é", size, [1, 2, 3], true);
 }
 
 #[test]
@@ -738,7 +751,23 @@ fn images_plots_and_tables_are_written() {
     assert_eq!((p.width(), p.height()), (spec.width, spec.height));
     let count = |c: [u8; 3]| p.pixels().filter(|q| q.0 == c).count();
     assert!(count(plot::PALETTE[0]) > 200 && count(plot::PALETTE[1]) > 100);
-    assert!(count([0, 0, 0]) > 3000, "text and axes are drawn");
+    // dark pixels: the frame, ticks and the anti-aliased text; the labels add to them
+    let dark = |p: &image::RgbImage| p.pixels().filter(|q| q.0.iter().all(|&c| c < 128)).count();
+    let unlabelled = plot::PlotSpec {
+        title: String::new(),
+        x_label: String::new(),
+        y_label: String::new(),
+        ..spec.clone()
+    };
+    let bare = plot::render_plot(&unlabelled, &series).unwrap();
+    let bare = image::RgbImage::from_raw(spec.width, spec.height, bare).unwrap();
+    assert!(dark(&bare) > 2000, "frame and tick labels: {}", dark(&bare));
+    assert!(
+        dark(&p) > dark(&bare) + 300,
+        "{} vs {}",
+        dark(&p),
+        dark(&bare)
+    );
     let text = std::fs::read_to_string(csv).unwrap();
     assert_eq!(text.lines().count(), 7);
     assert!(text.starts_with("series,x,y\nABMC sobol,20,0.031\n"));

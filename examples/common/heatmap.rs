@@ -2,7 +2,7 @@
 //! (a viridis-like ramp), with a labelled colour bar under the image. Every method of a run is
 //! drawn with the same [`HeatScale`], so equal colours mean equal errors across the images.
 
-use super::font5x7;
+use super::text;
 use image::{ImageBuffer, Rgb, RgbImage};
 use std::io;
 use std::path::Path;
@@ -66,6 +66,8 @@ pub fn ramp(t: f64) -> [u8; 3] {
 
 /// Height in pixels of the colour bar and its labels.
 const BAR: usize = 24;
+/// Em size (pixels) of the labels and the title (a line is 11 px tall, fitting under the bar).
+const LABEL_SIZE: f32 = 9.0;
 
 /// The heat map of per-pixel errors (`None` = no data) of a `width × height` image, with a colour
 /// bar and decade labels underneath and `title` in its top-left corner.
@@ -101,28 +103,28 @@ pub fn heat_map(
         let e = scale.lo * 10f64.powi(d as i32);
         let label = format_percent(e);
         let x = x0 as f64 + scale.position(e) * (x1 - x0 - 1) as f64;
-        let w = font5x7::text_width(&label, 1) as f64;
+        let w = text::text_width(&label, LABEL_SIZE) as f64;
         let lx = (x - w / 2.0).clamp(0.0, (width as f64 - w).max(0.0)) as i64;
-        font5x7::draw_text(
+        text::draw_text(
             &mut buf,
             width,
             total_h,
             lx,
             (height + 13) as i64,
             &label,
-            1,
+            LABEL_SIZE,
             [230, 230, 230],
             false,
         );
     }
-    font5x7::draw_text(
+    text::draw_text(
         &mut buf,
         width,
         total_h,
         3,
         3,
         title,
-        1,
+        LABEL_SIZE,
         [255, 255, 255],
         false,
     );

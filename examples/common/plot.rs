@@ -1,13 +1,12 @@
 //! Line plots (e.g. RMSE vs total samples, Fig. 1(d)) as PNG.
 //!
 //! plotters draws the grid, axes, lines and markers into an RGB buffer
-//! (`BitMapBackend::with_buffer`); it has no usable font here (its `ttf`
-//! feature is off), so all text — title, axis labels, tick labels and the
-//! legend — is drawn with the built-in [`font5x7`](super::font5x7). The PNG is
-//! encoded with `image`. A companion CSV (`<name>.csv`: series,x,y) holds the
+//! (`BitMapBackend::with_buffer`); all text — title, axis labels, tick labels
+//! and the legend — is then drawn into the same buffer with the bundled font
+//! ([`text`](super::text), `ab_glyph`). The PNG is encoded with `image`. A companion CSV (`<name>.csv`: series,x,y) holds the
 //! exact plotted data.
 
-use super::font5x7;
+use super::text;
 use plotters::prelude::*;
 use std::io;
 use std::path::Path;
@@ -126,7 +125,8 @@ const MARGIN_LEFT: u32 = 96;
 const MARGIN_RIGHT: u32 = 24;
 const MARGIN_TOP: u32 = 44;
 const MARGIN_BOTTOM: u32 = 64;
-const TEXT_SCALE: usize = 2;
+/// Em size (pixels) of all plot text.
+const TEXT_SIZE: f32 = 16.0;
 const BLACK_RGB: [u8; 3] = [0, 0, 0];
 
 /// "Nice" tick values (1, 2, 5 × 10^k steps) covering [lo, hi], about
@@ -294,23 +294,23 @@ pub fn render_plot(spec: &PlotSpec, series: &[Series]) -> io::Result<Vec<u8>> {
         // tick labels
         let (px0, py0) = chart.backend_coord(&(x0, y0));
         let (px1, py1) = chart.backend_coord(&(x1, y1));
-        let th = font5x7::text_height(TEXT_SCALE) as i64;
+        let th = text::text_height(TEXT_SIZE) as i64;
         for &t in &x_ticks {
             let (px, _) = chart.backend_coord(&(t, y0));
             let s = tick_label(t);
-            let tw = font5x7::text_width(&s, TEXT_SCALE) as i64;
+            let tw = text::text_width(&s, TEXT_SIZE) as i64;
             texts.push((i64::from(px) - tw / 2, i64::from(py0) + 8, s, false));
         }
         for &(v, t) in &y_ticks {
             let (_, py) = chart.backend_coord(&(x0, t));
             let s = tick_label(v);
-            let tw = font5x7::text_width(&s, TEXT_SCALE) as i64;
+            let tw = text::text_width(&s, TEXT_SIZE) as i64;
             texts.push((i64::from(px0) - 8 - tw, i64::from(py) - th / 2, s, false));
         }
         // title, axis labels
-        let tw = font5x7::text_width(&spec.title, TEXT_SCALE) as i64;
+        let tw = text::text_width(&spec.title, TEXT_SIZE) as i64;
         texts.push(((i64::from(w) - tw) / 2, 14, spec.title.clone(), false));
-        let tw = font5x7::text_width(&spec.x_label, TEXT_SCALE) as i64;
+        let tw = text::text_width(&spec.x_label, TEXT_SIZE) as i64;
         let cx = (i64::from(px0) + i64::from(px1)) / 2;
         texts.push((
             cx - tw / 2,
@@ -318,7 +318,7 @@ pub fn render_plot(spec: &PlotSpec, series: &[Series]) -> io::Result<Vec<u8>> {
             spec.x_label.clone(),
             false,
         ));
-        let tw = font5x7::text_width(&spec.y_label, TEXT_SCALE) as i64;
+        let tw = text::text_width(&spec.y_label, TEXT_SIZE) as i64;
         let cy = (i64::from(py0) + i64::from(py1)) / 2;
         texts.push((12, cy - tw / 2, spec.y_label.clone(), true));
 
@@ -327,7 +327,7 @@ pub fn render_plot(spec: &PlotSpec, series: &[Series]) -> io::Result<Vec<u8>> {
             let line_h = th + 8;
             let name_w = legend
                 .iter()
-                .map(|l| font5x7::text_width(&l.0, TEXT_SCALE) as i64)
+                .map(|l| text::text_width(&l.0, TEXT_SIZE) as i64)
                 .max()
                 .unwrap_or(0);
             let bw = name_w + 56;
@@ -368,8 +368,8 @@ pub fn render_plot(spec: &PlotSpec, series: &[Series]) -> io::Result<Vec<u8>> {
         root.present().map_err(plot_err)?;
     }
     for (x, y, s, vertical) in texts {
-        font5x7::draw_text(
-            &mut buf, w as usize, h as usize, x, y, &s, TEXT_SCALE, BLACK_RGB, vertical,
+        text::draw_text(
+            &mut buf, w as usize, h as usize, x, y, &s, TEXT_SIZE, BLACK_RGB, vertical,
         );
     }
     Ok(buf)
