@@ -653,7 +653,7 @@ fn text_is_drawn_inside_its_box() {
     let (x, y, size) = (5i64, 7i64, 16.0);
     let (tw, th) = (text::text_width("E x", size), text::text_height(size));
     assert!(
-        tw > text::text_width("E", size) && th >= 16 && th <= 20,
+        tw > text::text_width("E", size) && (16..=20).contains(&th),
         "{tw} × {th}"
     );
     assert_eq!(text::text_width("", size), 0);
