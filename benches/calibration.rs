@@ -14,72 +14,19 @@ use std::time::Duration;
 
 use adaptive_bmc::prelude::*;
 use criterion::{criterion_group, criterion_main, Criterion};
-use glam::{DVec3, Vec3};
-use rand::{Rng, SeedableRng};
+use glam::DVec3;
 
-/// A lat-long RGB f32 map with bilinear lookup (as benches/apply.rs).
-struct LatLong {
-    w: usize,
-    h: usize,
-    texels: Vec<Vec3>,
-}
-
-impl LatLong {
-    fn synthetic(w: usize, h: usize) -> Self {
-        let env = SgMixture::random(42, 12, (2.0, 60.0));
-        let texels = (0..w * h)
-            .map(|k| {
-                let (j, i) = (k / w, k % w);
-                let theta = (j as f64 + 0.5) / h as f64 * std::f64::consts::PI;
-                let phi =
-                    (i as f64 + 0.5) / w as f64 * std::f64::consts::TAU - std::f64::consts::PI;
-                let d = DVec3::new(
-                    theta.sin() * phi.cos(),
-                    theta.sin() * phi.sin(),
-                    theta.cos(),
-                );
-                env.value(d).as_vec3()
-            })
-            .collect();
-        Self { w, h, texels }
-    }
-
-    #[inline]
-    fn lookup(&self, d: DVec3) -> DVec3 {
-        let d = d.as_vec3();
-        let u = (d.y.atan2(d.x) * std::f32::consts::FRAC_1_PI * 0.5 + 0.5) * self.w as f32 - 0.5;
-        let v = d.z.clamp(-1.0, 1.0).acos() * std::f32::consts::FRAC_1_PI * self.h as f32 - 0.5;
-        let (x0, y0) = (u.floor(), v.floor());
-        let (fx, fy) = (u - x0, v - y0);
-        let xi = |x: f32| (x as isize).rem_euclid(self.w as isize) as usize;
-        let yi = |y: f32| (y as isize).clamp(0, self.h as isize - 1) as usize;
-        let (xa, xb, ya, yb) = (xi(x0), xi(x0 + 1.0), yi(y0), yi(y0 + 1.0));
-        let t = |x: usize, y: usize| self.texels[y * self.w + x];
-        let top = t(xa, ya) * (1.0 - fx) + t(xb, ya) * fx;
-        let bot = t(xa, yb) * (1.0 - fx) + t(xb, yb) * fx;
-        (top * (1.0 - fy) + bot * fy).as_dvec3()
-    }
-}
-
-fn frames() -> Vec<Frame> {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
-    (0..256)
-        .map(|_| {
-            let n = DVec3::new(
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            );
-            Frame::from_normal(n.normalize()).unwrap()
-        })
-        .collect()
-}
+mod support;
+use support::{shading_points, LatLong};
 
 const SIZES: [usize; 3] = [16, 40, 80];
 
 fn bench_calibration(c: &mut Criterion) {
-    let map = LatLong::synthetic(512, 256);
-    let frames = frames();
+    let map = LatLong::synthetic();
+    let frames: Vec<Frame> = shading_points()
+        .iter()
+        .map(|(n, _)| Frame::from_normal(*n).unwrap())
+        .collect();
     let mut group = c.benchmark_group("calibration");
     group
         .warm_up_time(Duration::from_millis(300))
@@ -99,7 +46,11 @@ fn bench_calibration(c: &mut Criterion) {
         let fill = |k: usize, values: &mut Vec<DVec3>| {
             let f = &frames[k];
             values.clear();
-            values.extend(plan.directions().iter().map(|&d| map.lookup(f.to_world(d))));
+            values.extend(
+                plan.directions()
+                    .iter()
+                    .map(|&d| map.lookup64(f.to_world(d))),
+            );
         };
         group.bench_function(format!("estimate/n={n}"), |b| {
             b.iter(|| {

@@ -8,36 +8,16 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use glam::DVec3;
 use std::time::Duration;
 
-fn glossy(i: usize) -> SgMeasure {
-    // A different lobe axis per call, as at successive shading points.
-    let t = 0.2 + 0.6 * ((i * 37 % 101) as f64 / 101.0);
-    let axis = DVec3::new(t.sin(), 0.0, t.cos());
-    SgMeasure::glossy(SphericalGaussian::new(axis, 40.0, 1.0).unwrap()).with_route(Route::Fast)
-}
+mod support;
+use support::{glossy, LevelPair};
 
 fn bench_reuse(c: &mut Criterion) {
     let mut group = c.benchmark_group("level2_view_dependent");
     group
         .measurement_time(Duration::from_secs(2))
         .warm_up_time(Duration::from_millis(500));
-    let env = SgMixture::random(1, 6, (2.0, 20.0));
     for (n1, n2) in [(10, 10), (10, 30), (10, 70), (40, 40)] {
-        let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.3));
-        let levels = Sobol::new(HemisphereMap::Uniform)
-            .levels(&[n1, n2])
-            .unwrap();
-        let two = BmcQuadrature::builder(prior.clone(), SgMeasure::diffuse(1.0).unwrap())
-            .levels(levels.clone())
-            .with_variance(false)
-            .build()
-            .unwrap();
-        let union = levels[0].concat(&levels[1]).unwrap();
-        let one = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0).unwrap())
-            .level(union)
-            .with_variance(false)
-            .build()
-            .unwrap();
-        let ys: Vec<DVec3> = two.directions().iter().map(|&d| env.value(d)).collect();
+        let LevelPair { two, one, ys } = LevelPair::new(n1, n2);
         let m = glossy(3);
         // Reuse: level 1 already done at this shading point; time the level-2 update only.
         let mut base = ViewState::new(false);

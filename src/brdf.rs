@@ -139,7 +139,9 @@ use std::sync::OnceLock;
 use glam::DVec3;
 
 use crate::error::{Error, Result};
+use crate::linalg::solve_spd;
 use crate::measure::{MeasureTerm, SgMeasure};
+use crate::points::{Fibonacci, PointGenerator};
 use crate::sg::SphericalGaussian;
 use crate::special::{gauss_legendre, GaussLegendre};
 
@@ -1093,7 +1095,7 @@ where
     let target = |w: DVec3| brdf(wo, w);
 
     // --- Lobe 1 at the maximum of f.
-    let mut candidates = fibonacci_hemisphere(2048);
+    let mut candidates = Fibonacci.generate(2048)?.directions().to_vec();
     candidates.push(reflect(wo));
     candidates.push(DVec3::Z);
     let score = |w: DVec3| {
@@ -1298,19 +1300,6 @@ fn init_lobe(g: &impl Fn(DVec3) -> f64, at: DVec3) -> Lobe {
     }
 }
 
-/// Points of a spherical Fibonacci set on the upper hemisphere (equal-area in `z`).
-fn fibonacci_hemisphere(n: usize) -> Vec<DVec3> {
-    let golden = PI * (3.0 - 5f64.sqrt());
-    (0..n)
-        .map(|i| {
-            let z = 1.0 - (i as f64 + 0.5) / n as f64;
-            let r = (1.0 - z * z).max(0.0).sqrt();
-            let phi = golden * i as f64;
-            DVec3::new(r * phi.cos(), r * phi.sin(), z)
-        })
-        .collect()
-}
-
 fn gl8() -> &'static GaussLegendre {
     static GL8: OnceLock<GaussLegendre> = OnceLock::new();
     GL8.get_or_init(|| gauss_legendre(8))
@@ -1487,11 +1476,11 @@ fn levenberg_marquardt(
             for p in 0..np {
                 m[p * np + p] += damping * a[p * np + p] + 1e-14 * max_diag + f64::MIN_POSITIVE;
             }
-            let mut step: Vec<f64> = g.iter().map(|v| -v).collect();
-            if !cholesky_solve(&mut m, &mut step, np) {
+            let minus_g: Vec<f64> = g.iter().map(|v| -v).collect();
+            let Some(step) = solve_spd(&m, np, &minus_g) else {
                 damping *= 10.0;
                 continue;
-            }
+            };
             let trial: Vec<Lobe> = lobes
                 .iter()
                 .zip(&frames)
@@ -1531,44 +1520,6 @@ fn levenberg_marquardt(
         }
     }
     iterations
-}
-
-/// In-place Cholesky solve of the SPD system `m x = b` (`m` row-major `n × n`); `false` if `m`
-/// is not numerically positive definite.
-fn cholesky_solve(m: &mut [f64], b: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let mut d = m[j * n + j];
-        for k in 0..j {
-            d -= m[j * n + k] * m[j * n + k];
-        }
-        if !(d > 0.0) || !d.is_finite() {
-            return false;
-        }
-        let d = d.sqrt();
-        m[j * n + j] = d;
-        for i in j + 1..n {
-            let mut s = m[i * n + j];
-            for k in 0..j {
-                s -= m[i * n + k] * m[j * n + k];
-            }
-            m[i * n + j] = s / d;
-        }
-    }
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= m[i * n + k] * b[k];
-        }
-        b[i] = s / m[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= m[k * n + i] * b[k];
-        }
-        b[i] = s / m[i * n + i];
-    }
-    true
 }
 
 /// A [`Brdf`] is a view-dependent measure for [`GlossyPlan`](crate::quadrature::GlossyPlan): in

@@ -29,6 +29,7 @@ use crate::hyper::{
 };
 use crate::kernel::SeKernel;
 use crate::lights::LightSplit;
+use crate::linalg::solve_spd;
 use crate::measure::SgMeasure;
 use crate::points::PointSet;
 use crate::prior::{ConstantMean, GpPrior, PriorMean, RgbLobe, SgMixture};
@@ -306,41 +307,6 @@ impl<'a> Design<'a> {
     }
 }
 
-/// Small dense Cholesky solve (row-major `k × k`), `None` if not positive definite.
-fn chol_solve(a: &[f64], k: usize, b: &[f64]) -> Option<Vec<f64>> {
-    let mut l = vec![0.0; k * k];
-    for i in 0..k {
-        for j in 0..=i {
-            let mut s = a[i * k + j];
-            for p in 0..j {
-                s -= l[i * k + p] * l[j * k + p];
-            }
-            if i == j {
-                if !(s > 0.0) {
-                    return None;
-                }
-                l[i * k + i] = s.sqrt();
-            } else {
-                l[i * k + j] = s / l[j * k + j];
-            }
-        }
-    }
-    let mut y = b.to_vec();
-    for i in 0..k {
-        for p in 0..i {
-            y[i] -= l[i * k + p] * y[p];
-        }
-        y[i] /= l[i * k + i];
-    }
-    for i in (0..k).rev() {
-        for p in i + 1..k {
-            y[i] -= l[p * k + i] * y[p];
-        }
-        y[i] /= l[i * k + i];
-    }
-    Some(y)
-}
-
 /// Lawson–Hanson NNLS in normal-equation form: `min xᵀGx − 2hᵀx`, `x ≥ 0` (`G` unit-diagonal
 /// scaled by the caller).
 fn nnls(g: &[f64], h: &[f64], k: usize) -> Vec<f64> {
@@ -367,7 +333,7 @@ fn nnls(g: &[f64], h: &[f64], k: usize) -> Vec<f64> {
                     a[r * p + c] = g[i * k + jj] + if r == c { 1e-10 } else { 0.0 };
                 }
             }
-            let Some(s) = chol_solve(&a, p, &b) else {
+            let Some(s) = solve_spd(&a, p, &b) else {
                 passive[j] = false;
                 break;
             };

@@ -37,7 +37,7 @@ use crate::frame::Frame;
 use crate::kernel::{Kernel, SeKernel};
 use crate::linalg::{JitterPolicy, LowerFactor};
 use crate::measure::{KernelEmbedding, Measure, SgMeasure};
-use crate::points::{PointGenerator, PointSet, Sobol};
+use crate::points::{spherical_fibonacci, PointGenerator, PointSet, Sobol};
 use crate::prior::{GpPrior, PriorMean, SgMixture};
 use crate::quadrature::BmcQuadrature;
 use crate::warp::HemisphereMap;
@@ -54,16 +54,9 @@ pub fn luminance(c: DVec3) -> f64 {
 /// `(1, 1, 1)/√3` (use different twists for training and evaluation normals).
 #[must_use]
 pub fn fibonacci_sphere(n: usize, twist: f64) -> Vec<DVec3> {
-    let inv_phi = 2.0 / (1.0 + 5f64.sqrt());
     let rot = glam::DQuat::from_axis_angle(DVec3::ONE.normalize(), twist);
-    (0..n)
-        .map(|j| {
-            let jf = j as f64;
-            let z = 1.0 - (2.0 * jf + 1.0) / n as f64;
-            let r = ((1.0 - z) * (1.0 + z)).max(0.0).sqrt();
-            let phi = std::f64::consts::TAU * (jf * inv_phi).fract();
-            (rot * DVec3::new(r * phi.cos(), r * phi.sin(), z)).normalize()
-        })
+    spherical_fibonacci(n, n)
+        .map(|d| (rot * d).normalize())
         .collect()
 }
 
@@ -553,13 +546,6 @@ fn factor(points: &[DVec3], ell: f64, eta: f64) -> Option<LowerFactor> {
         .map(|(f, _)| f)
 }
 
-fn solve(l: &LowerFactor, b: &[f64]) -> Vec<f64> {
-    let mut x = b.to_vec();
-    l.forward_from(&mut x, 0);
-    l.backward(&mut x);
-    x
-}
-
 /// Diagonal of `Q̃⁻¹` (columns of `L⁻¹` squared and summed: `Q⁻¹ = L⁻ᵀ L⁻¹`).
 fn inverse_diagonal(l: &LowerFactor, n: usize) -> Vec<f64> {
     // (Q⁻¹)_jj = Σ_i (L⁻¹)_ij² = |L⁻¹ e_j|²; the solve of L x = e_j has x_i = 0 for i < j.
@@ -586,7 +572,7 @@ fn cand(points: &[DVec3], ell: f64, eta: f64) -> Option<Cand> {
     let n = points.len();
     let l = factor(points, ell, eta)?;
     let log_det = l.log_det(n);
-    let u = solve(&l, &vec![1.0; n]);
+    let u = l.solve(&vec![1.0; n]);
     let a: f64 = u.iter().sum();
     (log_det.is_finite() && a > 0.0).then_some(Cand { l, log_det, u, a })
 }
@@ -628,7 +614,7 @@ fn score_loo(p: &Prepared, c: &Cand, gls: bool) -> f64 {
     let nf = n as f64;
     let mut total = 0.0;
     for r in &p.rows {
-        let mut beta = solve(&c.l, r);
+        let mut beta = c.l.solve(r);
         if gls {
             let uy: f64 = c.u.iter().zip(r).map(|(a, b)| a * b).sum();
             for (bi, ui) in beta.iter_mut().zip(&c.u) {
@@ -690,7 +676,7 @@ fn weights_for(
 ) -> Option<Vec<f64>> {
     let k = SeKernel::new(ell, 1.0).ok()?;
     let z: Vec<f64> = points.iter().map(|&x| k.kernel_mean(measure, x)).collect();
-    let mut w = solve(&c.l, &z);
+    let mut w = c.l.solve(&z);
     if gls {
         let corr = (measure.mass() - w.iter().sum::<f64>()) / c.a;
         for (wi, ui) in w.iter_mut().zip(&c.u) {
@@ -1015,7 +1001,7 @@ pub fn leave_one_out(
     };
     let ll = score_loo(&p, &c, gls);
     let mut d = inverse_diagonal(&c.l, n);
-    let mut beta = solve(&c.l, values);
+    let mut beta = c.l.solve(values);
     if gls {
         let uy: f64 = c.u.iter().zip(values).map(|(a, b)| a * b).sum();
         for i in 0..n {

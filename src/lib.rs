@@ -58,6 +58,7 @@ pub mod frame;
 pub mod hemisphere;
 pub mod hyper;
 pub mod kernel;
+mod levels;
 pub mod lights;
 pub(crate) mod linalg;
 pub mod measure;

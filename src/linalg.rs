@@ -173,6 +173,15 @@ impl LowerFactor {
         }
     }
 
+    /// The solution of `Q[..m, ..m] x = b` with `m = b.len()` (forward, then backward
+    /// substitution).
+    pub(crate) fn solve(&self, b: &[f64]) -> Vec<f64> {
+        let mut x = b.to_vec();
+        self.forward_from(&mut x, 0);
+        self.backward(&mut x);
+        x
+    }
+
     /// `log det` of the leading `m × m` block of `Q = L Lᵀ`.
     pub(crate) fn log_det(&self, m: usize) -> f64 {
         (0..m).map(|i| 2.0 * self.data[i * self.n + i].ln()).sum()
@@ -182,6 +191,14 @@ impl LowerFactor {
     pub(crate) fn bytes(&self) -> usize {
         self.data.len() * std::mem::size_of::<f64>()
     }
+}
+
+/// The solution of the small symmetric positive-definite system `a x = b` (`a` row-major
+/// `n × n`) by Cholesky, without jitter; `None` if `a` is not numerically positive definite.
+pub(crate) fn solve_spd(a: &[f64], n: usize, b: &[f64]) -> Option<Vec<f64>> {
+    debug_assert_eq!(b.len(), n);
+    let (factor, _) = LowerFactor::factor(a, n, 0.0, 1.0, &JitterPolicy::none()).ok()?;
+    Some(factor.solve(b))
 }
 
 /// The kernel (Gram) matrix `K_ij = k(x_i, x_j)` of `directions`, row-major and symmetric.

@@ -770,6 +770,20 @@ impl PointGenerator for Sobol {
     }
 }
 
+/// The first `count` points of the `total`-point spherical Fibonacci set: `z_j = 1 − (2j+1)/total`,
+/// `φ_j = 2π frac(j/Φ)` with the golden ratio `Φ` (`count = total / 2`: the upper hemisphere).
+pub(crate) fn spherical_fibonacci(count: usize, total: usize) -> impl Iterator<Item = DVec3> {
+    let inv_phi = 2.0 / (1.0 + 5f64.sqrt()); // 1/Φ = Φ − 1
+    let total = total as f64;
+    (0..count).map(move |j| {
+        let jf = j as f64;
+        let z = 1.0 - (2.0 * jf + 1.0) / total;
+        let r = ((1.0 - z) * (1.0 + z)).max(0.0).sqrt();
+        let (s, c) = (TAU * (jf * inv_phi).fract()).sin_cos();
+        DVec3::new(r * c, r * s, z)
+    })
+}
+
 /// Hemispherical spherical Fibonacci points (Marques et al., CGF 2013): for `j = 0 … N−1`,
 /// `cosθ_j = 1 − (2j+1)/(2N)`, `φ_j = 2π frac(j/Φ)` with the golden ratio `Φ` — the first `N`
 /// points of the `2N`-point spherical set. All `cosθ_j ∈ (0, 1)`.
@@ -794,18 +808,7 @@ pub struct Fibonacci;
 impl PointGenerator for Fibonacci {
     fn generate(&self, n: usize) -> Result<PointSet> {
         check_n(n, 1 << 40, "too many Fibonacci points")?;
-        let inv_phi = 2.0 / (1.0 + 5f64.sqrt()); // 1/Φ = Φ − 1
-        let two_n = 2.0 * n as f64;
-        let directions = (0..n)
-            .map(|j| {
-                let jf = j as f64;
-                let z = 1.0 - (2.0 * jf + 1.0) / two_n;
-                let r = ((1.0 - z) * (1.0 + z)).max(0.0).sqrt();
-                let phi = TAU * (jf * inv_phi).fract();
-                let (s, c) = phi.sin_cos();
-                DVec3::new(r * c, r * s, z)
-            })
-            .collect();
+        let directions = spherical_fibonacci(n, 2 * n).collect();
         PointSet::from_generated(directions, SampleDensity::Uniform, false)
     }
 

@@ -9,6 +9,7 @@ use glam::DVec3;
 
 use crate::error::{Error, Result};
 use crate::estimate::{find_non_finite, level_for_len, Estimate, Quadrature};
+use crate::levels::LevelEnds;
 use crate::measure::Measure;
 use crate::points::{PointSet, SampleDensity};
 use crate::warp::{cosine_hemisphere_pdf, uniform_hemisphere_pdf};
@@ -28,7 +29,7 @@ use crate::warp::{cosine_hemisphere_pdf, uniform_hemisphere_pdf};
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct QmcQuadrature {
     directions: Vec<DVec3>,
-    level_ends: Vec<usize>,
+    level_ends: LevelEnds,
     /// Per level: `p(x_i) / (N_l pdf(x_i))` for `i < N_l`.
     weights: Vec<Vec<f64>>,
 }
@@ -73,7 +74,7 @@ impl QmcQuadrature {
             .collect();
         Ok(Self {
             directions: union.directions().to_vec(),
-            level_ends,
+            level_ends: LevelEnds::new(level_ends),
             weights,
         })
     }
@@ -83,13 +84,7 @@ impl QmcQuadrature {
     /// # Errors
     /// [`Error::LevelOutOfRange`].
     pub fn weights(&self, level: usize) -> Result<&[f64]> {
-        if level == 0 || level > self.level_ends.len() {
-            return Err(Error::LevelOutOfRange {
-                level,
-                levels: self.level_ends.len(),
-            });
-        }
-        Ok(&self.weights[level - 1])
+        Ok(&self.weights[self.level_ends.check(level)?])
     }
 }
 
@@ -103,11 +98,7 @@ impl Quadrature for QmcQuadrature {
     }
 
     fn level_end(&self, level: usize) -> usize {
-        if level == 0 {
-            0
-        } else {
-            self.level_ends[level - 1]
-        }
+        self.level_ends.end(level)
     }
 
     fn estimate_rgb(&self, values: &[DVec3]) -> Result<Estimate<DVec3>> {

@@ -6,6 +6,7 @@ use glam::DVec3;
 use super::BmcQuadrature;
 use crate::error::{Error, Result};
 use crate::kernel::SeKernel;
+use crate::levels::LevelEnds;
 use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
 use crate::measure::{KernelEmbedding, Measure, SgMeasure};
 use crate::points::PointSet;
@@ -145,7 +146,7 @@ where
             measure: self.measure,
             directions32: directions.iter().map(|d| d.as_vec3()).collect(),
             directions,
-            level_ends,
+            level_ends: LevelEnds::new(level_ends),
             factor,
             jitter: extra / scale,
             diagonal,

@@ -769,7 +769,7 @@ impl GlossyPlan {
         let mi = q.prior().mean().integral(&measure);
         let levels = lw
             .into_iter()
-            .zip(q.level_ends())
+            .zip(q.level_ends().iter())
             .map(|(w, &end)| {
                 let offset = mi
                     - w.weights
@@ -949,12 +949,7 @@ impl GlossyPlan {
     /// ```
     pub fn weights_by(&self, mode: GlossyMode, cos_theta: f64, level: usize) -> Result<Vec<f64>> {
         let q = &*self.quadrature;
-        if level == 0 || level > q.num_levels() {
-            return Err(Error::LevelOutOfRange {
-                level,
-                levels: q.num_levels(),
-            });
-        }
+        q.level_ends().check(level)?;
         match mode {
             GlossyMode::Tabulated => {
                 let nodes = self.resolve(self.table()?, theta_of(cos_theta))?;

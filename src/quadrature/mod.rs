@@ -43,6 +43,7 @@ use crate::calibration::ScaleStatistics;
 use crate::error::{Error, Result};
 use crate::estimate::{find_non_finite, level_for_len, Estimate, Quadrature};
 use crate::kernel::{Kernel, SeKernel};
+use crate::levels::LevelEnds;
 use crate::linalg::{condition_number, gram_matrix, LowerFactor};
 use crate::measure::{KernelEmbedding, Measure, SgMeasure};
 use crate::prior::{ConstantMean, GpPrior, PriorMean};
@@ -120,7 +121,7 @@ pub struct BmcQuadrature<K = SeKernel, M = SgMeasure, F = ConstantMean> {
     directions: Vec<DVec3>,
     /// The directions in f32, for the fused render-time path.
     directions32: Vec<glam::Vec3>,
-    level_ends: Vec<usize>,
+    level_ends: LevelEnds,
     factor: LowerFactor,
     jitter: f64,
     /// The absolute diagonal `σn² + extra` that was factored (bit-exact, for reloading).
@@ -165,23 +166,12 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         self.jitter
     }
 
-    fn check_level(&self, level: usize) -> Result<usize> {
-        if level == 0 || level > self.level_ends.len() {
-            Err(Error::LevelOutOfRange {
-                level,
-                levels: self.level_ends.len(),
-            })
-        } else {
-            Ok(level - 1)
-        }
-    }
-
     /// The quadrature weights `w_l = Q_{≤l}⁻¹ z_{≤l}` of level `l` (length `N_l`).
     ///
     /// # Errors
     /// [`Error::LevelOutOfRange`].
     pub fn weights(&self, level: usize) -> Result<&[f64]> {
-        Ok(&self.weights[self.check_level(level)?].weights)
+        Ok(&self.weights[self.level_ends.check(level)?].weights)
     }
 
     /// The f32 copy of [`weights`](Self::weights) for the render-time path.
@@ -189,7 +179,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     /// # Errors
     /// [`Error::LevelOutOfRange`].
     pub fn weights_f32(&self, level: usize) -> Result<&[f32]> {
-        Ok(&self.weights[self.check_level(level)?].weights_f32)
+        Ok(&self.weights[self.level_ends.check(level)?].weights_f32)
     }
 
     /// The kernel embeddings `z_i = ∫ k(x_i, ω) p(ω) dω` of all directions (raw, not whitened).
@@ -218,7 +208,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     /// # Errors
     /// [`Error::LevelOutOfRange`]; [`Error::Missing`] if built `with_variance(false)`.
     pub fn variance(&self, level: usize) -> Result<f64> {
-        self.weights[self.check_level(level)?]
+        self.weights[self.level_ends.check(level)?]
             .variance
             .ok_or(Error::Missing {
                 what: "variances (the plan was built with_variance(false))",
@@ -234,7 +224,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     where
         K: Kernel,
     {
-        let n = self.level_ends[self.check_level(level)?];
+        let n = self.level_ends[self.level_ends.check(level)?];
         let kernel = self.prior.kernel();
         let diag = self.prior.noise_variance() + self.jitter * kernel.variance();
         let mut gram = gram_matrix(kernel, &self.directions[..n]);
@@ -308,7 +298,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         frame: [glam::Vec3; 3],
         mut radiance: impl FnMut(glam::Vec3) -> glam::Vec3,
     ) -> Result<Estimate<glam::Vec3>> {
-        let l = self.check_level(level)?;
+        let l = self.level_ends.check(level)?;
         let w = &self.weights[l];
         let [t, b, n] = frame;
         let mut acc = glam::Vec3::ZERO;
@@ -347,7 +337,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         for d in &self.directions {
             h.write_dvec3(*d);
         }
-        for &e in &self.level_ends {
+        for &e in self.level_ends.iter() {
             h.write_u64(e as u64);
         }
         // The factor's entries are private to `linalg`: hash a fixed forward + backward probe
@@ -388,7 +378,7 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         &self.mean_at_points
     }
 
-    pub(crate) fn level_ends(&self) -> &[usize] {
+    pub(crate) fn level_ends(&self) -> &LevelEnds {
         &self.level_ends
     }
 
@@ -459,11 +449,7 @@ where
     }
 
     fn level_end(&self, level: usize) -> usize {
-        if level == 0 {
-            0
-        } else {
-            self.level_ends[level - 1]
-        }
+        self.level_ends.end(level)
     }
 
     fn estimate_rgb(&self, values: &[DVec3]) -> Result<Estimate<DVec3>> {

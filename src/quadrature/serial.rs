@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use super::{measure_key, prior_key, BmcQuadrature, LevelWeights};
 use crate::error::{Error, Result};
 use crate::kernel::{Kernel, SeKernel};
+use crate::levels::LevelEnds;
 use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
 use crate::measure::SgMeasure;
 use crate::points::PointSet;
@@ -137,7 +138,7 @@ impl Serialize for BmcQuadrature {
             checksum: self.checksum,
             prior: self.prior.clone(),
             measure: self.measure.clone(),
-            level_ends: self.level_ends.clone(),
+            level_ends: self.level_ends.to_vec(),
             directions: vec_bits(&self.directions),
             jitter: self.jitter.to_bits(),
             diagonal: self.diagonal.to_bits(),
@@ -259,7 +260,7 @@ impl BmcQuadrature {
             measure: measure.clone(),
             directions32: directions.iter().map(|d| d.as_vec3()).collect(),
             directions,
-            level_ends,
+            level_ends: LevelEnds::new(level_ends),
             factor,
             jitter: f64::from_bits(plan.jitter),
             diagonal,
