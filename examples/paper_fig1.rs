@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFit, EnvFitOptions};
+use adaptive_bmc::hyper::luminance;
 use adaptive_bmc::hyper::{
     self, fibonacci_sphere, FitOptions, FittedHyper, MeanModel, TrainingSet,
 };
@@ -28,7 +29,8 @@ use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
 use adaptive_bmc::prelude::*;
 use clap::Parser;
 use common::abmc::{
-    auto_threshold, render_mis, render_mis_pbrt, render_with, Method, Plans, Scenario, VmfMaterial,
+    auto_threshold, render_mis, render_mis_pbrt, render_with, Gls, Method, Plans, Scenario,
+    VmfMaterial,
 };
 use common::csvout::{print_table, write_csv, ResultRow};
 use common::envmap::{load_map, EnvMap};
@@ -42,6 +44,7 @@ use common::metrics::{percent_higher, relative_error_map, ErrorStats};
 use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series};
 use common::reference::{load_or_render, ReferenceParams};
 use common::scene::{MaterialKind, Scene};
+use common::split_lights::SceneLights;
 use glam::DVec3;
 
 type AnyResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -59,6 +62,10 @@ struct Args {
     /// Image width in pixels (height = width / 2).
     #[arg(long, default_value_t = 320)]
     width: usize,
+    /// Render size factor: the image is `scale × width` pixels wide (a larger render makes each
+    /// pass long enough for the per-pass time ratios against `mis` that the summary prints).
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
     /// Level-1 samples of the image comparison (Fig. 1(b)).
     #[arg(long, default_value_t = 40)]
     n1: usize,
@@ -88,9 +95,56 @@ struct Args {
     /// shared by all spheres (see docs/reproduction.md for how the two compare).
     #[arg(long)]
     fit_per_material: bool,
+    /// The constant prior mean of the constant-mean BMC rows (`abmc`, `abmc_lobe`,
+    /// `abmc_split`): `gls` estimates the constant per pixel from its own samples by generalised
+    /// least squares (THEORY §2.3; the weights then integrate constants exactly, so no pixel is
+    /// shrunk towards a map-wide value), `average` uses the map's (or remainder's) average
+    /// radiance as a fixed constant (the paper's model). The hyperparameter rule scores the same
+    /// mean model.
+    #[arg(long, value_enum, default_value_t = PriorMeanArg::Average)]
+    prior_mean: PriorMeanArg,
+    /// The hyperparameters of the lobe-adapted rows (`abmc_lobe`, `abmc_split`, `abmc_env`):
+    /// `warped` fits them per glossy material on the lobe-warped directions those rows sample,
+    /// with the material's own measure; `shared` uses the diffuse fit on the paper's directions
+    /// (shared by every sphere).
+    #[arg(long, value_enum, default_value_t = LobeFitArg::Warped)]
+    lobe_fit: LobeFitArg,
     /// Only these point sets (comma-separated: sobol, fibonacci, optimized); default all.
     #[arg(long, value_delimiter = ',')]
     point_sets: Option<Vec<String>>,
+}
+
+/// `--prior-mean`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum PriorMeanArg {
+    /// The map's average radiance, fixed.
+    Average,
+    /// Estimated per pixel by GLS.
+    Gls,
+}
+
+/// `--lobe-fit`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum LobeFitArg {
+    /// Per glossy material on its lobe-warped directions and measure.
+    Warped,
+    /// The diffuse fit on the paper's directions, shared.
+    Shared,
+}
+
+impl Args {
+    /// The rendered width, `scale × width`.
+    fn render_width(&self) -> AnyResult<usize> {
+        let w = (self.width as f64 * self.scale).round();
+        if !(w >= 2.0 && w <= 1e5) {
+            return Err(format!(
+                "--width {} × --scale {} gives no usable image width (2 to 100 000 pixels)",
+                self.width, self.scale
+            )
+            .into());
+        }
+        Ok(w as usize)
+    }
 }
 
 /// One point-set configuration of the study.
@@ -119,7 +173,7 @@ struct MapContext {
 /// The map split into compact lights and a bounded remainder (`adaptive_bmc::lights`, the
 /// crate's default clamp rule), with the remainder's samplers and SG-mixture fit.
 struct SplitContext {
-    split: LightSplit,
+    split: SceneLights,
     remainder: EnvMap,
     sampler: EnvSampler,
     light: EnvSampler,
@@ -281,6 +335,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         if cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
             write_images(&out, &ctx, &images, &mask)?;
         }
+        report_per_material(&ctx, cfg, &images);
         if cfg.n1 == 10 {
             for r in rows.iter().rev().take(images.len()) {
                 let key = format!("{} {}", r.method, r.point_set);
@@ -340,7 +395,8 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| map_name.to_owned());
-    let scene = Scene::default_scene(args.width, (args.width / 2).max(2));
+    let width = args.render_width()?;
+    let scene = Scene::default_scene(width, (width / 2).max(2));
     let frame = scene.trace();
     let surface = frame.surface_mask();
     let params = ReferenceParams {
@@ -371,7 +427,8 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         t.elapsed().as_secs_f64()
     );
     let average = env_fit.average;
-    let split = split_map(&name, &map)?;
+    let split = split_map(&name, &map, &scene)?;
+    report_light_error(&name, &split.split, &scene, &frame, &reference.radiance);
     Ok(MapContext {
         split,
         sampler: EnvSampler::new(&map),
@@ -389,7 +446,7 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
 
 /// Splits the map's compact lights off by the crate's default rule (the same rule the occlusion
 /// renderer uses) and fits the SG-mixture prior on the remainder.
-fn split_map(name: &str, map: &EnvMap) -> AnyResult<SplitContext> {
+fn split_map(name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<SplitContext> {
     let t = Instant::now();
     let ll = LatLongMap::new(map.width, map.height, map.texels.clone())?;
     let split = LightSplit::new(&ll, &SplitOptions::default())?;
@@ -414,9 +471,77 @@ fn split_map(name: &str, map: &EnvMap) -> AnyResult<SplitContext> {
         sampler: EnvSampler::new(&remainder),
         light: EnvSampler::compensated(&remainder),
         remainder,
-        split,
+        split: SceneLights::new(split, scene)?,
         env_fit,
     })
+}
+
+/// What the render-time light integral (one cluster cut per material) costs in accuracy and
+/// time against the exact texel quadrature, on every 8th surface pixel: µs per point of each,
+/// the relMSE the clusters alone add against the reference (ε as in `ErrorStats`; compare with
+/// the rows' relMSE) and the worst relative error of the light integral itself where it is
+/// above 1 % of the pixel's reference.
+fn report_light_error(
+    name: &str,
+    lights: &SceneLights,
+    scene: &Scene,
+    frame: &common::scene::Frame,
+    reference: &HdrImage,
+) {
+    use common::scene::Pixel;
+    if lights.is_empty() {
+        eprintln!("{name}: light clusters: empty split");
+        return;
+    }
+    let points: Vec<(usize, &common::scene::Shading)> = frame
+        .pixels
+        .iter()
+        .enumerate()
+        .filter_map(|(k, p)| match p {
+            Pixel::Surface(s) => Some((k, s)),
+            Pixel::Background { .. } => None,
+        })
+        .step_by(8)
+        .collect();
+    let t = Instant::now();
+    let exact: Vec<DVec3> = points
+        .iter()
+        .map(|(_, s)| lights.exact_integral(scene, s))
+        .collect();
+    let us_exact = 1e6 * t.elapsed().as_secs_f64() / points.len() as f64;
+    let t = Instant::now();
+    let fast: Vec<DVec3> = points
+        .iter()
+        .map(|(_, s)| lights.integral(scene, s))
+        .collect();
+    let us_fast = 1e6 * t.elapsed().as_secs_f64() / points.len() as f64;
+    let reference: Vec<DVec3> = points.iter().map(|&(k, _)| reference.pixels[k]).collect();
+    // The clustered image against the exact one, each pixel carrying the same reference rest.
+    let with = |v: &[DVec3]| -> Vec<DVec3> {
+        v.iter()
+            .zip(&exact)
+            .zip(&reference)
+            .map(|((a, e), r)| *r - *e + *a)
+            .collect()
+    };
+    let stats = ErrorStats::of(&with(&fast), &reference, None);
+    let worst = fast
+        .iter()
+        .zip(&exact)
+        .zip(&reference)
+        .filter(|((_, e), r)| luminance(**e) > 0.01 * luminance(**r))
+        .map(|((a, e), _)| ((luminance(*a) - luminance(*e)) / luminance(*e)).abs())
+        .fold(0.0f64, f64::max);
+    let counts: Vec<String> = (0..scene.materials.len())
+        .map(|m| lights.clusters(m).len().to_string())
+        .collect();
+    eprintln!(
+        "{name}: light clusters per material {} of {} nodes: {us_fast:.1} µs per point vs {us_exact:.1} µs exact; relMSE added {:.1e}, worst relative error of the light integral {worst:.1e} ({} points)",
+        counts.join("/"),
+        lights.split().nodes().len(),
+        stats.relmse,
+        points.len()
+    );
 }
 
 impl MapContext {
@@ -503,27 +628,87 @@ fn fit_priors(
                 continue;
             }
         }
-        let training = samples
-            .clone()
-            .with_references(&measure, 4096, Some(env.mixture), f)?;
-        let h_const = fit(&training, &measure, MeanModel::Constant(env.average))?;
-        let h_mix = fit(&training, &measure, MeanModel::Mixture(env.mixture.clone()))?;
-        priors.push((
-            h_const.prior(ConstantMean(env.average))?,
-            h_mix.prior(ConstantMean::ZERO)?,
-        ));
+        let (pair, text) = fit_pair(args, samples.clone(), &measure, env)?;
+        priors.push(pair);
         fitted.push(format!(
-            "{} ℓ {:.3}/{:.3} η {:.0e}/{:.0e}",
+            "{} {text}",
             if args.fit_per_material {
                 m.label()
             } else {
                 "all materials".to_owned()
             },
-            h_const.length_scale,
-            h_mix.length_scale,
-            h_const.noise_ratio,
-            h_mix.noise_ratio
         ));
+    }
+    Ok((priors, fitted.join(", ")))
+}
+
+/// Fits one (constant-mean, SG-mixture residual) prior pair on `samples` with the held-out
+/// integrals of `measure`; also returns `ℓ a/b η a/b`.
+fn fit_pair(
+    args: &Args,
+    samples: TrainingSet,
+    measure: &SgMeasure,
+    env: &Environment,
+) -> AnyResult<(common::abmc::PriorPair, String)> {
+    let f = |d: DVec3| env.map.lookup(d);
+    let training = samples.with_references(measure, 4096, Some(env.mixture), f)?;
+    let const_mean = match args.prior_mean {
+        PriorMeanArg::Average => MeanModel::Constant(env.average),
+        PriorMeanArg::Gls => MeanModel::Gls,
+    };
+    let h_const = fit(&training, measure, const_mean)?;
+    let h_mix = fit(&training, measure, MeanModel::Mixture(env.mixture.clone()))?;
+    Ok((
+        (
+            h_const.prior(ConstantMean(env.average))?,
+            h_mix.prior(ConstantMean::ZERO)?,
+        ),
+        format!(
+            "ℓ {:.3}/{:.3} η {:.0e}/{:.0e}",
+            h_const.length_scale, h_mix.length_scale, h_const.noise_ratio, h_mix.noise_ratio
+        ),
+    ))
+}
+
+/// The priors of the lobe-adapted rows (`--lobe-fit warped`, the default): per glossy material,
+/// the same rule as [`fit_priors`] run on the directions those rows sample — the levels' union
+/// pushed through the material's vMF warp at a view 45° off the normal (the middle of the view
+/// bins) — with that material's own measure at that view as the held-out integral (references
+/// importance-sampled from the lobe). The diffuse material's lobe rows sample the paper's
+/// cosine directions and keep `shared`. `--lobe-fit shared`: every lobe row uses `shared`.
+fn fit_lobe_priors(
+    args: &Args,
+    ctx: &MapContext,
+    cfg: &Config,
+    env: &Environment,
+    shared: &[common::abmc::PriorPair],
+) -> AnyResult<(Vec<common::abmc::PriorPair>, String)> {
+    if args.lobe_fit == LobeFitArg::Shared {
+        return Ok((shared.to_vec(), "as above".to_owned()));
+    }
+    let f = |d: DVec3| env.map.lookup(d);
+    let normals = fibonacci_sphere(256, 0.5);
+    let cos = std::f64::consts::FRAC_1_SQRT_2;
+    let mirror = DVec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+    let mut priors = Vec::new();
+    let mut fitted = Vec::new();
+    for (m, shared_pair) in ctx.scene.materials.iter().zip(shared) {
+        let MaterialKind::Glossy { sharpness, albedo } = *m else {
+            priors.push(shared_pair.clone());
+            continue;
+        };
+        let warp = adaptive_bmc::warp::LobeWarp::vmf(mirror, sharpness)?;
+        let mut dirs = Vec::new();
+        for level in &cfg.levels {
+            let (set, _) = warp.warp_set(level, common::lobe::base_map(level))?;
+            dirs.extend_from_slice(set.directions());
+        }
+        let union = PointSet::from_directions(dirs, SampleDensity::Unknown)?;
+        let measure = VmfMaterial { sharpness, albedo }.measure(cos)?;
+        let samples = TrainingSet::from_fn(&union, &normals, f)?;
+        let (pair, text) = fit_pair(args, samples, &measure, env)?;
+        priors.push(pair);
+        fitted.push(format!("{} {text}", m.label()));
     }
     Ok((priors, fitted.join(", ")))
 }
@@ -544,16 +729,24 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans,
     };
     let (priors, fitted) = fit_priors(args, ctx, cfg, &whole)?;
     let (split_priors, split_fitted) = fit_priors(args, ctx, cfg, &rest)?;
+    let (lobe_priors, lobe_fitted) = fit_lobe_priors(args, ctx, cfg, &whole, &priors)?;
+    let (split_lobe_priors, split_lobe_fitted) =
+        fit_lobe_priors(args, ctx, cfg, &rest, &split_priors)?;
     let fit_seconds = t.elapsed().as_secs_f64();
-    let mut plans = Plans::new(&ctx.scene, &cfg.levels, &priors)?;
-    let mut split_plans = Plans::new(&ctx.scene, &cfg.levels, &split_priors)?;
+    let mut plans = Plans::with_lobe_priors(&ctx.scene, &cfg.levels, &priors, &lobe_priors)?;
+    let mut split_plans =
+        Plans::with_lobe_priors(&ctx.scene, &cfg.levels, &split_priors, &split_lobe_priors)?;
     plans.threshold = match args.threshold {
         Some(t) => ColorEntropy::new(t)?.threshold(),
         None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
     };
     split_plans.threshold = plans.threshold;
+    if args.prior_mean == PriorMeanArg::Gls {
+        plans.gls = Some(Gls::new(&plans, cfg.levels.len())?);
+        split_plans.gls = Some(Gls::new(&split_plans, cfg.levels.len())?);
+    }
     eprintln!(
-        "{}: {} {}+{}: constant/SG-mixture mean: {fitted}; on the remainder: {split_fitted}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
+        "{}: {} {}+{}: constant/SG-mixture mean: {fitted}; on the remainder: {split_fitted}; lobe rows: {lobe_fitted}; lobe rows on the remainder: {split_lobe_fitted}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
         ctx.name,
         cfg.point_set,
         cfg.n1,
@@ -593,6 +786,32 @@ fn row(
         median_rel_all: a.median_rel,
         p99_rel_all: a.p99_rel,
     }
+}
+
+/// Per sphere (material): relMSE and median relative error of the paper's and the lobe rows,
+/// all surface pixels of that sphere (stderr).
+fn report_per_material(ctx: &MapContext, cfg: &Config, images: &[(&str, HdrImage)]) {
+    use common::scene::Pixel;
+    let mut line = format!(
+        "{}: {} {}+{} per sphere (relMSE/median):",
+        ctx.name, cfg.point_set, cfg.n1, cfg.n2
+    );
+    for (mi, m) in ctx.scene.materials.iter().enumerate() {
+        let mask: Vec<bool> = ctx
+            .frame
+            .pixels
+            .iter()
+            .map(|p| matches!(p, Pixel::Surface(s) if s.material_index == mi))
+            .collect();
+        line += &format!(" [{}]", m.label());
+        for name in ["abmc", "aqmc", "abmc_lobe", "aqmc_lobe", "abmc_env", "mis"] {
+            if let Some((_, img)) = images.iter().find(|(n, _)| *n == name) {
+                let e = ErrorStats::of(&img.pixels, &ctx.reference.pixels, Some(&mask));
+                line += &format!(" {name} {:.2e}/{:.2e}", e.relmse, e.median_rel);
+            }
+        }
+    }
+    eprintln!("{line}");
 }
 
 impl MapContext {

@@ -40,7 +40,7 @@ use crate::measure::{KernelEmbedding, Measure, SgMeasure};
 use crate::points::{spherical_fibonacci, PointGenerator, PointSet, Sobol};
 use crate::prior::{GpPrior, PriorMean, SgMixture};
 use crate::quadrature::BmcQuadrature;
-use crate::warp::HemisphereMap;
+use crate::warp::{HemisphereMap, LobeWarp};
 
 /// Relative luminance of linear RGB (Rec. 709 primaries), the scalar the fit uses by default.
 #[must_use]
@@ -153,7 +153,10 @@ impl TrainingSet {
     }
 
     /// Adds a dense-quadrature reference of `∫_H f p` per hemisphere: `samples` Owen-scrambled
-    /// Sobol points (cosine map, at most 2^16), estimator `Σ f p/(M pdf)`. With a `control`
+    /// Sobol points (cosine map, at most 2^16), estimator `Σ f p/(M pdf)`. A measure that is one
+    /// glossy lobe (sharpness > 1, axis above the horizon) is importance-sampled instead: the
+    /// same points pushed through the folded vMF warp of the lobe ([`LobeWarp::sample_folded`],
+    /// pdf [`LobeWarp::pdf_folded`]), so sharp lobes get dense references too. With a `control`
     /// mixture the reference is `∫ mix p + QMC(f − mix)` (the mixture as control variate), which
     /// is far more accurate on maps with a sun.
     ///
@@ -175,11 +178,25 @@ impl TrainingSet {
             });
         }
         let set = Sobol::owen(HemisphereMap::Cosine, 0x5eed_1234).generate(samples)?;
-        let w: Vec<f64> = set
-            .directions()
+        let (dirs, pdfs): (Vec<DVec3>, Vec<f64>) = match reference_warp(measure) {
+            Some(warp) => set
+                .directions()
+                .iter()
+                .map(|&d| {
+                    let w = warp.sample_folded(HemisphereMap::Cosine.invert(d));
+                    (w, warp.pdf_folded(w))
+                })
+                .unzip(),
+            None => set
+                .directions()
+                .iter()
+                .map(|&d| (d, d.z / std::f64::consts::PI))
+                .unzip(),
+        };
+        let w: Vec<f64> = dirs
             .iter()
-            .map(|&d| {
-                let pdf = d.z / std::f64::consts::PI;
+            .zip(&pdfs)
+            .map(|(&d, &pdf)| {
                 if pdf > 0.0 {
                     measure.density(d) / (pdf * samples as f64)
                 } else {
@@ -190,7 +207,7 @@ impl TrainingSet {
         let mut refs = Vec::with_capacity(self.frames.len());
         for fr in &self.frames {
             let mut acc = DVec3::ZERO;
-            for (&d, &wi) in set.directions().iter().zip(&w) {
+            for (&d, &wi) in dirs.iter().zip(&w) {
                 let wd = fr.to_world(d);
                 let mut y = f(wd);
                 if let Some(m) = control {
@@ -285,6 +302,16 @@ fn frames_of(normals: &[DVec3]) -> Result<Vec<Frame>> {
             })
         })
         .collect()
+}
+
+/// The folded vMF warp of a measure that is a single glossy lobe (for its references).
+fn reference_warp(measure: &SgMeasure) -> Option<LobeWarp> {
+    match measure.terms() {
+        [t] if t.lobe.sharpness() > 1.0 && t.lobe.axis().z > 0.0 => {
+            LobeWarp::vmf(t.lobe.axis(), t.lobe.sharpness()).ok()
+        }
+        _ => None,
+    }
 }
 
 fn check_finite(values: &[DVec3]) -> Result<()> {
@@ -471,13 +498,46 @@ pub fn gls_weights<F>(
     level: usize,
 ) -> Result<Vec<f64>> {
     let w = plan.weights(level)?.to_vec();
-    let mass = plan.measure().mass();
-    let mut u = vec![1.0; w.len()];
+    let g = gls_constant_weights(plan, level)?;
+    Ok(gls_correct(&w, &g, plan.measure().mass()))
+}
+
+/// The weights `g = Q⁻¹1 / (1ᵀQ⁻¹1)` of the GLS estimate of the constant mean at level `level`
+/// of a plan, `ĉ = gᵀY` (THEORY §2.3; `Σ g = 1`). They depend on the directions and the kernel
+/// only, not on the measure, so one `g` serves every measure on the same directions: for any
+/// BMC weights `w` of a measure of mass `P` on them, `w + g (P − Σ w)` are its GLS weights
+/// ([`gls_correct`]; e.g. for the view-dependent weights of a
+/// [`GlossyPlan`](crate::quadrature::GlossyPlan)).
+///
+/// # Errors
+/// [`Error::LevelOutOfRange`].
+pub fn gls_constant_weights<K, M, F>(
+    plan: &BmcQuadrature<K, M, F>,
+    level: usize,
+) -> Result<Vec<f64>> {
+    let n = plan.weights(level)?.len();
+    let mut u = vec![1.0; n];
     plan.factor().forward_from(&mut u, 0);
     plan.factor().backward(&mut u);
     let a: f64 = u.iter().sum();
-    let c = (mass - w.iter().sum::<f64>()) / a;
-    Ok(w.iter().zip(&u).map(|(wi, ui)| wi + c * ui).collect())
+    Ok(u.iter().map(|x| x / a).collect())
+}
+
+/// GLS weights `w + g (P − Σ w)` from BMC weights `w` of a measure of mass `mass` and the
+/// constant's GLS weights `g` on the same directions ([`gls_constant_weights`]): they integrate
+/// constants exactly (`Σ = P`), so no estimate is shrunk towards a prior constant.
+///
+/// # Panics
+/// If `w` and `g` differ in length.
+#[must_use]
+pub fn gls_correct(w: &[f64], g: &[f64], mass: f64) -> Vec<f64> {
+    assert_eq!(
+        w.len(),
+        g.len(),
+        "weights and GLS constant weights differ in length"
+    );
+    let c = mass - w.iter().sum::<f64>();
+    w.iter().zip(g).map(|(wi, gi)| wi + c * gi).collect()
 }
 
 /// Per-hemisphere scalar residual channels prepared once per fit.

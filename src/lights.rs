@@ -1390,7 +1390,7 @@ impl LightSplit {
         }
         // The render-time cut: the highest tree nodes whose radius is within `max_radius`.
         let mut cut = Vec::new();
-        let mut stack = roots;
+        let mut stack = roots.clone();
         while let Some(k) = stack.pop() {
             match tree[k].children {
                 Some((a, b)) if tree[k].radius > max_radius => {
@@ -1404,6 +1404,8 @@ impl LightSplit {
         Ok(LightClusters {
             nodes: cut.iter().map(|&k| tree[k].node).collect(),
             cut,
+            roots,
+            max_radius,
             tree,
         })
     }
@@ -1573,6 +1575,9 @@ fn build_tree(nodes: &mut [LightNode], tree: &mut Vec<TreeNode>) -> usize {
 pub struct LightClusters {
     nodes: Vec<LightNode>,
     cut: Vec<usize>,
+    /// The tree's roots (one per light) and the radius that defines the cut.
+    roots: Vec<usize>,
+    max_radius: f64,
     tree: Vec<TreeNode>,
 }
 
@@ -1623,6 +1628,48 @@ impl LightClusters {
         acc
     }
 
+    /// [`integrate`](Self::integrate) for a weight `p` that is also negligible outside the cone
+    /// `{ω : axis·ω ≥ cos_cone}` (a glossy lobe about `axis`): the cluster tree is walked from
+    /// its roots and every subtree whose bounding ball misses the cone is skipped, so the cost
+    /// follows the clusters under the lobe instead of all clusters. Inside the cone the result
+    /// is the same cluster rule as [`integrate`](Self::integrate) (same nodes, same horizon
+    /// splits); the only added error is the part of `∫ S p` outside the cone. For a vMF lobe of
+    /// concentration κ, `cos_cone = 1 + ln(δ)/κ` drops only directions where the lobe is below
+    /// `δ` times its peak (see [`vmf_cone`]). A `cos_cone ≤ −1` keeps everything.
+    pub fn integrate_in_cone(
+        &self,
+        normal: DVec3,
+        axis: DVec3,
+        cos_cone: f64,
+        p: impl Fn(DVec3) -> f64,
+    ) -> DVec3 {
+        let mut acc = DVec3::ZERO;
+        let mut stack: Vec<usize> = self.roots.clone();
+        while let Some(k) = stack.pop() {
+            let t = &self.tree[k];
+            // Every member m has |axis·m − axis·c| ≤ |m − c| ≤ radius.
+            if t.node.direction.dot(axis) + t.radius < cos_cone {
+                continue;
+            }
+            match t.children {
+                Some((a, b))
+                    if t.radius > self.max_radius
+                        || t.node.direction.dot(normal).abs() <= t.radius =>
+                {
+                    stack.push(a);
+                    stack.push(b);
+                }
+                _ => {
+                    let v = p(t.node.direction);
+                    if v != 0.0 {
+                        acc += t.node.weight * v;
+                    }
+                }
+            }
+        }
+        acc
+    }
+
     /// [`integrate`](Self::integrate) for a crate measure in the local frame of `frame`.
     pub fn integrate_measure<M: Measure + ?Sized>(&self, frame: &Frame, measure: &M) -> DVec3 {
         self.integrate(frame.normal(), |w| measure.density(frame.to_local(w)))
@@ -1659,6 +1706,67 @@ fn validate_brdf_view(brdf: &Brdf, wo: DVec3) -> Result<DVec3> {
         return Err(Error::BelowHorizon { index: 0, z: wo.z });
     }
     Ok(wo / length)
+}
+
+/// The cluster radius for [`LightSplit::clusters`] at which the clustered integral of a lobe of
+/// sharpness `sharpness` (vMF / SG concentration κ; 0 for a Lambertian lobe) is expected to be
+/// within a relative error `tolerance` of the exact one: the second-order error of a cluster of
+/// chordal radius `r` is about `r²/4` times the lobe's relative curvature `≈ κ + 1`, so
+/// `r = √(4 · tolerance / (κ + 1))` (`tolerance = 1e-3` gives the `0.06/√(κ + 1)` of
+/// [`LightSplit::clusters`]). Measured against the exact rule in `tests/lights.rs`
+/// (`cluster_radius_rule`).
+///
+/// # Errors
+/// [`Error::InvalidParameter`] for a negative or non-finite `sharpness`, or a `tolerance` that is
+/// not positive and finite.
+///
+/// # Example
+/// ```
+/// let r = adaptive_bmc::lights::cluster_radius(0.0, 1e-3)?;
+/// assert!((r - 0.0632).abs() < 1e-4);
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+pub fn cluster_radius(sharpness: f64, tolerance: f64) -> Result<f64> {
+    if !(sharpness >= 0.0 && sharpness.is_finite()) {
+        return Err(Error::InvalidParameter {
+            name: "sharpness",
+            value: sharpness,
+            reason: "must be finite and >= 0",
+        });
+    }
+    if !(tolerance > 0.0 && tolerance.is_finite()) {
+        return Err(Error::InvalidParameter {
+            name: "tolerance",
+            value: tolerance,
+            reason: "must be finite and > 0",
+        });
+    }
+    Ok((4.0 * tolerance / (sharpness + 1.0)).sqrt())
+}
+
+/// The cone outside which a vMF lobe of concentration `sharpness` is below `delta` times its
+/// peak: `cos_cone = 1 + ln(δ)/κ` (for [`LightClusters::integrate_in_cone`]; ≤ −1 means the
+/// whole sphere).
+///
+/// # Errors
+/// [`Error::InvalidParameter`] for a `sharpness` that is not positive and finite, or a `delta`
+/// outside `(0, 1)`.
+pub fn vmf_cone(sharpness: f64, delta: f64) -> Result<f64> {
+    if !(sharpness > 0.0 && sharpness.is_finite()) {
+        return Err(Error::InvalidParameter {
+            name: "sharpness",
+            value: sharpness,
+            reason: "must be finite and > 0",
+        });
+    }
+    if !(delta > 0.0 && delta < 1.0) {
+        return Err(Error::InvalidParameter {
+            name: "delta",
+            value: delta,
+            reason: "must be in (0, 1)",
+        });
+    }
+    Ok(1.0 + delta.ln() / sharpness)
 }
 
 /// The most times [`LightSplit::integrate`] halves a cell that a support boundary of `p` crosses.

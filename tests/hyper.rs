@@ -324,6 +324,26 @@ fn control_variate_is_exact_for_the_mixture_itself_and_gls_weights_integrate_con
     }
     let w = gls_weights(&plan, 1).unwrap();
     assert!((w.iter().sum::<f64>() - measure.mass()).abs() < 1e-10);
+    // The constant's GLS weights sum to 1, reproduce a constant exactly, and correct any
+    // measure's weights on the same directions (a glossy lobe here) to integrate constants.
+    let g = adaptive_bmc::hyper::gls_constant_weights(&plan, 1).unwrap();
+    assert!((g.iter().sum::<f64>() - 1.0).abs() < 1e-10);
+    let lobe = SgMeasure::glossy(
+        adaptive_bmc::sg::SphericalGaussian::new(DVec3::new(0.6, 0.0, 0.8), 20.0, 1.0).unwrap(),
+    );
+    let glossy = BmcQuadrature::builder(
+        GpPrior::new(SeKernel::new(0.5, 1.0).unwrap(), ConstantMean::ZERO),
+        lobe.clone(),
+    )
+    .level(Sobol::new(HemisphereMap::Cosine).generate(32).unwrap())
+    .build()
+    .unwrap();
+    let corrected = adaptive_bmc::hyper::gls_correct(glossy.weights(1).unwrap(), &g, lobe.mass());
+    assert!((corrected.iter().sum::<f64>() - lobe.mass()).abs() < 1e-10 * lobe.mass());
+    let direct = gls_weights(&glossy, 1).unwrap();
+    for (a, b) in corrected.iter().zip(&direct) {
+        assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
+    }
 }
 
 #[test]
@@ -505,4 +525,32 @@ fn relative_held_out_score_is_the_relmse_of_the_fitted_plan() {
         "relMSE {rel} vs score {}",
         fit.score
     );
+}
+
+/// References of a sharp glossy measure are importance-sampled from the lobe: for an SG-mixture
+/// radiance (closed-form integral) and no control variate, the references of lobes up to
+/// λ = 1000 are within 1 % of the exact integral on every training normal.
+#[test]
+fn glossy_references_are_importance_sampled() {
+    let env = SgMixture::random(7, 8, (2.0, 40.0));
+    let pts = Sobol::new(HemisphereMap::Cosine).generate(16).unwrap();
+    let normals = fibonacci_sphere(12, 0.3);
+    for lambda in [20.0, 150.0, 1000.0] {
+        let axis = DVec3::new(0.6, 0.0, 0.8);
+        let measure = SgMeasure::glossy(
+            adaptive_bmc::sg::SphericalGaussian::new(axis, lambda, lambda / std::f64::consts::TAU)
+                .unwrap(),
+        );
+        let t = TrainingSet::from_fn(&pts, &normals, |d| env.value(d))
+            .unwrap()
+            .with_references(&measure, 4096, None, |d| env.value(d))
+            .unwrap();
+        let refs = t.references().unwrap();
+        for (h, n) in normals.iter().enumerate() {
+            let fr = Frame::from_normal(*n).unwrap();
+            let exact = env.transformed(|d| fr.to_local(d)).integral(&measure);
+            let e = ((refs[h] - exact).abs() / exact.abs().max(DVec3::splat(1e-12))).max_element();
+            assert!(e < 1e-2, "lambda {lambda}, normal {h}: {e:.2e}");
+        }
+    }
 }

@@ -814,3 +814,85 @@ fn environment_prior_fits_the_remainder() {
     );
     assert!(on_split.hyper.length_scale > 0.0 && on_split.hyper.length_scale.is_finite());
 }
+
+/// The radius rule `cluster_radius(κ, tol)` against the exact texel quadrature: the clustered
+/// integral of vMF lobes × cosine (κ = 0, 20, 150, 1000) is within 3 × tol of the exact one where
+/// the exact value matters, and the cone walk (`integrate_in_cone` with `vmf_cone(κ, 1e-9)`)
+/// agrees with the full cut to within the dropped tail.
+#[test]
+fn cluster_radius_rule() {
+    use adaptive_bmc::lights::{cluster_radius, vmf_cone};
+    let map = test_map(256, 128);
+    let split = LightSplit::new(&map, &SplitOptions::default()).unwrap();
+    let sun = DVec3::new(0.5, 0.4, 0.5).normalize();
+    let normals = adaptive_bmc::hyper::fibonacci_sphere(48, 0.5);
+    let tol = 1e-3;
+    for kappa in [0.0, 20.0, 150.0, 1000.0] {
+        let clusters = split.clusters(cluster_radius(kappa, tol).unwrap()).unwrap();
+        let (mut worst, mut worst_cone, mut scale) = (0.0f64, 0.0f64, 0.0f64);
+        let mut rows = Vec::new();
+        for &n in &normals {
+            // The lobe axis: the sun tilted towards the normal (so many lobes see a light).
+            let axis = (sun + 0.3 * n).normalize();
+            let p = |w: DVec3| {
+                let c = n.dot(w);
+                if c <= 0.0 {
+                    0.0
+                } else if kappa == 0.0 {
+                    c / PI
+                } else {
+                    kappa / (TAU * -(-2.0 * kappa).exp_m1())
+                        * (kappa * (axis.dot(w) - 1.0)).exp()
+                        * c
+                }
+            };
+            let exact = lum(split.integrate(p));
+            let fast = lum(clusters.integrate(n, p));
+            let cone = if kappa > 0.0 {
+                lum(clusters.integrate_in_cone(n, axis, vmf_cone(kappa, 1e-9).unwrap(), p))
+            } else {
+                fast
+            };
+            scale = scale.max(exact);
+            rows.push((exact, fast, cone));
+        }
+        for (exact, fast, cone) in rows {
+            if exact > 0.01 * scale {
+                worst = worst.max((fast - exact).abs() / exact);
+                worst_cone = worst_cone.max((cone - fast).abs() / exact);
+            }
+        }
+        println!(
+            "kappa {kappa}: {} clusters of {} nodes, worst relative error {worst:.1e}, cone vs full cut {worst_cone:.1e}",
+            clusters.len(),
+            split.nodes().len()
+        );
+        assert!(worst < 3.0 * tol, "kappa {kappa}: {worst}");
+        assert!(worst_cone < 1e-6, "kappa {kappa}: {worst_cone}");
+    }
+    assert!(matches!(
+        cluster_radius(-1.0, tol),
+        Err(Error::InvalidParameter {
+            name: "sharpness",
+            ..
+        })
+    ));
+    assert!(matches!(
+        cluster_radius(1.0, 0.0),
+        Err(Error::InvalidParameter {
+            name: "tolerance",
+            ..
+        })
+    ));
+    assert!(matches!(
+        vmf_cone(0.0, 1e-9),
+        Err(Error::InvalidParameter {
+            name: "sharpness",
+            ..
+        })
+    ));
+    assert!(matches!(
+        vmf_cone(10.0, 1.0),
+        Err(Error::InvalidParameter { name: "delta", .. })
+    ));
+}

@@ -213,6 +213,7 @@ fn split_rows_agree_with_the_whole_map() {
         height: map.height,
         texels: split.remainder().texels().to_vec(),
     };
+    let lights = common::split_lights::SceneLights::new(split, &scene).unwrap();
     let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
     let (rs, rl) = (EnvSampler::new(&rest), EnvSampler::compensated(&rest));
     let whole = Scenario {
@@ -230,7 +231,7 @@ fn split_rows_agree_with_the_whole_map() {
         sampler: &rs,
         light: &rl,
         mixture: &mix,
-        lights: Some(&split),
+        lights: Some(&lights),
         ..whole
     };
     let all = vec![true; pixels.pixels.len()];

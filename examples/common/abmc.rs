@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 
-use adaptive_bmc::lights::LightSplit;
+use adaptive_bmc::hyper;
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::quadrature::KeyHasher;
 use adaptive_bmc::refine::LevelInfo;
@@ -23,6 +23,7 @@ use super::reference::mis_estimate;
 use super::render::par_pixels;
 use super::rng::pixel_rng;
 use super::scene::{Frame as Pixels, MaterialKind, Pixel, Scene, Shading};
+use super::split_lights::SceneLights;
 
 /// What the estimators see of one map and scene.
 pub struct Scenario<'a> {
@@ -42,30 +43,24 @@ pub struct Scenario<'a> {
     pub seed: u64,
     /// The compact lights split out of the environment, if this scenario renders a split: then
     /// `map` (and `sampler`, `light`, `mixture`) describe the remainder, and every surface pixel
-    /// adds the lights' exact integral against its material ([`light_integral`]), which costs no
-    /// samples here (no visibility). `None`: `map` is the whole environment.
-    pub lights: Option<&'a LightSplit>,
+    /// adds the lights' integral against its material ([`light_integral`]: the material's
+    /// cluster cut, [`SceneLights::integral`]), which costs no samples here (no visibility).
+    /// `None`: `map` is the whole environment.
+    pub lights: Option<&'a SceneLights>,
 }
 
 impl Scenario<'_> {
     /// The environment radiance seen by a camera ray (remainder + lights for a split).
     pub fn background(&self, dir: DVec3) -> DVec3 {
-        let l = self.lights.map_or(DVec3::ZERO, |s| s.light_radiance(dir));
+        let l = self.lights.map_or(DVec3::ZERO, |s| s.radiance(dir));
         self.map.lookup(dir) + l
     }
 }
 
-/// `∫ S p` of the split's light part against the pixel's material (texel quadrature,
-/// `LightSplit::integrate`); 0 without a split.
+/// `∫ S p` of the split's light part against the pixel's material (the material's cluster cut,
+/// [`SceneLights::integral`]); 0 without a split.
 pub fn light_integral(sc: &Scenario, s: &Shading) -> DVec3 {
-    match sc.lights {
-        Some(split) if !split.is_empty() => {
-            let m = sc.scene.material(s);
-            let r = s.mirror();
-            split.integrate(|w| m.density(s.normal, r, w))
-        }
-        _ => DVec3::ZERO,
-    }
+    sc.lights.map_or(DVec3::ZERO, |l| l.integral(sc.scene, s))
 }
 
 /// The example's glossy BRDF × cos as the library's view-dependent measure: in the canonical
@@ -95,6 +90,67 @@ impl ViewMeasure for VmfMaterial {
     }
 }
 
+/// The GLS constant mean (THEORY §2.3) of the constant-mean rows: per level, the weights
+/// `g` of the constant's estimate `ĉ = gᵀY` on the paper's directions and, per glossy material
+/// and lobe bin and edge, on the lobe's directions; GLS weights are `w + g (P − Σ w)`
+/// ([`hyper::gls_correct`]).
+pub struct Gls {
+    /// `g` per level of the paper's directions.
+    pub paper: Vec<Vec<f64>>,
+    /// Per material index (glossy only), per bin, per edge, per level.
+    pub lobes: Vec<Option<Vec<[Vec<Vec<f64>>; 2]>>>,
+}
+
+impl Gls {
+    fn levels<K, M, F>(
+        plan: &BmcQuadrature<K, M, F>,
+        count: usize,
+    ) -> adaptive_bmc::Result<Vec<Vec<f64>>> {
+        (1..=count)
+            .map(|l| hyper::gls_constant_weights(plan, l))
+            .collect()
+    }
+
+    /// The GLS data of `plans` (of their constant-mean plans).
+    ///
+    /// # Errors
+    /// The library's errors.
+    pub fn new(plans: &Plans, levels: usize) -> adaptive_bmc::Result<Gls> {
+        let lobes = plans
+            .lobes
+            .iter()
+            .map(|l| {
+                l.as_ref()
+                    .map(|l| {
+                        l.bins
+                            .iter()
+                            .map(|b| {
+                                Ok([
+                                    Gls::levels(&*b.bmc_const[0], levels)?,
+                                    Gls::levels(&*b.bmc_const[1], levels)?,
+                                ])
+                            })
+                            .collect::<adaptive_bmc::Result<Vec<_>>>()
+                    })
+                    .transpose()
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        Ok(Gls {
+            paper: Gls::levels(&*plans.bmc_const, levels)?,
+            lobes,
+        })
+    }
+}
+
+/// `Σ (w + g (P − Σ w))_i y_i` per channel.
+fn gls_estimate(w: &[f64], g: &[f64], mass: f64, values: &[DVec3]) -> DVec3 {
+    hyper::gls_correct(&w[..values.len()], &g[..values.len()], mass)
+        .iter()
+        .zip(values)
+        .map(|(wi, y)| *y * *wi)
+        .sum()
+}
+
 /// The (constant-mean, zero-mean) priors of one material.
 pub type PriorPair = (
     GpPrior<SeKernel, ConstantMean>,
@@ -115,6 +171,9 @@ pub struct Plans {
     pub inv_pdf: Vec<f64>,
     /// Per material index: the lobe-adapted directions and plans (glossy materials only).
     pub lobes: Vec<Option<LobePlans>>,
+    /// The constant-mean rows (`abmc`, `abmc_lobe`, `abmc_split`) estimate the constant per
+    /// pixel by GLS ([`Gls`]) instead of using the prior's fixed constant; `None`: fixed.
+    pub gls: Option<Gls>,
     /// Colour-entropy threshold (one for every method).
     pub threshold: f64,
     /// Level-1 size.
@@ -178,12 +237,32 @@ impl Plans {
         levels: &[PointSet],
         priors: &[PriorPair],
     ) -> adaptive_bmc::Result<Plans> {
-        if priors.len() != scene.materials.len() {
-            return Err(adaptive_bmc::Error::LengthMismatch {
-                what: "priors (one pair per material)",
-                expected: scene.materials.len(),
-                found: priors.len(),
-            });
+        Self::with_lobe_priors(scene, levels, priors, priors)
+    }
+
+    /// [`new`](Self::new) with other priors for the lobe-adapted plans (`lobe_priors`, one pair
+    /// per material: e.g. fitted on the lobe-warped directions with the material's own measure).
+    ///
+    /// # Errors
+    /// The library's build errors; [`adaptive_bmc::Error::LengthMismatch`] for a prior list of
+    /// the wrong length.
+    pub fn with_lobe_priors(
+        scene: &Scene,
+        levels: &[PointSet],
+        priors: &[PriorPair],
+        lobe_priors: &[PriorPair],
+    ) -> adaptive_bmc::Result<Plans> {
+        for (what, p) in [
+            ("priors (one pair per material)", priors),
+            ("lobe priors (one pair per material)", lobe_priors),
+        ] {
+            if p.len() != scene.materials.len() {
+                return Err(adaptive_bmc::Error::LengthMismatch {
+                    what,
+                    expected: scene.materials.len(),
+                    found: p.len(),
+                });
+            }
         }
         // One diffuse plan serves every diffuse sphere, so they must share the albedo.
         let mut albedos = scene.materials.iter().filter_map(|m| match *m {
@@ -268,7 +347,7 @@ impl Plans {
         let lobes = scene
             .materials
             .iter()
-            .zip(priors)
+            .zip(lobe_priors)
             .map(|(m, pair)| match *m {
                 MaterialKind::Glossy { sharpness, albedo } => {
                     LobePlans::new(&VmfMaterial { sharpness, albedo }, levels, pair).map(Some)
@@ -285,6 +364,7 @@ impl Plans {
             qmc,
             glossy,
             inv_pdf,
+            gls: None,
             threshold: 0.5,
         })
     }
@@ -435,9 +515,26 @@ pub fn render_with(
                 .expect("lobe plans of a glossy material")
                 .estimate(true, *cos, &residual)
                 .map(|e| mean_integral + e),
-            (PixelFrame::Glossy(_, cos, _), Method::AbmcLobe) => lobe_bin
-                .expect("lobe plans of a glossy material")
-                .estimate(false, *cos, &values),
+            (PixelFrame::Glossy(_, cos, mi), Method::AbmcLobe) => {
+                let bin = lobe_bin.expect("lobe plans of a glossy material");
+                match &plans.gls {
+                    Some(g) => {
+                        let b = plans.lobes[*mi].as_ref().expect("lobes").index(*cos);
+                        let gl = &g.lobes[*mi].as_ref().expect("GLS of the lobes")[b];
+                        bin.estimate_with(*cos, |e, plan| {
+                            let level = if values.len() > plans.n1 { 2 } else { 1 };
+                            let w = plan.weights(level)?;
+                            Ok(gls_estimate(
+                                w,
+                                &gl[e][level - 1],
+                                plan.measure().mass(),
+                                &values,
+                            ))
+                        })
+                    }
+                    None => bin.estimate(false, *cos, &values),
+                }
+            }
             (PixelFrame::Glossy(..), Method::AqmcLobe) => {
                 let bin = lobe_bin.expect("lobe plans of a glossy material");
                 let material = sc.scene.material(s);
@@ -450,9 +547,15 @@ pub fn render_with(
                     .sum();
                 Ok(sum / values.len() as f64)
             }
-            (PixelFrame::Diffuse(..), Method::Abmc | Method::AbmcLobe) => {
-                plans.bmc_const.estimate_rgb(&values).map(|e| e.mean)
-            }
+            (PixelFrame::Diffuse(..), Method::Abmc | Method::AbmcLobe) => match &plans.gls {
+                Some(g) => {
+                    let level = if values.len() > plans.n1 { 2 } else { 1 };
+                    let q = &plans.bmc_const;
+                    q.weights(level)
+                        .map(|w| gls_estimate(w, &g.paper[level - 1], q.measure().mass(), &values))
+                }
+                None => plans.bmc_const.estimate_rgb(&values).map(|e| e.mean),
+            },
             (PixelFrame::Diffuse(..), Method::Aqmc | Method::AqmcLobe) => {
                 plans.qmc.estimate_rgb(&values).map(|e| e.mean)
             }
@@ -466,8 +569,19 @@ pub fn render_with(
                 .map(|e| mean_integral + e.mean),
             (PixelFrame::Glossy(_, cos, mi), Method::Abmc) => {
                 let (p, _) = plans.glossy[*mi].as_ref().expect("glossy plan");
-                p.estimate_local(GlossyMode::Tabulated, *cos, &values)
-                    .map(|e| e.mean)
+                match &plans.gls {
+                    Some(g) => {
+                        let level = if values.len() > plans.n1 { 2 } else { 1 };
+                        let mass = p.material().measure(*cos).map(|m| m.mass());
+                        mass.and_then(|mass| {
+                            p.weights(*cos, level)
+                                .map(|w| gls_estimate(&w, &g.paper[level - 1], mass, &values))
+                        })
+                    }
+                    None => p
+                        .estimate_local(GlossyMode::Tabulated, *cos, &values)
+                        .map(|e| e.mean),
+                }
             }
             (PixelFrame::Glossy(_, cos, mi), Method::AbmcSgPrior) => {
                 let (_, p) = plans.glossy[*mi].as_ref().expect("glossy plan");

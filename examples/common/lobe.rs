@@ -64,6 +64,23 @@ impl LobeBin {
         let b = plans[1].estimate_rgb(values)?.mean;
         Ok(a + (b - a) * t)
     }
+
+    /// [`estimate`](Self::estimate) with the per-edge estimate given by `edge(e, plan)` (edge
+    /// `e` ∈ {0, 1} with its constant-mean plan), interpolated the same way.
+    ///
+    /// # Errors
+    /// Those of `edge`.
+    pub fn estimate_with(
+        &self,
+        cos: f64,
+        edge: impl Fn(usize, &BmcQuadrature) -> adaptive_bmc::Result<DVec3>,
+    ) -> adaptive_bmc::Result<DVec3> {
+        let theta = cos.clamp(0.0, 1.0).acos();
+        let t = ((theta - self.theta[0]) / (self.theta[1] - self.theta[0])).clamp(0.0, 1.0);
+        let a = edge(0, &self.bmc_const[0])?;
+        let b = edge(1, &self.bmc_const[1])?;
+        Ok(a + (b - a) * t)
+    }
 }
 
 /// The lobe-adapted direction sets and plans of one glossy material.
@@ -142,8 +159,13 @@ impl LobePlans {
 
     /// The bin of a pixel whose view is at cos θ_view = `cos`.
     pub fn bin(&self, cos: f64) -> &LobeBin {
+        &self.bins[self.index(cos)]
+    }
+
+    /// The index of [`bin`](Self::bin).
+    pub fn index(&self, cos: f64) -> usize {
         let theta = cos.clamp(0.0, 1.0).acos();
         let b = ((theta / FRAC_PI_2) * self.bins.len() as f64) as usize;
-        &self.bins[b.min(self.bins.len() - 1)]
+        b.min(self.bins.len() - 1)
     }
 }

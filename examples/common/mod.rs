@@ -42,5 +42,6 @@ pub mod reference;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod split_lights;
 pub mod study;
 pub mod text;

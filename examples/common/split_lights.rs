@@ -1,0 +1,109 @@
+//! The compact lights split out of the environment, as the renderer uses them: the library's
+//! [`LightSplit`] for the lights' radiance (camera rays that see them) and one
+//! [`LightClusters`] cut per material for the lights' integral at a shading point, with the
+//! cluster radius set by the library's documented rule for the material's lobe sharpness
+//! ([`cluster_radius`]). The exact texel quadrature ([`LightSplit::integrate`], hundreds of µs
+//! per point) stays available for measuring what the clusters cost in accuracy
+//! ([`SceneLights::exact_integral`]).
+
+use adaptive_bmc::lights::{cluster_radius, vmf_cone, LightClusters, LightSplit};
+use glam::DVec3;
+
+use super::scene::{MaterialKind, Scene, Shading};
+
+/// The relative error the cluster radius is chosen for (the library's rule
+/// [`cluster_radius`]); the error actually added is measured per map by `paper_fig1`.
+pub const CLUSTER_TOLERANCE: f64 = 1e-3;
+
+/// A glossy lobe's clusters are visited only inside the cone where the vMF lobe is above this
+/// fraction of its peak ([`vmf_cone`]); the measured effect is in `paper_fig1`'s log.
+pub const CONE_DELTA: f64 = 1e-9;
+
+/// The split's lights with a render-time integral per material.
+pub struct SceneLights {
+    split: LightSplit,
+    /// One cut per material index of the scene.
+    clusters: Vec<LightClusters>,
+    /// Per material: the cosine of the cone its lobe lives in (−1 for diffuse: everywhere).
+    cones: Vec<f64>,
+}
+
+impl SceneLights {
+    /// The lights of `split` prepared for `scene`'s materials: diffuse lobes as sharpness 0,
+    /// glossy vMF lobes by their concentration.
+    ///
+    /// # Errors
+    /// The library's errors for the cluster radius (none for finite materials).
+    pub fn new(split: LightSplit, scene: &Scene) -> adaptive_bmc::Result<Self> {
+        let cones = scene
+            .materials
+            .iter()
+            .map(|m| match *m {
+                MaterialKind::Diffuse { .. } => Ok(-1.0),
+                MaterialKind::Glossy { sharpness, .. } => vmf_cone(sharpness, CONE_DELTA),
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        let clusters = scene
+            .materials
+            .iter()
+            .map(|m| {
+                let sharpness = match *m {
+                    MaterialKind::Diffuse { .. } => 0.0,
+                    MaterialKind::Glossy { sharpness, .. } => sharpness,
+                };
+                split.clusters(cluster_radius(sharpness, CLUSTER_TOLERANCE)?)
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        Ok(Self {
+            split,
+            clusters,
+            cones,
+        })
+    }
+
+    /// The split itself.
+    pub fn split(&self) -> &LightSplit {
+        &self.split
+    }
+
+    /// Whether there are no lights.
+    pub fn is_empty(&self) -> bool {
+        self.split.is_empty()
+    }
+
+    /// The clusters of material `index`.
+    pub fn clusters(&self, index: usize) -> &LightClusters {
+        &self.clusters[index]
+    }
+
+    /// The lights' radiance seen along `dir`.
+    pub fn radiance(&self, dir: DVec3) -> DVec3 {
+        self.split.light_radiance(dir)
+    }
+
+    /// `∫ S p` of the lights against the material at `s`, by the material's cluster cut (the
+    /// render-time rule), glossy lobes only inside their cone.
+    pub fn integral(&self, scene: &Scene, s: &Shading) -> DVec3 {
+        if self.is_empty() {
+            return DVec3::ZERO;
+        }
+        let m = scene.material(s);
+        let r = s.mirror();
+        let c = &self.clusters[s.material_index];
+        let p = |w| m.density(s.normal, r, w);
+        match self.cones[s.material_index] {
+            cone if cone > -1.0 => c.integrate_in_cone(s.normal, r, cone, p),
+            _ => c.integrate(s.normal, p),
+        }
+    }
+
+    /// The same integral by the exact texel quadrature (for measuring the clusters' error).
+    pub fn exact_integral(&self, scene: &Scene, s: &Shading) -> DVec3 {
+        if self.is_empty() {
+            return DVec3::ZERO;
+        }
+        let m = scene.material(s);
+        let r = s.mirror();
+        self.split.integrate(|w| m.density(s.normal, r, w))
+    }
+}
