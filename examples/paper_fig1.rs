@@ -98,15 +98,15 @@ struct Args {
     /// The constant prior mean of the constant-mean BMC rows (`abmc`, `abmc_lobe`,
     /// `abmc_split`): `gls` estimates the constant per pixel from its own samples by generalised
     /// least squares (THEORY §2.3; the weights then integrate constants exactly, so no pixel is
-    /// shrunk towards a map-wide value), `average` uses the map's (or remainder's) average
-    /// radiance as a fixed constant (the paper's model). The hyperparameter rule scores the same
-    /// mean model.
-    #[arg(long, value_enum, default_value_t = PriorMeanArg::Average)]
+    /// shrunk towards a map-wide value; the default), `average` uses the map's (or remainder's)
+    /// average radiance as a fixed constant (the paper's model). The hyperparameter rule scores
+    /// the same mean model.
+    #[arg(long, value_enum, default_value_t = PriorMeanArg::Gls)]
     prior_mean: PriorMeanArg,
     /// The hyperparameters of the lobe-adapted rows (`abmc_lobe`, `abmc_split`, `abmc_env`):
-    /// `warped` fits them per glossy material on the lobe-warped directions those rows sample,
-    /// with the material's own measure; `shared` uses the diffuse fit on the paper's directions
-    /// (shared by every sphere).
+    /// `warped` (the default) fits them per glossy material on the lobe-warped directions those
+    /// rows sample, with the material's own measure; `shared` uses the diffuse fit on the
+    /// paper's directions (shared by every sphere).
     #[arg(long, value_enum, default_value_t = LobeFitArg::Warped)]
     lobe_fit: LobeFitArg,
     /// Only these point sets (comma-separated: sobol, fibonacci, optimized); default all.
@@ -136,7 +136,7 @@ impl Args {
     /// The rendered width, `scale × width`.
     fn render_width(&self) -> AnyResult<usize> {
         let w = (self.width as f64 * self.scale).round();
-        if !(w >= 2.0 && w <= 1e5) {
+        if !(2.0..=1e5).contains(&w) {
             return Err(format!(
                 "--width {} × --scale {} gives no usable image width (2 to 100 000 pixels)",
                 self.width, self.scale
@@ -198,6 +198,7 @@ fn main() -> AnyResult<()> {
             .unwrap_or_else(|| "potsdamer_platz_1k.hdr".to_owned())],
     };
     std::fs::create_dir_all(&args.out)?;
+    let load_start = load_average();
     let mut rows = Vec::new();
     let mut plot_series = Vec::new();
     for m in &maps {
@@ -224,8 +225,20 @@ fn main() -> AnyResult<()> {
         )?;
     }
     summarise(&rows);
+    println!(
+        "load average at the start: {load_start}; at the end: {}",
+        load_average()
+    );
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// The 1/5/15-minute load averages (`/proc/loadavg`; "n/a" where there is none), printed next to
+/// the time ratios.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "n/a".to_owned())
 }
 
 fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series>)> {
@@ -269,6 +282,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
     let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
     for cfg in &configs {
         let (plans, split_plans) = build_plans(args, &ctx, cfg)?;
+        let split_plans = split_plans.as_ref().unwrap_or(&plans);
         let mut mask = vec![false; ctx.surface.len()];
         let mut images = Vec::new();
         for method in [
@@ -306,7 +320,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         let ss = ctx.split_scenario(args.seed);
         for method in [Method::AbmcEnv, Method::AbmcLobe] {
             let t = Instant::now();
-            let (img, _) = render_with(&ss, &split_plans, method, Some(&mask));
+            let (img, _) = render_with(&ss, split_plans, method, Some(&mask));
             let name = match method {
                 Method::AbmcLobe => "abmc_split",
                 m => m.name(),
@@ -714,8 +728,9 @@ fn fit_lobe_priors(
 }
 
 /// The plans of one configuration: on the whole map (the paper's rows) and on the remainder of
-/// the light split (the split rows), with one colour-entropy threshold.
-fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans, Plans)> {
+/// the light split (the split rows; `None` for an empty split, whose remainder is the map: the
+/// split rows then use the whole-map plans), with one colour-entropy threshold.
+fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans, Option<Plans>)> {
     let t = Instant::now();
     let whole = Environment {
         map: &ctx.map,
@@ -728,25 +743,49 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans,
         average: ctx.split.env_fit.average,
     };
     let (priors, fitted) = fit_priors(args, ctx, cfg, &whole)?;
-    let (split_priors, split_fitted) = fit_priors(args, ctx, cfg, &rest)?;
     let (lobe_priors, lobe_fitted) = fit_lobe_priors(args, ctx, cfg, &whole, &priors)?;
-    let (split_lobe_priors, split_lobe_fitted) =
-        fit_lobe_priors(args, ctx, cfg, &rest, &split_priors)?;
+    let split = if ctx.split.split.is_empty() {
+        None
+    } else {
+        let (split_priors, split_fitted) = fit_priors(args, ctx, cfg, &rest)?;
+        let (split_lobe_priors, split_lobe_fitted) =
+            fit_lobe_priors(args, ctx, cfg, &rest, &split_priors)?;
+        Some((
+            split_priors,
+            split_lobe_priors,
+            format!("{split_fitted}; lobe rows on the remainder: {split_lobe_fitted}"),
+        ))
+    };
     let fit_seconds = t.elapsed().as_secs_f64();
     let mut plans = Plans::with_lobe_priors(&ctx.scene, &cfg.levels, &priors, &lobe_priors)?;
-    let mut split_plans =
-        Plans::with_lobe_priors(&ctx.scene, &cfg.levels, &split_priors, &split_lobe_priors)?;
     plans.threshold = match args.threshold {
         Some(t) => ColorEntropy::new(t)?.threshold(),
         None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
     };
-    split_plans.threshold = plans.threshold;
     if args.prior_mean == PriorMeanArg::Gls {
         plans.gls = Some(Gls::new(&plans, cfg.levels.len())?);
-        split_plans.gls = Some(Gls::new(&split_plans, cfg.levels.len())?);
     }
+    let split_text = split
+        .as_ref()
+        .map_or_else(|| "empty split, as above".to_owned(), |s| s.2.clone());
+    let split_plans = match split {
+        Some((split_priors, split_lobe_priors, _)) => {
+            let mut p = Plans::with_lobe_priors(
+                &ctx.scene,
+                &cfg.levels,
+                &split_priors,
+                &split_lobe_priors,
+            )?;
+            p.threshold = plans.threshold;
+            if args.prior_mean == PriorMeanArg::Gls {
+                p.gls = Some(Gls::new(&p, cfg.levels.len())?);
+            }
+            Some(p)
+        }
+        None => None,
+    };
     eprintln!(
-        "{}: {} {}+{}: constant/SG-mixture mean: {fitted}; on the remainder: {split_fitted}; lobe rows: {lobe_fitted}; lobe rows on the remainder: {split_lobe_fitted}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
+        "{}: {} {}+{}: constant/SG-mixture mean: {fitted}; lobe rows: {lobe_fitted}; on the remainder: {split_text}; threshold {:.4}; fit {:.1} s, plans {:.1} s",
         ctx.name,
         cfg.point_set,
         cfg.n1,
@@ -901,6 +940,32 @@ fn summarise(rows: &[ResultRow]) {
     };
     let mut maps: Vec<&str> = rows.iter().map(|r| r.map.as_str()).collect();
     maps.dedup();
+    println!();
+    println!("time per render pass relative to `mis` (same run, same samples per pixel)");
+    for map in &maps {
+        let mut configs: Vec<(&str, usize, usize)> = rows
+            .iter()
+            .filter(|r| r.map == *map)
+            .map(|r| (r.point_set.as_str(), r.n1, r.n2))
+            .collect();
+        configs.dedup();
+        for (ps, n1, n2) in configs {
+            let Some(mis) = find(map, "mis", ps, n1, n2) else {
+                continue;
+            };
+            let ratios: Vec<String> = rows
+                .iter()
+                .filter(|r| r.map == *map && r.point_set == ps && r.n1 == n1 && r.n2 == n2)
+                .filter(|r| r.method != "mis")
+                .map(|r| format!("{} {:.2}", r.method, r.seconds / mis.seconds.max(1e-9)))
+                .collect();
+            println!(
+                "{map}: {ps} {n1}+{n2}: mis {:.3} s; {}",
+                mis.seconds,
+                ratios.join(", ")
+            );
+        }
+    }
     println!();
     println!("paper vs this run (oversampled zone; positive = QMC's RMSE above BMC's)");
     for map in maps {

@@ -98,14 +98,17 @@ pub struct Gls {
     /// `g` per level of the paper's directions.
     pub paper: Vec<Vec<f64>>,
     /// Per material index (glossy only), per bin, per edge, per level.
-    pub lobes: Vec<Option<Vec<[Vec<Vec<f64>>; 2]>>>,
+    pub lobes: Vec<Option<Vec<[LevelWeights; 2]>>>,
 }
+
+/// One vector of weights per level.
+pub type LevelWeights = Vec<Vec<f64>>;
 
 impl Gls {
     fn levels<K, M, F>(
         plan: &BmcQuadrature<K, M, F>,
         count: usize,
-    ) -> adaptive_bmc::Result<Vec<Vec<f64>>> {
+    ) -> adaptive_bmc::Result<LevelWeights> {
         (1..=count)
             .map(|l| hyper::gls_constant_weights(plan, l))
             .collect()
