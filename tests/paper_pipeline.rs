@@ -257,3 +257,64 @@ fn split_rows_agree_with_the_whole_map() {
     assert!(abmc_env < 1e-2, "{abmc_env}");
     assert!(mis_split < 1e-2, "{mis_split}");
 }
+
+/// The GLS constant mean (`Plans::gls`) integrates constants exactly: on a constant map the
+/// `abmc` row (diffuse constant weights and tabulated glossy plans) returns `c · P` at every
+/// pixel to rounding, whatever the prior's constant; the lobe row to its view interpolation
+/// between bin edges. Without GLS the prior constant (here ≠ c) leaks into every estimate.
+#[test]
+fn gls_rows_integrate_constants_exactly() {
+    let (_, scene, mix) = setup();
+    let c = DVec3::new(0.3, 0.5, 0.7);
+    let map = EnvMap::from_dir_fn(64, 32, |_| c);
+    let pixels = scene.trace();
+    let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
+    let sc = Scenario {
+        map: &map,
+        sampler: &sampler,
+        light: &light,
+        scene: &scene,
+        pixels: &pixels,
+        mixture: &mix,
+        seed: 5,
+        lights: None,
+    };
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
+    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), mean);
+    let priors = vec![(prior(ConstantMean::grey(2.0)), prior(ConstantMean::ZERO)); 4];
+    let mut plans = Plans::new(&scene, &levels, &priors).unwrap();
+    let all = vec![true; pixels.pixels.len()];
+    let worst = |plans: &Plans, method: Method| {
+        let (img, _) = common::abmc::render_with(&sc, plans, method, Some(&all));
+        let mut worst = 0.0f64;
+        for (k, p) in pixels.pixels.iter().enumerate() {
+            let Pixel::Surface(s) = p else { continue };
+            let mass = match pixel_frame(&scene, s, k, 5) {
+                PixelFrame::Diffuse(_, albedo) => albedo,
+                PixelFrame::Glossy(_, cos, mi) => {
+                    let MaterialKind::Glossy { sharpness, albedo } = scene.materials[mi] else {
+                        unreachable!()
+                    };
+                    VmfMaterial { sharpness, albedo }
+                        .measure(cos)
+                        .unwrap()
+                        .mass()
+                }
+            };
+            worst = worst.max(
+                ((img.pixels[k] - c * mass) / (c * mass))
+                    .abs()
+                    .max_element(),
+            );
+        }
+        worst
+    };
+    let fixed = worst(&plans, Method::Abmc);
+    plans.gls = Some(common::abmc::Gls::new(&plans, 2).unwrap());
+    let gls = worst(&plans, Method::Abmc);
+    let gls_lobe = worst(&plans, Method::AbmcLobe);
+    println!("constant map, worst relative error: fixed constant {fixed:.2e}, GLS {gls:.2e}, GLS lobe rows {gls_lobe:.2e}");
+    assert!(gls < 1e-6, "{gls}");
+    assert!(gls_lobe < 1e-6, "{gls_lobe}");
+    assert!(fixed > 100.0 * gls, "{fixed} vs {gls}");
+}

@@ -524,15 +524,18 @@ pub fn render_with(
                     Some(g) => {
                         let b = plans.lobes[*mi].as_ref().expect("lobes").index(*cos);
                         let gl = &g.lobes[*mi].as_ref().expect("GLS of the lobes")[b];
-                        bin.estimate_with(*cos, |e, plan| {
-                            let level = if values.len() > plans.n1 { 2 } else { 1 };
-                            let w = plan.weights(level)?;
-                            Ok(gls_estimate(
-                                w,
-                                &gl[e][level - 1],
-                                plan.measure().mass(),
-                                &values,
-                            ))
+                        // Each edge's GLS estimate per unit mass, interpolated in θ_view and
+                        // scaled by this pixel's own mass: constants stay exact at every view.
+                        let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                        zero.material().measure(*cos).and_then(|m| {
+                            let mass = m.mass();
+                            bin.estimate_with(*cos, |e, plan| {
+                                let level = if values.len() > plans.n1 { 2 } else { 1 };
+                                let w = plan.weights(level)?;
+                                let m = plan.measure().mass();
+                                Ok(gls_estimate(w, &gl[e][level - 1], m, &values) / m)
+                            })
+                            .map(|e| e * mass)
                         })
                     }
                     None => bin.estimate(false, *cos, &values),
