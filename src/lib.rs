@@ -51,6 +51,7 @@ pub mod brdf;
 pub mod cache;
 pub mod calibration;
 pub mod design;
+pub mod distribution;
 pub mod envprior;
 pub mod error;
 pub mod estimate;

@@ -103,6 +103,7 @@ use std::ops::Range;
 use glam::DVec3;
 
 use crate::brdf::Brdf;
+use crate::distribution::PiecewiseConstant1D;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::measure::Measure;
@@ -798,7 +799,7 @@ pub struct Light {
     texels: Range<usize>,
     nodes: Range<usize>,
     cells: Range<usize>,
-    texel_cdf: Vec<f64>,
+    texel_cdf: PiecewiseConstant1D,
     /// Its power `Σ_k P_k` (luminance integral `∫ Y(S) dω` over the light).
     pub power: f64,
     /// `∫ S dω` over the light (linear RGB, exact).
@@ -836,7 +837,7 @@ pub struct LightSplit {
     /// W·H entries: index into `texels`, or `NO_SLOT`.
     slot: Vec<u32>,
     lights: Vec<Light>,
-    light_cdf: Vec<f64>,
+    light_cdf: Option<PiecewiseConstant1D>,
     nodes: Vec<LightNode>,
     cells: Vec<Cell>,
     rule: Vec<(f64, f64)>,
@@ -966,7 +967,7 @@ impl LightSplit {
         let mut sphere = 0.0;
         for (li, &(_, c)) in group_power.iter().enumerate() {
             let start = texels.len();
-            let mut cdf = vec![0.0];
+            let mut texel_weights = Vec::with_capacity(groups[c].len());
             let mut power = 0.0;
             let mut integral = DVec3::ZERO;
             let mut solid = 0.0;
@@ -977,7 +978,7 @@ impl LightSplit {
                 let (i, j) = (k / w, k % w);
                 let p = texel_power(n);
                 power += p;
-                cdf.push(power);
+                texel_weights.push(p);
                 integral += s * row_basis[i];
                 solid += map.texel_solid_angle(i);
                 centroid += map.texel_center(i, j) * p;
@@ -991,7 +992,10 @@ impl LightSplit {
                     light: li,
                 });
             }
-            finish_cdf(&mut cdf);
+            // Texel powers are ≥ 0 (`max(0.0)` of a non-negative basis mass) and a light has
+            // at least one texel.
+            let texel_cdf = PiecewiseConstant1D::from_weights(texel_weights)
+                .expect("a light has texels of power >= 0");
             sphere += solid;
             let direction = centroid.try_normalize().unwrap_or_else(|| {
                 let t = &texels[start];
@@ -1001,7 +1005,7 @@ impl LightSplit {
                 texels: start..texels.len(),
                 nodes: 0..0,
                 cells: 0..0,
-                texel_cdf: cdf,
+                texel_cdf,
                 power,
                 radiance_integral: integral,
                 solid_angle: solid,
@@ -1010,13 +1014,11 @@ impl LightSplit {
             });
         }
         let power = lights.iter().fold(0.0, |acc, l| acc + l.power);
-        let mut light_cdf = vec![0.0];
-        let mut acc = 0.0;
-        for l in &lights {
-            acc += l.power;
-            light_cdf.push(acc);
-        }
-        finish_cdf(&mut light_cdf);
+        // Light powers are sums of texel powers (≥ 0).
+        let light_cdf = (!lights.is_empty()).then(|| {
+            PiecewiseConstant1D::from_weights(lights.iter().map(|l| l.power))
+                .expect("light powers are >= 0")
+        });
         let mut split = Self {
             reconstruction: recon,
             clamp: t,
@@ -1452,7 +1454,7 @@ impl LightSplit {
         if self.lights.is_empty() {
             return None;
         }
-        let (k, rest) = sample_cdf(&self.light_cdf, u_select);
+        let (k, rest) = self.light_cdf.as_ref()?.sample(u_select);
         let direction = self.sample_in_light(k, rest, u);
         Some(LightSample {
             direction,
@@ -1479,7 +1481,7 @@ impl LightSplit {
 
     fn sample_in_light(&self, k: usize, u_select: f64, u: [f64; 2]) -> DVec3 {
         let l = &self.lights[k];
-        let (n, _) = sample_cdf(&l.texel_cdf, u_select);
+        let (n, _) = l.texel_cdf.sample(u_select);
         let t = &self.texels[l.texels.start + n];
         let (w, h) = (self.width(), self.height());
         let u0 = u[0].clamp(1e-12, 1.0 - 1e-12);
@@ -1604,28 +1606,7 @@ impl LightClusters {
     /// normal `normal` (and is smooth above it): one evaluation per cluster, member nodes for the
     /// clusters within their radius of that horizon.
     pub fn integrate(&self, normal: DVec3, p: impl Fn(DVec3) -> f64) -> DVec3 {
-        let mut acc = DVec3::ZERO;
-        let mut stack = Vec::new();
-        for &root in &self.cut {
-            stack.push(root);
-            while let Some(k) = stack.pop() {
-                let t = &self.tree[k];
-                // |n·m − n·c| ≤ |m − c| ≤ radius for every member m.
-                match t.children {
-                    Some((a, b)) if t.node.direction.dot(normal).abs() <= t.radius => {
-                        stack.push(a);
-                        stack.push(b);
-                    }
-                    _ => {
-                        let v = p(t.node.direction);
-                        if v != 0.0 {
-                            acc += t.node.weight * v;
-                        }
-                    }
-                }
-            }
-        }
-        acc
+        self.walk(&self.cut, normal, None, p)
     }
 
     /// [`integrate`](Self::integrate) for a weight `p` that is also negligible outside the cone
@@ -1643,26 +1624,44 @@ impl LightClusters {
         cos_cone: f64,
         p: impl Fn(DVec3) -> f64,
     ) -> DVec3 {
+        self.walk(&self.roots, normal, Some((axis, cos_cone)), p)
+    }
+
+    /// Sums `weight · p(direction)` over the cut below each start node: a node is split while it
+    /// is above the cut (radius > `max_radius`) or within its radius of the horizon of
+    /// `normal`; with a `cone`, subtrees whose bounding ball misses it are skipped.
+    fn walk(
+        &self,
+        start: &[usize],
+        normal: DVec3,
+        cone: Option<(DVec3, f64)>,
+        p: impl Fn(DVec3) -> f64,
+    ) -> DVec3 {
         let mut acc = DVec3::ZERO;
-        let mut stack: Vec<usize> = self.roots.clone();
-        while let Some(k) = stack.pop() {
-            let t = &self.tree[k];
-            // Every member m has |axis·m − axis·c| ≤ |m − c| ≤ radius.
-            if t.node.direction.dot(axis) + t.radius < cos_cone {
-                continue;
-            }
-            match t.children {
-                Some((a, b))
-                    if t.radius > self.max_radius
-                        || t.node.direction.dot(normal).abs() <= t.radius =>
-                {
-                    stack.push(a);
-                    stack.push(b);
+        let mut stack = Vec::new();
+        for &root in start {
+            stack.push(root);
+            while let Some(k) = stack.pop() {
+                let t = &self.tree[k];
+                // Every member m has |a·m − a·c| ≤ |m − c| ≤ radius for a unit a.
+                if let Some((axis, cos_cone)) = cone {
+                    if t.node.direction.dot(axis) + t.radius < cos_cone {
+                        continue;
+                    }
                 }
-                _ => {
-                    let v = p(t.node.direction);
-                    if v != 0.0 {
-                        acc += t.node.weight * v;
+                match t.children {
+                    Some((a, b))
+                        if t.radius > self.max_radius
+                            || t.node.direction.dot(normal).abs() <= t.radius =>
+                    {
+                        stack.push(a);
+                        stack.push(b);
+                    }
+                    _ => {
+                        let v = p(t.node.direction);
+                        if v != 0.0 {
+                            acc += t.node.weight * v;
+                        }
                     }
                 }
             }
@@ -1941,40 +1940,6 @@ fn refine_cell(
         };
     }
     acc
-}
-
-/// Normalises a running-sum array `[0, s1, …, sN]` into a CDF ending at exactly 1 (uniform if
-/// the sum is 0).
-fn finish_cdf(cdf: &mut [f64]) {
-    let n = cdf.len() - 1;
-    if n == 0 {
-        return;
-    }
-    let total = cdf[n];
-    if total > 0.0 && total.is_finite() {
-        for c in cdf.iter_mut() {
-            *c /= total;
-        }
-    } else {
-        for (k, c) in cdf.iter_mut().enumerate() {
-            *c = k as f64 / n as f64;
-        }
-    }
-    cdf[n] = 1.0;
-}
-
-/// Bin `k` with `cdf[k] ≤ u < cdf[k+1]` (never a zero-width bin) and the position of `u` in it.
-fn sample_cdf(cdf: &[f64], u: f64) -> (usize, f64) {
-    let n = cdf.len() - 1;
-    let u = u.clamp(0.0, ONE_MINUS_EPSILON);
-    let k = cdf[1..].partition_point(|&c| c <= u).min(n - 1);
-    let width = cdf[k + 1] - cdf[k];
-    let t = if width > 0.0 {
-        ((u - cdf[k]) / width).clamp(0.0, ONE_MINUS_EPSILON)
-    } else {
-        0.5
-    };
-    (k, t)
 }
 
 #[cfg(test)]

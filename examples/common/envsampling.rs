@@ -20,6 +20,7 @@
 //! or the material might be non-zero.
 
 use super::envmap::{dir_to_uv, luminance, EnvMap};
+use adaptive_bmc::distribution::PiecewiseConstant1D;
 use glam::DVec3;
 use std::f64::consts::{PI, TAU};
 
@@ -32,10 +33,10 @@ pub struct EnvSampler {
     width: usize,
     height: usize,
     uniform_fraction: f64,
-    /// H + 1 entries, 0 … 1.
-    marginal_cdf: Vec<f64>,
-    /// H rows of W + 1 entries, each 0 … 1.
-    conditional_cdf: Vec<f64>,
+    /// Over the H rows.
+    marginal: PiecewiseConstant1D,
+    /// Per row, over its W pixels.
+    conditional: Vec<PiecewiseConstant1D>,
     /// Map-part density w.r.t. solid angle, per pixel (P_ij / Ω_i).
     pixel_pdf: Vec<f64>,
     /// cos θ at the H + 1 row edges (1 … −1).
@@ -90,26 +91,25 @@ impl EnvSampler {
         let (w, h) = (map.width, map.height);
         assert_eq!(weight.len(), w * h, "one weight per pixel");
         let cos_edges: Vec<f64> = (0..=h).map(|i| (i as f64 * PI / h as f64).cos()).collect();
-        let mut conditional_cdf = vec![0.0; h * (w + 1)];
-        let mut row_weight = vec![0.0; h];
-        for i in 0..h {
-            let cdf = &mut conditional_cdf[i * (w + 1)..(i + 1) * (w + 1)];
-            let mut acc = 0.0;
-            for j in 0..w {
-                acc += weight[i * w + j];
-                cdf[j + 1] = acc;
-            }
-            finish_cdf(cdf);
-            row_weight[i] = acc * map.pixel_solid_angle(i);
-        }
-        let mut marginal_cdf = vec![0.0; h + 1];
-        let mut acc = 0.0;
-        for i in 0..h {
-            acc += row_weight[i];
-            marginal_cdf[i + 1] = acc;
-        }
-        let total = acc;
-        finish_cdf(&mut marginal_cdf);
+        // Non-finite or negative weights count as 0 (the map part is then uniform where the
+        // total is 0).
+        let clean = |x: f64| if x >= 0.0 { x } else { 0.0 };
+        let conditional: Vec<PiecewiseConstant1D> = (0..h)
+            .map(|i| {
+                PiecewiseConstant1D::from_weights(
+                    weight[i * w..(i + 1) * w].iter().map(|&x| clean(x)),
+                )
+                .expect("a row has at least one pixel and clean weights")
+            })
+            .collect();
+        let marginal = PiecewiseConstant1D::from_weights(
+            conditional
+                .iter()
+                .enumerate()
+                .map(|(i, c)| clean(c.total() * map.pixel_solid_angle(i))),
+        )
+        .expect("a map has at least one row and clean weights");
+        let total = marginal.total();
         let mut pixel_pdf = vec![0.0; w * h];
         let uniform_fraction = if total > 0.0 && total.is_finite() {
             for i in 0..h {
@@ -126,8 +126,8 @@ impl EnvSampler {
             width: w,
             height: h,
             uniform_fraction,
-            marginal_cdf,
-            conditional_cdf,
+            marginal,
+            conditional,
             pixel_pdf,
             cos_edges,
         }
@@ -157,9 +157,9 @@ impl EnvSampler {
             return (dir, self.pdf_uv(tu, tv), (tu, tv));
         }
         let u0 = ((u0 - a) / (1.0 - a)).min(ONE_MINUS_EPS);
-        let (i, du) = sample_cdf(&self.marginal_cdf, u0);
+        let (i, du) = self.marginal.sample(u0);
         let w = self.width;
-        let (j, dv) = sample_cdf(&self.conditional_cdf[i * (w + 1)..(i + 1) * (w + 1)], u1);
+        let (j, dv) = self.conditional[i].sample(u1);
         let (c0, c1) = (self.cos_edges[i], self.cos_edges[i + 1]);
         let z = (c0 + (c1 - c0) * du).clamp(-1.0, 1.0);
         let tu = (j as f64 + dv) / w as f64;
@@ -228,35 +228,4 @@ fn dir_from_cos_phi(z: f64, phi: f64) -> DVec3 {
     let r = (1.0 - z * z).max(0.0).sqrt();
     let (s, c) = phi.sin_cos();
     DVec3::new(r * c, r * s, z)
-}
-
-/// Normalises a running-sum array `[0, s1, …, sN]` into a CDF ending at
-/// exactly 1 (uniform if the sum is 0).
-fn finish_cdf(cdf: &mut [f64]) {
-    let n = cdf.len() - 1;
-    let total = cdf[n];
-    if total > 0.0 && total.is_finite() {
-        for c in cdf.iter_mut() {
-            *c /= total;
-        }
-    } else {
-        for (k, c) in cdf.iter_mut().enumerate() {
-            *c = k as f64 / n as f64;
-        }
-    }
-    cdf[n] = 1.0;
-}
-
-/// Finds bin k with cdf[k] ≤ u < cdf[k+1] (never a zero-width bin) and the
-/// position of u inside it, in [0, 1).
-fn sample_cdf(cdf: &[f64], u: f64) -> (usize, f64) {
-    let n = cdf.len() - 1;
-    let k = cdf[1..].partition_point(|&c| c <= u).min(n - 1);
-    let width = cdf[k + 1] - cdf[k];
-    let t = if width > 0.0 {
-        ((u - cdf[k]) / width).clamp(0.0, ONE_MINUS_EPS)
-    } else {
-        0.5
-    };
-    (k, t)
 }

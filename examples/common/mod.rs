@@ -3,10 +3,11 @@
 //! small sphere scene, a multiple-importance-sampled reference render, image
 //! output, error metrics, plots and CSV tables.
 //!
-//! Only `abmc.rs` (the estimators of the paper example) and `study.rs` (references
-//! for the map studies) use the `adaptive_bmc` library; everything else shares only
-//! `glam` types. Each example that does `mod common;` compiles all of this, hence the
-//! `dead_code` allowance.
+//! `abmc.rs` (the estimators of the paper example), `study.rs` (references for the map
+//! studies), `split_lights.rs` (the light split at render time) and `envsampling.rs` (its 1D
+//! distributions are the library's `distribution::PiecewiseConstant1D`) use the
+//! `adaptive_bmc` library; everything else shares only `glam` types. Each example that does
+//! `mod common;` compiles all of this, hence the `dead_code` allowance.
 //!
 //! World frame: right-handed, **z up**. A direction's polar angle θ is measured
 //! from +z and its azimuth is φ = atan2(y, x) ∈ [0, 2π), so φ = 0 is +x and
