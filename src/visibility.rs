@@ -55,7 +55,7 @@ use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::kernel::SeKernel;
 use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
-use crate::measure::{Measure, SgMeasure};
+use crate::measure::SgMeasure;
 use crate::prior::SgMixture;
 use crate::sg::SphericalGaussian;
 
@@ -74,6 +74,39 @@ pub struct PointLight {
 pub struct KnownRadiance {
     mixture: Option<SgMixture>,
     points: Vec<PointLight>,
+    /// The points merged into [`COARSE_COLUMNS`] × [`COARSE_COLUMNS`]/2 lat-long cells (power
+    /// sums at power-weighted centroids), for the kernel means of broad kernels.
+    coarse: Vec<PointLight>,
+}
+
+/// Columns of the coarse cell grid of [`KnownRadiance`] (rows: half; cells 0.2 rad wide).
+pub const COARSE_COLUMNS: usize = 32;
+
+/// Kernel length scales at or above this use the coarse cells for the kernel means `z`
+/// (cell width ≤ 0.65 ℓ; the unoccluded integral always uses every point).
+pub const COARSE_MIN_LENGTH: f64 = 0.3;
+
+/// The points merged into `cols × cols/2` lat-long cells of the world sphere (z up).
+fn merge_points(points: &[PointLight], cols: usize) -> Vec<PointLight> {
+    let rows = cols / 2;
+    let mut power = vec![DVec3::ZERO; cols * rows];
+    let mut dir = vec![DVec3::ZERO; cols * rows];
+    for p in points {
+        let d = p.direction;
+        let theta = d.z.clamp(-1.0, 1.0).acos();
+        let phi = d.y.atan2(d.x).rem_euclid(std::f64::consts::TAU);
+        let i = ((theta / std::f64::consts::PI * rows as f64) as usize).min(rows - 1);
+        let j = ((phi / std::f64::consts::TAU * cols as f64) as usize).min(cols - 1);
+        power[i * cols + j] += p.power;
+        dir[i * cols + j] += d * (p.power.x + p.power.y + p.power.z).max(1e-300);
+    }
+    (0..cols * rows)
+        .filter(|&c| power[c].max_element() > 0.0 && dir[c].length_squared() > 0.0)
+        .map(|c| PointLight {
+            direction: dir[c].normalize(),
+            power: power[c],
+        })
+        .collect()
 }
 
 const UNIT_TOLERANCE: f64 = 1e-6;
@@ -114,7 +147,12 @@ impl KnownRadiance {
                 });
             }
         }
-        Ok(Self { mixture, points })
+        let coarse = merge_points(&points, COARSE_COLUMNS);
+        Ok(Self {
+            mixture,
+            points,
+            coarse,
+        })
     }
 
     /// The mixture part.
@@ -133,30 +171,114 @@ impl KnownRadiance {
     /// mixture in closed form plus `Σ_p Φ_p ρ(ω_p)`.
     #[must_use]
     pub fn integral(&self, frame: &Frame, measure: &SgMeasure) -> DVec3 {
+        self.integral_from(frame, measure, &self.local_points(frame, measure))
+    }
+
+    /// The point lights above the horizon of `frame` with a non-zero density ([`local_of`]).
+    fn local_points(&self, frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
+        local_of(&self.points, frame, measure)
+    }
+
+    /// The points for the kernel means of length scale `l`: the coarse cells for broad kernels
+    /// when they are fewer ([`COARSE_MIN_LENGTH`]), else `fine` (the local points).
+    fn kernel_points(
+        &self,
+        l: f64,
+        frame: &Frame,
+        measure: &SgMeasure,
+        fine: Vec<(DVec3, DVec3)>,
+    ) -> Vec<(DVec3, DVec3)> {
+        if l >= COARSE_MIN_LENGTH && self.coarse.len() < self.points.len() {
+            local_of(&self.coarse, frame, measure)
+        } else {
+            fine
+        }
+    }
+
+    /// `∫ μ` from local points (as [`integral`](Self::integral)).
+    fn integral_from(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        points: &[(DVec3, DVec3)],
+    ) -> DVec3 {
         let mixture = self
             .mixture
             .as_ref()
             .map_or(DVec3::ZERO, |m| m.integral_in(frame, measure));
-        mixture
-            + self
-                .local_points(frame, measure)
-                .iter()
-                .map(|p| p.1)
-                .sum::<DVec3>()
+        mixture + points.iter().map(|p| p.1).sum::<DVec3>()
     }
+}
 
-    /// The point lights above the horizon of `frame` with a non-zero density: (local direction,
-    /// `Φ_p ρ(ω_p)`).
-    fn local_points(&self, frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
-        self.points
+/// Points above the horizon of `frame` with a non-zero density: (local direction, `Φ_p ρ(ω_p)`).
+/// Lights below the horizon are culled by one dot product with the normal; the density is
+/// evaluated term by term with [`exp_neg`] (constant terms need no exponential).
+fn local_of(points: &[PointLight], frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
+    let n = frame.normal();
+    let terms = measure.terms();
+    let mut out = Vec::with_capacity(points.len() / 2 + 1);
+    for p in points {
+        if p.direction.dot(n) <= 0.0 {
+            continue;
+        }
+        let w = frame.to_local(p.direction);
+        if w.z <= 0.0 {
+            continue;
+        }
+        let rho: f64 = terms
             .iter()
-            .filter_map(|p| {
-                let w = frame.to_local(p.direction);
-                let rho = if w.z > 0.0 { measure.density(w) } else { 0.0 };
-                (rho > 0.0).then_some((w, p.power * rho))
+            .map(|t| {
+                let lam = t.lobe.sharpness();
+                let g = if lam == 0.0 {
+                    t.lobe.amplitude()
+                } else {
+                    t.lobe.amplitude() * exp_neg(-0.5 * lam * (w - t.lobe.axis()).length_squared())
+                };
+                if t.cosine {
+                    g * w.z
+                } else {
+                    g
+                }
             })
-            .collect()
+            .sum();
+        if rho > 0.0 {
+            out.push((w, p.power * rho));
+        }
     }
+    out
+}
+
+/// `e^x` for `x ≤ 0` to ~1e-9 relative (Cody–Waite reduction and a degree-8 polynomial; `0` below
+/// `−700`). The visibility quadrature evaluates one exponential per (sample, light) pair; libm's
+/// `exp` was a third of its time.
+#[inline]
+#[must_use]
+pub fn exp_neg(x: f64) -> f64 {
+    if x < -700.0 {
+        return 0.0;
+    }
+    if x >= 0.0 {
+        return x.exp();
+    }
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // Round to nearest by the 1.5·2^52 trick (f64::round is a libm call).
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    let k = (x * std::f64::consts::LOG2_E + MAGIC) - MAGIC;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    // exp(r), |r| ≤ ln2/2: Taylor to degree 8 (remainder < 3e-10 relative).
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0
+                            + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0))))))));
+    // 2^k for k in [−1010, 0]: split to stay in the normal range.
+    let k = k as i64;
+    let (k1, k2) = (k / 2, k - k / 2);
+    let two = |e: i64| f64::from_bits(((e + 1023) as u64) << 52);
+    p * two(k1) * two(k2)
 }
 
 /// How the kernel length scale is set.
@@ -183,7 +305,18 @@ impl LengthScale {
 pub struct VisibilityQuadrature {
     length_scale: LengthScale,
     noise_ratios: Vec<f64>,
+    search: Search,
     jitter: JitterPolicy,
+}
+
+/// How `(ℓ, η)` are searched when both grids have several values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Search {
+    /// Every pair of the two grids (`|ℓ| · |η|` factorisations).
+    Joint,
+    /// `ℓ` by maximum likelihood at the middle `η` of its grid, then `η` at that `ℓ`
+    /// (`|ℓ| + |η| − 1` factorisations).
+    Coordinate,
 }
 
 /// The result of [`VisibilityQuadrature::integrate`].
@@ -198,6 +331,10 @@ pub struct VisibilityEstimate {
     pub length_scale: f64,
     /// The noise ratio used.
     pub noise_ratio: f64,
+    /// The calibrated posterior standard deviation of `mean` per channel
+    /// ([`VisibilityQuadrature::integrate_with_std`]; `None` from
+    /// [`integrate`](VisibilityQuadrature::integrate)).
+    pub std: Option<DVec3>,
 }
 
 impl VisibilityQuadrature {
@@ -210,9 +347,10 @@ impl VisibilityQuadrature {
         Self::with_noise_grid(length_scale, vec![noise_ratio])
     }
 
-    /// The crate's rule for visibility (measured in `docs/occlusion.md`): `ℓ` and `η` jointly
-    /// by profiled maximum likelihood over `ℓ ∈ {0.15, 0.22, 0.33, 0.5}` × `η ∈ {0.01, 0.03,
-    /// 0.1, 0.3}`. Visibility is noise-free, but it is a step function that an SE kernel cannot
+    /// The crate's rule for visibility (measured in `docs/occlusion.md`): `ℓ` and `η` by
+    /// profiled maximum likelihood over `ℓ ∈ {0.15, 0.22, 0.33, 0.5}` and `η ∈ {0.01, 0.03,
+    /// 0.1, 0.3}`, searched by [`Search::Coordinate`] (`ℓ` at `η = 0.1`, then `η`: 7
+    /// factorisations per call instead of 16). Visibility is noise-free, but it is a step function that an SE kernel cannot
     /// follow: the nugget absorbs the misfit (with `η = 1e-6` near-duplicate samples across a
     /// shadow edge gave unstable weights and 2–5× larger errors).
     #[must_use]
@@ -220,6 +358,7 @@ impl VisibilityQuadrature {
         Self {
             length_scale: LengthScale::MaxLikelihood(vec![0.15, 0.22, 0.33, 0.5]),
             noise_ratios: vec![0.01, 0.03, 0.1, 0.3],
+            search: Search::Coordinate,
             jitter: JitterPolicy::default(),
         }
     }
@@ -261,8 +400,22 @@ impl VisibilityQuadrature {
         Ok(Self {
             length_scale,
             noise_ratios,
+            search: Search::Joint,
             jitter: JitterPolicy::default(),
         })
+    }
+
+    /// The same rule with another `(ℓ, η)` search.
+    #[must_use]
+    pub fn with_search(mut self, search: Search) -> Self {
+        self.search = search;
+        self
+    }
+
+    /// The `(ℓ, η)` search.
+    #[must_use]
+    pub fn search(&self) -> Search {
+        self.search
     }
 
     /// The embedding `z_c(x) = ∫_H k(x, ω) μ_c(ω) dω` of one local direction, all channels.
@@ -294,6 +447,46 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<VisibilityEstimate> {
+        self.run(frame, measure, known, directions, visibility, false)
+    }
+
+    /// [`integrate`](Self::integrate) with a calibrated posterior standard deviation
+    /// ([`VisibilityEstimate::std`]). The unknown is bounded, `0 ≤ V ≤ 1`, and the rule uses it:
+    ///
+    /// * the GP's `σ_GP² = σ̂f² (V0 − zᵀQ⁻¹z)` (`σ̂f²` the profiled signal variance of `V − 1`,
+    ///   `V0 = Σ_p Σ_q μ_p μ_q k(ω_p, ω_q)` over the point lights, `z` on the same points),
+    /// * is capped at `∫μ / 2`, the largest standard deviation of any value in `[0, ∫μ]`, and
+    /// * where every sample has the same visibility (`k = 0` or `k = n` occluded; then
+    ///   `σ̂f²` says nothing, e.g. it is 0 when all are unoccluded, yet the truth may be occluded
+    ///   where no sample looked), floored at the binomial error of the occluded share,
+    ///   `∫μ √(s (1 − s) / (n + 1))` with `s = (k + ½)/(n + 1)` (Jeffreys).
+    ///
+    /// The GP part covers the point lights; a mixture's share gets the cap and floor only. Costs
+    /// `O(P²)` kernel evaluations for `P` points above the horizon (the error-bar pass of a
+    /// renderer, not its estimate). Coverage is measured in `docs/occlusion.md`.
+    ///
+    /// # Errors
+    /// As [`integrate`](Self::integrate).
+    pub fn integrate_with_std(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        known: &KnownRadiance,
+        directions: &[DVec3],
+        visibility: &[f64],
+    ) -> Result<VisibilityEstimate> {
+        self.run(frame, measure, known, directions, visibility, true)
+    }
+
+    fn run(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        known: &KnownRadiance,
+        directions: &[DVec3],
+        visibility: &[f64],
+        want_std: bool,
+    ) -> Result<VisibilityEstimate> {
         let n = directions.len();
         if n == 0 {
             return Err(Error::Empty {
@@ -313,11 +506,25 @@ impl VisibilityQuadrature {
         if let Some((i, &v)) = visibility.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(Error::NonFiniteSample { index: i, value: v });
         }
-        let unoccluded = known.integral(frame, measure);
+        let points = known.local_points(frame, measure);
+        let unoccluded = known.integral_from(frame, measure, &points);
         let residual: Vec<f64> = visibility.iter().map(|v| v - 1.0).collect();
         let grid: &[f64] = match &self.length_scale {
             LengthScale::Fixed(l) => std::slice::from_ref(l),
             LengthScale::MaxLikelihood(g) => g,
+        };
+        let occluded: f64 = residual.iter().map(|r| -r).sum();
+        // The floor applies where the samples show no contrast (all unoccluded or all occluded):
+        // there the GP has nothing to learn its scale from.
+        let uniform = occluded == 0.0 || occluded == n as f64;
+        let bounds = |sigma_gp: DVec3| {
+            let share = (occluded + 0.5) / (n as f64 + 1.0);
+            let floor = if uniform {
+                unoccluded * (share * (1.0 - share) / (n as f64 + 1.0)).sqrt()
+            } else {
+                DVec3::ZERO
+            };
+            sigma_gp.max(floor).min(unoccluded * 0.5)
         };
         if residual.iter().all(|&r| r == 0.0) {
             return Ok(VisibilityEstimate {
@@ -325,52 +532,89 @@ impl VisibilityQuadrature {
                 unoccluded,
                 length_scale: grid[0],
                 noise_ratio: self.noise_ratios[0],
+                std: want_std.then(|| bounds(DVec3::ZERO)),
             });
         }
-        // Choose (ℓ, η) by the profiled likelihood, keeping the factor of the winner.
         let single = grid.len() == 1 && self.noise_ratios.len() == 1;
-        let mut best: Option<(f64, f64, f64, LowerFactor)> = None;
-        for &l in grid {
-            let kernel = SeKernel::new(l, 1.0)?;
-            let gram = gram_matrix(&kernel, directions);
-            for &eta in &self.noise_ratios {
-                let (factor, _) = LowerFactor::factor(&gram, n, eta, 1.0, &self.jitter)?;
-                let score = if single {
-                    0.0
-                } else {
-                    let mut y = residual.clone();
-                    factor.forward_from(&mut y, 0);
-                    let quad: f64 = y.iter().map(|v| v * v).sum();
-                    let s2 = (quad / n as f64).max(1e-300);
-                    -0.5 * n as f64 * s2.ln() - 0.5 * factor.log_det(n)
-                };
-                if best.as_ref().is_none_or(|b| score > b.0) {
-                    best = Some((score, l, eta, factor));
+        let score = |factor: &LowerFactor| {
+            if single {
+                return 0.0;
+            }
+            let mut y = residual.clone();
+            factor.forward_from(&mut y, 0);
+            let quad: f64 = y.iter().map(|v| v * v).sum();
+            let s2 = (quad / n as f64).max(1e-300);
+            -0.5 * n as f64 * s2.ln() - 0.5 * factor.log_det(n)
+        };
+        // Choose (ℓ, η) by the profiled likelihood, keeping the factor of the winner: over the
+        // whole grid (joint) or ℓ at the middle η, then η at that ℓ (coordinate).
+        type Best = Option<(f64, f64, f64, LowerFactor)>;
+        let mut best: Best = None;
+        let consider = |best: &mut Best, l: f64, eta: f64, gram: &[f64]| -> Result<()> {
+            let (factor, _) = LowerFactor::factor(gram, n, eta, 1.0, &self.jitter)?;
+            let sc = score(&factor);
+            if best.as_ref().is_none_or(|b| sc > b.0) {
+                *best = Some((sc, l, eta, factor));
+            }
+            Ok(())
+        };
+        match self.search {
+            Search::Joint => {
+                for &l in grid {
+                    let gram = gram_matrix(&SeKernel::new(l, 1.0)?, directions);
+                    for &eta in &self.noise_ratios {
+                        consider(&mut best, l, eta, &gram)?;
+                    }
+                }
+            }
+            Search::Coordinate => {
+                let mid = self.noise_ratios[self.noise_ratios.len() / 2];
+                let mut grams = Vec::with_capacity(grid.len());
+                for &l in grid {
+                    let gram = gram_matrix(&SeKernel::new(l, 1.0)?, directions);
+                    consider(&mut best, l, mid, &gram)?;
+                    grams.push(gram);
+                }
+                let l = best.as_ref().map_or(grid[0], |b| b.1);
+                let gi = grid.iter().position(|&g| g == l).unwrap_or(0);
+                for &eta in &self.noise_ratios {
+                    if eta != mid {
+                        consider(&mut best, l, eta, &grams[gi])?;
+                    }
                 }
             }
         }
         let (_, l, eta, factor) = best.expect("the grids are not empty");
         let kernel = SeKernel::new(l, 1.0)?;
         // w = Q⁻¹ (V − 1), then Î_c = ∫ μ_c + Σ_i z_{c,i} w_i.
-        let mut w = residual;
+        let mut w = residual.clone();
         factor.forward_from(&mut w, 0);
         factor.backward(&mut w);
-        let points = known.local_points(frame, measure);
+        let points = known.kernel_points(l, frame, measure, points);
         let lobes = local_lobes(known, frame);
-        let mut correction = DVec3::ZERO;
-        for (x, wi) in directions.iter().zip(&w) {
-            if *wi != 0.0 {
-                correction += embedding_at(&kernel, measure, &lobes, &points, *x) * *wi;
+        // Σ_i w_i z_i: the mixture lobes per sample, the points by `points_correction`.
+        let mut correction = points_correction(&kernel, directions, &w, &points);
+        if !lobes.is_empty() {
+            for (x, wi) in directions.iter().zip(&w) {
+                if *wi != 0.0 {
+                    correction += embedding_at(&kernel, measure, &lobes, &[], *x) * *wi;
+                }
             }
         }
         // 0 ≤ V ≤ 1 puts the true value in [0, ∫μ] per channel (μ ≥ 0): projecting onto that
         // box never increases the error.
         let mean = (unoccluded + correction).clamp(DVec3::ZERO, unoccluded.max(DVec3::ZERO));
+        let std = want_std.then(|| {
+            let quad: f64 = residual.iter().zip(&w).map(|(r, wi)| r * wi).sum();
+            let s2 = (quad / n as f64).max(0.0);
+            bounds(gp_std(&kernel, &factor, directions, &points, s2))
+        });
         Ok(VisibilityEstimate {
             mean,
             unoccluded,
             length_scale: l,
             noise_ratio: eta,
+            std,
         })
     }
 }
@@ -394,6 +638,84 @@ fn local_lobes(known: &KnownRadiance, frame: &Frame) -> Vec<(SphericalGaussian, 
     })
 }
 
+/// `e^x` for `x ∈ [−30, 0]` (clamped), branch-free so that loops over it vectorise: the
+/// reduction of [`exp_neg`] with `2^k` assembled in the exponent bits.
+#[inline(always)]
+fn exp_small(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let x = x.clamp(-30.0, 0.0);
+    let t = x * std::f64::consts::LOG2_E + MAGIC;
+    let k = t - MAGIC;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0
+                            + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0))))))));
+    // The low bits of t hold k (two's complement): 2^k = (k + 1023) << 52.
+    let two_k = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
+    p * two_k
+}
+
+/// `Σ_i w_i Σ_p k(x_i, ω_p) μ_p` over the local points: for each point, the kernel against every
+/// sample (structure of arrays, a branch-free exponential; terms below `e^−30` relative are 0).
+fn points_correction(
+    kernel: &SeKernel,
+    directions: &[DVec3],
+    w: &[f64],
+    points: &[(DVec3, DVec3)],
+) -> DVec3 {
+    let (s2, lam) = (kernel.signal_variance(), kernel.sharpness());
+    let xs: Vec<f64> = directions.iter().map(|d| d.x).collect();
+    let ys: Vec<f64> = directions.iter().map(|d| d.y).collect();
+    let zs: Vec<f64> = directions.iter().map(|d| d.z).collect();
+    let mut total = DVec3::ZERO;
+    for (p, weight) in points {
+        let (px, py, pz) = (p.x * lam, p.y * lam, p.z * lam);
+        let mut g = 0.0;
+        for i in 0..xs.len() {
+            let e = xs[i] * px + ys[i] * py + zs[i] * pz - lam;
+            g += w[i] * exp_small(e);
+        }
+        total += *weight * g;
+    }
+    total * s2
+}
+
+/// `σ_GP` per channel: `√(s2 (V0 − zᵀQ⁻¹z))` over the local points (clamped at 0).
+fn gp_std(
+    kernel: &SeKernel,
+    factor: &LowerFactor,
+    directions: &[DVec3],
+    points: &[(DVec3, DVec3)],
+    s2: f64,
+) -> DVec3 {
+    let lam = kernel.sharpness();
+    let k = |a: DVec3, b: DVec3| exp_small(lam * (a.dot(b) - 1.0));
+    let mut v0 = DVec3::ZERO;
+    for (i, (a, ma)) in points.iter().enumerate() {
+        let mut row = *ma * 0.5;
+        for (b, mb) in &points[i + 1..] {
+            row += *mb * k(*a, *b);
+        }
+        v0 += *ma * row * 2.0;
+    }
+    let mut var = v0;
+    for c in 0..3 {
+        let mut z: Vec<f64> = directions
+            .iter()
+            .map(|x| points.iter().map(|(p, m)| m[c] * k(*x, *p)).sum())
+            .collect();
+        factor.forward_from(&mut z, 0);
+        var[c] -= z.iter().map(|v| v * v).sum::<f64>();
+    }
+    (var.max(DVec3::ZERO) * s2 * kernel.signal_variance()).sqrt()
+}
+
 /// `z(x)` from local lobes and local weighted points.
 fn embedding_at(
     kernel: &SeKernel,
@@ -411,8 +733,8 @@ fn embedding_at(
     let (s2, lam) = (kernel.signal_variance(), kernel.sharpness());
     for (w, weight) in points {
         let e = lam * (x.dot(*w) - 1.0);
-        if e > -40.0 {
-            z += *weight * (s2 * e.exp());
+        if e > -30.0 {
+            z += *weight * (s2 * exp_neg(e));
         }
     }
     z

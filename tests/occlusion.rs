@@ -16,6 +16,7 @@ use renderer::camera::Camera;
 use renderer::fixed::FixedPlans;
 use renderer::integrand::{Config, Integrand};
 use renderer::lighting::Lighting;
+use renderer::lobe::LobePlans;
 use renderer::mesh::{shapes, Mesh, MeshError};
 use renderer::render::{self, Method};
 use renderer::scene::{roofed_plane, Material, Pixel, Scene, SceneError};
@@ -78,10 +79,14 @@ fn every_estimator_matches_the_closed_form() {
         let n = 40;
         let plans = FixedPlans::new(&ig, n, 1).unwrap();
         let (q, b) = render::render_fixed(&ig, &primary, &plans);
+        let lobe = LobePlans::new(&ig, n, &plans.prior, 1).unwrap();
+        let (ql, bl) = render::render_lobe(&ig, &primary, &lobe);
         for m in Method::ALL {
             let r = match m {
                 Method::Aqmc => &q,
                 Method::Abmc => &b,
+                Method::AqmcLobe => &ql,
+                Method::AbmcLobe => &bl,
                 _ => &render::render(&ig, &primary, m, n, 0, None),
             };
             assert_eq!(r.non_finite, 0);
@@ -109,9 +114,12 @@ fn every_estimator_matches_the_closed_form() {
             // directions have a deterministic error on this step-shaped visibility (measured
             // −3.5 % for aqmc). The paper's abmc is stated, not required, to be accurate here:
             // its prior is fitted to the unoccluded (constant) sky, so it shrinks every pixel
-            // towards "unoccluded" (measured relMSE 0.37, bias +9 %; docs/occlusion.md).
+            // towards "unoccluded" (measured relMSE 0.37, bias +9 %; docs/occlusion.md), and so is
+            // `abmc_lobe` with the same prior on the lobe directions (cosine here; measured 0.50,
+            // +10 %).
             let (max_rel, max_bias) = match m {
                 Method::Abmc => (0.5, 0.15),
+                Method::AbmcLobe => (0.65, 0.15),
                 Method::Aqmc | Method::AqmcLobe => (0.02, 0.05),
                 _ => (0.02, 0.02),
             };

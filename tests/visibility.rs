@@ -171,3 +171,138 @@ fn bad_input_is_a_typed_error() {
         Err(Error::NonUnitDirection { .. })
     ));
 }
+
+/// A unit sky as `cols × cols/2` lat-long cells (power = the cell's solid angle, at its centre),
+/// as the occlusion renderer passes a map.
+fn sky_cells(cols: usize) -> KnownRadiance {
+    let rows = cols / 2;
+    let mut points = Vec::new();
+    for i in 0..rows {
+        let (t0, t1) = (
+            i as f64 * std::f64::consts::PI / rows as f64,
+            (i + 1) as f64 * std::f64::consts::PI / rows as f64,
+        );
+        let omega = std::f64::consts::TAU / cols as f64 * (t0.cos() - t1.cos());
+        let t = 0.5 * (t0 + t1);
+        for j in 0..cols {
+            let p = (j as f64 + 0.5) * std::f64::consts::TAU / cols as f64;
+            points.push(PointLight {
+                direction: DVec3::new(t.sin() * p.cos(), t.sin() * p.sin(), t.cos()),
+                power: DVec3::splat(omega),
+            });
+        }
+    }
+    KnownRadiance::new(None, points).unwrap()
+}
+
+#[test]
+fn cell_radiance_fine_and_coarse_kernel_means_agree_with_the_closed_form() {
+    // The cap of `converges_to_a_partially_occluded_integral`, with the sky as 64 × 32 cells:
+    // ℓ = 0.22 uses every cell for z, ℓ = 0.5 the merged 32 × 16 cells (COARSE_MIN_LENGTH), the
+    // recommended rule whichever it picks; all within the cell discretisation of 0.64.
+    let known = sky_cells(64);
+    let m = SgMeasure::diffuse(1.0).unwrap();
+    let x = dirs(300);
+    let v: Vec<f64> = x
+        .iter()
+        .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
+        .collect();
+    const { assert!(adaptive_bmc::visibility::COARSE_MIN_LENGTH > 0.22) };
+    for bq in [
+        VisibilityQuadrature::new(LengthScale::Fixed(0.22), 1e-4).unwrap(),
+        VisibilityQuadrature::new(LengthScale::Fixed(0.5), 1e-4).unwrap(),
+        VisibilityQuadrature::recommended(),
+    ] {
+        let e = bq.integrate(&Frame::default(), &m, &known, &x, &v).unwrap();
+        assert!((e.unoccluded.x - 1.0).abs() < 2e-3, "{}", e.unoccluded.x);
+        assert!(
+            (e.mean.x - 0.64).abs() < 0.015,
+            "ℓ {}: {}",
+            e.length_scale,
+            e.mean.x
+        );
+    }
+}
+
+#[test]
+fn coordinate_and_joint_search_pick_grid_values() {
+    use adaptive_bmc::visibility::Search;
+    let m = SgMeasure::diffuse(1.0).unwrap();
+    let x = dirs(40);
+    let v: Vec<f64> = x
+        .iter()
+        .map(|d| if d.x > 0.3 { 0.0 } else { 1.0 })
+        .collect();
+    let rec = VisibilityQuadrature::recommended();
+    assert_eq!(rec.search(), Search::Coordinate);
+    let joint = rec.clone().with_search(Search::Joint);
+    let a = rec
+        .integrate(&Frame::default(), &m, &sky(), &x, &v)
+        .unwrap();
+    let b = joint
+        .integrate(&Frame::default(), &m, &sky(), &x, &v)
+        .unwrap();
+    for e in [a, b] {
+        assert!([0.15, 0.22, 0.33, 0.5].contains(&e.length_scale));
+        assert!([0.01, 0.03, 0.1, 0.3].contains(&e.noise_ratio));
+        assert!(e.mean.x >= 0.0 && e.mean.x <= 1.0);
+    }
+}
+
+#[test]
+fn exp_neg_matches_libm() {
+    use adaptive_bmc::visibility::exp_neg;
+    let mut worst: f64 = 0.0;
+    for i in 0..=100_000 {
+        let x = -700.0 * f64::from(i) / 100_000.0;
+        let (a, b) = (exp_neg(x), x.exp());
+        worst = worst.max((a - b).abs() / b);
+    }
+    assert!(worst < 1e-9, "{worst}");
+    assert_eq!(exp_neg(-800.0), 0.0);
+    assert_eq!(exp_neg(0.0), 1.0);
+}
+
+#[test]
+fn calibrated_std_is_bounded_and_covers_the_cap() {
+    let bq = VisibilityQuadrature::recommended();
+    let m = SgMeasure::diffuse(1.0).unwrap();
+    let known = sky_cells(32);
+    // Every sample unoccluded: the estimate is ∫μ and σ is the binomial floor (> 0: the truth
+    // may be occluded where no sample looked), below the cap ∫μ/2.
+    let x = dirs(40);
+    let e = bq
+        .integrate_with_std(&Frame::default(), &m, &known, &x, &[1.0; 40])
+        .unwrap();
+    let s = e.std.unwrap();
+    let share: f64 = 0.5 / 41.0;
+    let floor = e.unoccluded.x * (share * (1.0 - share) / 41.0).sqrt();
+    assert!(
+        (s.x - floor).abs() < 1e-12 * floor.max(1.0),
+        "{} vs {floor}",
+        s.x
+    );
+    // `integrate` gives no σ.
+    assert!(bq
+        .integrate(&Frame::default(), &m, &known, &x, &[1.0; 40])
+        .unwrap()
+        .std
+        .is_none());
+    // The cap of 0.64 (see above) at 40 and 120 samples: σ within (0, ∫μ/2] and the error
+    // within 3σ.
+    for n in [40, 120] {
+        let x = dirs(n);
+        let v: Vec<f64> = x
+            .iter()
+            .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
+            .collect();
+        let e = bq
+            .integrate_with_std(&Frame::default(), &m, &known, &x, &v)
+            .unwrap();
+        let s = e.std.unwrap().x;
+        let err = (e.mean.x - 0.64).abs();
+        eprintln!("n {n}: error {err:.2e}, σ {s:.2e}");
+        assert!(s > 0.0 && s <= 0.5 * e.unoccluded.x + 1e-15);
+        assert!(err < 3.0 * s, "n {n}: error {err} vs σ {s}");
+    }
+}

@@ -9,7 +9,8 @@
 //! ```
 //!
 //! Writes to `--out` (default `out/occlusion`): `results.csv`, per method and case an EXR, a PNG
-//! and a relative-error heat map, `relmse_vs_rays_*.png`, `relmse_vs_time_*.png`, and the
+//! and a relative-error heat map, `bq_visibility`'s σ map beside its true error map and
+//! `coverage.csv`, `relmse_vs_rays_*.png`, `relmse_vs_time_*.png`, and the
 //! reference cache in `cache/`.
 
 #[path = "../common/mod.rs"]
@@ -23,14 +24,17 @@ use std::time::Instant;
 use clap::Parser;
 use glam::DVec3;
 
+use common::envmap::luminance;
 use common::envmap::{load_map, EnvMap, DEFAULT_MAP_FILE};
 use common::hdrimage::HdrImage;
+use common::heatmap::{write_heat_map, HeatScale};
 use common::image_out::{exposure_for_mean, write_exr, write_png, write_rgb8_png};
 use common::plot::{write_plot, LineStyle, Marker, PlotSpec, Series, PALETTE};
 use renderer::fixed::FixedPlans;
 use renderer::integrand::{Config, Integrand};
-use renderer::lighting::Lighting;
-use renderer::metrics::{errors, heat_map, reference_relmse, Errors};
+use renderer::lighting::{LightBudget, Lighting};
+use renderer::lobe::LobePlans;
+use renderer::metrics::{coverage, errors, heat_map, reference_relmse, relative_map, Errors};
 use renderer::render::{self, Method, Reference};
 use renderer::scene::{Primary, Scene};
 
@@ -72,6 +76,10 @@ struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/occlusion")]
     out: PathBuf,
+    /// NEE rays of the split estimators (`mis_split`, `abmc_env`): `energy` (the lights' share of
+    /// the map's energy, at least 1, at most n/4) or `quarter` (n/4).
+    #[arg(long, default_value = "energy")]
+    light_budget: String,
     /// Seed of the fixed-direction rotations.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -174,6 +182,7 @@ fn main() -> AnyResult<()> {
         height
     );
     let mut rows: Vec<Row> = Vec::new();
+    let mut coverage_rows: Vec<String> = Vec::new();
     for map_path in &maps {
         let map = load_map(map_path)?;
         let name = Path::new(map_path)
@@ -181,7 +190,12 @@ fn main() -> AnyResult<()> {
             .map_or_else(|| map_path.clone(), |s| s.to_string_lossy().into_owned());
         let t = Instant::now();
         let hash = map.content_hash();
-        let light = Lighting::new(&name, map)?;
+        let mut light = Lighting::new(&name, map)?;
+        light.budget = match args.light_budget.as_str() {
+            "energy" => LightBudget::Energy,
+            "quarter" => LightBudget::Quarter,
+            other => return Err(format!("unknown --light-budget {other} (energy, quarter)").into()),
+        };
         eprintln!(
             "{name}: split clamp {:.3} ({:.2} % of the sphere, {:.1} % of the energy, {} lights); SG fit of the remainder: {} lobes, rel. L2 {:.3}; {:.1} s",
             light.split.clamp_level(),
@@ -209,14 +223,12 @@ fn main() -> AnyResult<()> {
             let mut case_rows = Vec::new();
             for &n in &args.rays {
                 let mut images: HashMap<Method, render::Rendered> = HashMap::new();
-                if methods
-                    .iter()
-                    .any(|m| matches!(m, Method::Aqmc | Method::Abmc))
-                {
+                if methods.iter().any(|m| m.is_fixed()) {
                     let t = Instant::now();
                     let plans = FixedPlans::new(&ig, n, args.seed)?;
+                    let lobe = LobePlans::new(&ig, n, &plans.prior, args.seed)?;
                     eprintln!(
-                        "  {case} n={n}: fixed plans (ℓ {:.3}, η {:.0e}) {:.1} s",
+                        "  {case} n={n}: fixed plans (ℓ {:.3}, η {:.0e}) and lobe plans {:.1} s",
                         plans.hyper.0,
                         plans.hyper.1,
                         t.elapsed().as_secs_f64()
@@ -224,9 +236,12 @@ fn main() -> AnyResult<()> {
                     let (q, b) = render::render_fixed(&ig, &primary, &plans);
                     images.insert(Method::Aqmc, q);
                     images.insert(Method::Abmc, b);
+                    let (q, b) = render::render_lobe(&ig, &primary, &lobe);
+                    images.insert(Method::AqmcLobe, q);
+                    images.insert(Method::AbmcLobe, b);
                 }
                 for &m in &methods {
-                    if matches!(m, Method::Aqmc | Method::Abmc) {
+                    if m.is_fixed() {
                         continue;
                     }
                     let label = format!("{} {n}", m.name());
@@ -262,6 +277,57 @@ fn main() -> AnyResult<()> {
                         mrays_per_s: r.rays as f64 / r.seconds.max(1e-9) / 1e6,
                     });
                 }
+            }
+            // The error bars of `bq_visibility`: σ map next to the true error, coverage.
+            if methods.contains(&Method::BqVisibility) {
+                for &n in &args.rays {
+                    let (r, sigma) = render::render_bq_std(&ig, &primary, n);
+                    let (c1, c2) =
+                        coverage(&r.image.pixels, &reference.image.pixels, &sigma, &mask);
+                    eprintln!(
+                        "  {case} bq_visibility n={n}: σ coverage {:.3} within 1σ, {:.3} within 2σ (calibrated: 0.683, 0.954)",
+                        c1, c2
+                    );
+                    let err: Vec<f64> = r
+                        .image
+                        .pixels
+                        .iter()
+                        .zip(&reference.image.pixels)
+                        .map(|(a, b)| (luminance(*a) - luminance(*b)).abs())
+                        .collect();
+                    let (w, h) = (primary.width, primary.height);
+                    let scale = HeatScale::default();
+                    write_heat_map(
+                        dir.join(format!("bq_visibility_{n}_sigma.png")),
+                        w,
+                        h,
+                        &relative_map(&sigma, &reference.image.pixels, &mask),
+                        scale,
+                        "sigma",
+                    )?;
+                    write_heat_map(
+                        dir.join(format!("bq_visibility_{n}_error.png")),
+                        w,
+                        h,
+                        &relative_map(&err, &reference.image.pixels, &mask),
+                        scale,
+                        "error",
+                    )?;
+                    coverage_rows.push(format!(
+                        "{},{},{},bq_visibility,{n},{c1:.4},{c2:.4}",
+                        scene.name,
+                        name,
+                        config.name()
+                    ));
+                }
+                let mut text = String::from(
+                    "scene,map,config,method,samples_per_pixel,within_1sigma,within_2sigma\n",
+                );
+                for l in &coverage_rows {
+                    text.push_str(l);
+                    text.push('\n');
+                }
+                std::fs::write(args.out.join("coverage.csv"), text)?;
             }
             let best = case_rows
                 .iter()

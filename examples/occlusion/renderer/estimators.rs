@@ -18,11 +18,14 @@
 //!   models the visibility; what the known radiance misses, and the noisy indirect term, are
 //!   left to MIS, so the estimate stays consistent).
 
+use adaptive_bmc::brdf::Brdf;
 use adaptive_bmc::measure::Measure;
 use adaptive_bmc::visibility::VisibilityQuadrature;
 use glam::DVec3;
 
+use crate::common::envmap::luminance;
 use crate::common::envsampling::EnvSampler;
+use crate::common::mis;
 use crate::common::rng::{hash_seed, PixelRng};
 use rand::{Rng, SeedableRng};
 
@@ -65,6 +68,12 @@ impl Stream {
     }
 }
 
+impl mis::SampleStream for Stream {
+    fn get_2d(&mut self, index: u32, dim: u32) -> [f64; 2] {
+        self.get2(index, dim)
+    }
+}
+
 /// The environment strategy of an MIS estimator.
 #[derive(Clone, Copy)]
 pub enum EnvStrategy<'a> {
@@ -74,7 +83,7 @@ pub enum EnvStrategy<'a> {
     Basic(&'a EnvSampler),
 }
 
-impl EnvStrategy<'_> {
+impl mis::LightSampler for EnvStrategy<'_> {
     fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
         match self {
             EnvStrategy::Texel(t) => t.sample(u),
@@ -89,6 +98,29 @@ impl EnvStrategy<'_> {
     }
 }
 
+/// A shading point's BRDF × cosine as the shared MIS module's [`mis::Lobe`] (world directions;
+/// BRDF sampling by [`bsdf`]).
+struct BrdfLobe<'a> {
+    brdf: &'a Brdf,
+    sp: &'a ShadingPoint,
+}
+
+impl mis::Lobe for BrdfLobe<'_> {
+    fn eval(&self, w: DVec3) -> f64 {
+        self.brdf.eval_cos(self.sp.wo, self.sp.frame.to_local(w))
+    }
+    fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
+        let local = bsdf::sample(self.brdf, self.sp.wo, u);
+        (
+            self.sp.frame.to_world(local),
+            bsdf::pdf(self.brdf, self.sp.wo, local),
+        )
+    }
+    fn pdf(&self, w: DVec3) -> f64 {
+        bsdf::pdf(self.brdf, self.sp.wo, self.sp.frame.to_local(w))
+    }
+}
+
 /// One MIS sample with a non-zero BRDF weight.
 #[derive(Clone, Copy, Debug)]
 pub struct MisSample {
@@ -100,12 +132,16 @@ pub struct MisSample {
     pub rho: f64,
     /// The MIS factor `w / (n_s p_s)`: `Σ c g` estimates `∫ g`.
     pub c: f64,
+    /// The strategy that drew it.
+    pub strategy: mis::Strategy,
     /// What the rays returned.
     pub ray: RaySample,
 }
 
-/// Draws `n_env + n_bsdf` MIS samples at `sp` and traces them. Returns the samples with a
-/// non-zero weight and the rays cast.
+/// Draws `n_env + n_bsdf` MIS samples at `sp` ([`mis::plan_counts`], the MIS shared with
+/// `paper_fig1`) and traces those with a non-zero weight (the bounce of environment sample `i`
+/// draws from the stream's dimensions 4–5, of BRDF sample `i` from 6–7). Returns the traced
+/// samples and the rays cast.
 pub fn mis_samples(
     ig: &Integrand,
     sp: &ShadingPoint,
@@ -114,48 +150,26 @@ pub fn mis_samples(
     env: EnvStrategy,
     stream: &mut Stream,
 ) -> (Vec<MisSample>, u32) {
-    let brdf = ig.brdf(sp);
-    let (ne, nb) = (n_env as f64, n_bsdf as f64);
-    let mut out = Vec::with_capacity(n_env + n_bsdf);
+    let lobe = BrdfLobe {
+        brdf: ig.brdf(sp),
+        sp,
+    };
+    let plan = mis::plan_counts(&env, &lobe, stream, n_env, n_bsdf);
+    let mut out = Vec::with_capacity(plan.len());
     let mut rays = 0;
-    for i in 0..n_env {
-        let (world, pe) = env.sample(stream.get2(i as u32, 0));
-        let local = sp.frame.to_local(world);
-        let rho = brdf.eval_cos(sp.wo, local);
-        if !(rho > 0.0 && pe > 0.0) {
-            continue;
-        }
-        let pb = bsdf::pdf(brdf, sp.wo, local);
-        let (a, b) = (ne * pe, nb * pb);
-        let c = a / (a * a + b * b);
-        let ray = ig.trace(sp, world, stream.get2(i as u32, 4));
+    for s in plan.iter().filter(|s| s.weight > 0.0) {
+        let dim = match s.strategy {
+            mis::Strategy::Light => 4,
+            mis::Strategy::Material => 6,
+        };
+        let ray = ig.trace(sp, s.dir, stream.get2(s.index, dim));
         rays += ray.rays;
         out.push(MisSample {
-            local,
-            world,
-            rho,
-            c,
-            ray,
-        });
-    }
-    for i in 0..n_bsdf {
-        let local = bsdf::sample(brdf, sp.wo, stream.get2(i as u32, 2));
-        let pb = bsdf::pdf(brdf, sp.wo, local);
-        let rho = brdf.eval_cos(sp.wo, local);
-        if !(rho > 0.0 && pb > 0.0) {
-            continue;
-        }
-        let world = sp.frame.to_world(local);
-        let pe = env.pdf(world);
-        let (a, b) = (ne * pe, nb * pb);
-        let c = b / (a * a + b * b);
-        let ray = ig.trace(sp, world, stream.get2(i as u32, 6));
-        rays += ray.rays;
-        out.push(MisSample {
-            local,
-            world,
-            rho,
-            c,
+            local: sp.frame.to_local(s.dir),
+            world: s.dir,
+            rho: s.p,
+            c: s.factor,
+            strategy: s.strategy,
             ray,
         });
     }
@@ -203,7 +217,7 @@ pub fn mis_basic(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Strea
 }
 
 /// The split sampling of `mis_split` and `abmc_env`: next-event estimation of the light part
-/// (`n/4` shadow rays when the split found lights) and MIS samples of the remainder (its
+/// ([`Lighting::light_rays`](super::lighting::Lighting::light_rays) shadow rays) and MIS samples of the remainder (its
 /// compensated density + BRDF). Returns the NEE estimate of `∫ S V ρ`, the NEE directions (local)
 /// with their visibility, the remainder samples and the rays cast.
 #[allow(clippy::type_complexity)]
@@ -213,7 +227,7 @@ fn split_samples(
     n: usize,
     stream: &mut Stream,
 ) -> (DVec3, Vec<(DVec3, f64)>, Vec<MisSample>, u32) {
-    let n_light = if ig.light.has_lights() { n / 4 } else { 0 };
+    let n_light = ig.light.light_rays(n);
     let brdf = ig.brdf(sp);
     let mut value = DVec3::ZERO;
     let mut rays = 0;
@@ -367,6 +381,59 @@ pub fn bq_visibility(
     stream: &mut Stream,
     bq: &VisibilityQuadrature,
 ) -> PixelValue {
+    bq_visibility_impl(ig, sp, n, stream, bq, false).0
+}
+
+/// `bq_visibility` with its standard deviation (luminance): the library's calibrated BQ σ
+/// ([`VisibilityQuadrature::integrate_with_std`]) and the MIS residual's sample variance
+/// (per strategy, `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in
+/// quadrature. Same samples and estimate as [`bq_visibility`].
+pub fn bq_visibility_std(
+    ig: &Integrand,
+    sp: &ShadingPoint,
+    n: usize,
+    stream: &mut Stream,
+    bq: &VisibilityQuadrature,
+) -> (PixelValue, f64) {
+    bq_visibility_impl(ig, sp, n, stream, bq, true)
+}
+
+/// The sample variance of a multi-sample MIS estimate `Σ c_i g_i` (luminance), per strategy
+/// over its `n_s` draws (zero-weight draws count as 0).
+fn mis_variance(
+    s: &[MisSample],
+    g: impl Fn(&MisSample) -> f64,
+    n_env: usize,
+    n_bsdf: usize,
+) -> f64 {
+    let mut var = 0.0;
+    for (strategy, ns) in [
+        (mis::Strategy::Light, n_env),
+        (mis::Strategy::Material, n_bsdf),
+    ] {
+        if ns < 2 {
+            continue;
+        }
+        let t: Vec<f64> = s
+            .iter()
+            .filter(|x| x.strategy == strategy)
+            .map(|x| ns as f64 * x.c * g(x))
+            .collect();
+        let (sum, sum2): (f64, f64) = t.iter().fold((0.0, 0.0), |a, v| (a.0 + v, a.1 + v * v));
+        let nf = ns as f64;
+        var += ((sum2 - sum * sum / nf) / (nf - 1.0)).max(0.0) / nf;
+    }
+    var
+}
+
+fn bq_visibility_impl(
+    ig: &Integrand,
+    sp: &ShadingPoint,
+    n: usize,
+    stream: &mut Stream,
+    bq: &VisibilityQuadrature,
+    want_std: bool,
+) -> (PixelValue, f64) {
     let (ne, nb) = (n / 2, n - n / 2);
     let (s, rays) = mis_samples(
         ig,
@@ -376,34 +443,44 @@ pub fn bq_visibility(
         EnvStrategy::Texel(&ig.light.mis_env),
         stream,
     );
-    let plain = || PixelValue {
-        value: s.iter().map(|s| full_f(ig, s) * (s.c * s.rho)).sum(),
-        rays,
+    let plain = || {
+        let value = s.iter().map(|s| full_f(ig, s) * (s.c * s.rho)).sum();
+        let var = mis_variance(&s, |x| luminance(full_f(ig, x) * x.rho), ne, nb);
+        (PixelValue { value, rays }, var.sqrt())
     };
     let Some(m) = sg_measure(ig, sp) else {
         return plain();
     };
-    if s.is_empty() {
-        return PixelValue {
-            value: ig.light.known.integral(&sp.frame, &m),
-            rays,
-        };
-    }
     let dirs: Vec<DVec3> = s.iter().map(|s| s.local).collect();
     let vis: Vec<f64> = s.iter().map(|s| s.ray.vis).collect();
-    let Ok(est) = bq.integrate(&sp.frame, &m, &ig.light.known, &dirs, &vis) else {
+    let est = if s.is_empty() {
+        let u = ig.light.known.integral(&sp.frame, &m);
+        Ok((u, u * 0.5))
+    } else if want_std {
+        bq.integrate_with_std(&sp.frame, &m, &ig.light.known, &dirs, &vis)
+            .map(|e| (e.mean, e.std.unwrap_or(DVec3::ZERO)))
+    } else {
+        bq.integrate(&sp.frame, &m, &ig.light.known, &dirs, &vis)
+            .map(|e| (e.mean, DVec3::ZERO))
+    };
+    let Ok((mean, bq_std)) = est else {
         return plain();
     };
-    let resid: DVec3 = s
-        .iter()
-        .map(|s| {
-            (full_f(ig, s) * s.rho
-                - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis))
-                * s.c
-        })
-        .sum();
-    PixelValue {
-        value: est.mean + resid,
-        rays,
-    }
+    let resid_f = |s: &MisSample| {
+        full_f(ig, s) * s.rho - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis)
+    };
+    let resid: DVec3 = s.iter().map(|s| resid_f(s) * s.c).sum();
+    let sigma = if want_std {
+        let var = mis_variance(&s, |x| luminance(resid_f(x)), ne, nb);
+        (luminance(bq_std).powi(2) + var).sqrt()
+    } else {
+        0.0
+    };
+    (
+        PixelValue {
+            value: mean + resid,
+            rays,
+        },
+        sigma,
+    )
 }

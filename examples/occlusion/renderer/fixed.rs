@@ -1,9 +1,8 @@
 //! The paper's estimators on fixed directions (precomputed plans), applied to the occluded
 //! integrand: `aqmc` / `abmc` (cosine-distributed Sobol directions, two levels, colour-entropy
 //! refinement; Lambertian materials use one constant-weight plan per albedo rotated per pixel,
-//! other materials a tabulated `GlossyPlan` of the crate's `Brdf`), and `aqmc_lobe` (QMC on the
-//! same fixed Sobol points pushed through the BRDF's sampling warp in the canonical view frame,
-//! `(1/N) Σ f ρ / q`, one level).
+//! other materials a tabulated `GlossyPlan` of the crate's `Brdf`). The lobe-adapted rows are in
+//! [`super::lobe`].
 //!
 //! Budget: level 1 has `N/2` directions, level 2 another `N`; the colour-entropy threshold is the
 //! median level-1 contrast over the image, so half of the pixels refine and the image averages
@@ -19,7 +18,6 @@ use adaptive_bmc::prelude::*;
 use adaptive_bmc::refine::LevelInfo;
 use glam::DVec3;
 
-use super::bsdf;
 use super::estimators::{PixelValue, Stream};
 use super::integrand::Integrand;
 use super::scene::{Pixel, ShadingPoint};
@@ -41,6 +39,8 @@ pub struct FixedPlans {
     n: usize,
     /// The fitted length scale and noise ratio.
     pub hyper: (f64, f64),
+    /// The fitted prior (shared with the lobe-adapted rows, [`super::lobe`]).
+    pub prior: super::lobe::Prior,
     seed: u64,
 }
 
@@ -122,6 +122,7 @@ impl FixedPlans {
             n1,
             n: n1 + n2,
             hyper: (fitted.length_scale, fitted.noise_ratio),
+            prior,
             seed,
         })
     }
@@ -250,34 +251,5 @@ impl FixedPlans {
             m.push(r);
         }
         (a, b, m)
-    }
-}
-
-/// `aqmc_lobe`: QMC on fixed Sobol points warped into the BRDF lobe (canonical view frame).
-pub fn aqmc_lobe(ig: &Integrand, sp: &ShadingPoint, n: usize) -> PixelValue {
-    let brdf = ig.brdf(sp);
-    let n_world = sp.frame.normal();
-    let wo_world = sp.frame.to_world(sp.wo);
-    let (fr, _) = canonical_frame(n_world, wo_world).unwrap_or((sp.frame, sp.wo.z));
-    let wo = fr.to_local(wo_world);
-    let mut value = DVec3::ZERO;
-    let mut rays = 0;
-    let mut stream = Stream::Sobol(0x5eed);
-    for i in 0..n {
-        let u = stream.get2(i as u32, 0);
-        let d = bsdf::sample(brdf, wo, u);
-        let pdf = bsdf::pdf(brdf, wo, d);
-        let rho = brdf.eval_cos(wo, d);
-        if !(rho > 0.0 && pdf > 0.0) {
-            continue;
-        }
-        let w = fr.to_world(d);
-        let r = ig.trace(sp, w, stream.get2(i as u32, 4));
-        rays += r.rays;
-        value += (ig.light.radiance(w) * r.vis + r.indirect) * (rho / pdf);
-    }
-    PixelValue {
-        value: value / n as f64,
-        rays,
     }
 }

@@ -159,8 +159,22 @@ impl TexelDistribution {
     }
 }
 
+/// How many of a pixel's `n` samples next-event estimation spends on the split lights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LightBudget {
+    /// `n/4` whenever the split found lights (the first study's rule).
+    Quarter,
+    /// Proportional to the lights' share of the map's energy `e` ([`LightSplit::energy_share`]),
+    /// capped at a quarter: `clamp(round(n e), 1, n/4)` when the split found lights (a compact
+    /// light's NEE rays have little variance each, so more than `n/4` starve the remainder:
+    /// `docs/occlusion.md`).
+    Energy,
+}
+
 /// Everything about the environment the estimators use.
 pub struct Lighting {
+    /// The light-ray rule of the split estimators.
+    pub budget: LightBudget,
     /// Name (file stem).
     pub name: String,
     /// The map (nearest-texel radiance).
@@ -237,6 +251,7 @@ impl Lighting {
         let known = KnownRadiance::new(None, map_cells(&remainder_map, KNOWN_CELLS))?;
         let y_rem: Vec<f64> = remainder.iter().map(|&c| luminance(c)).collect();
         Ok(Lighting {
+            budget: LightBudget::Energy,
             name: name.to_owned(),
             mis_env: compensated(w, h, &y, &omega),
             mis_remainder: compensated(w, h, &y_rem, &omega),
@@ -263,6 +278,20 @@ impl Lighting {
     /// The light part `S(ω)`.
     pub fn light(&self, dir: DVec3) -> DVec3 {
         self.split.light_radiance(dir)
+    }
+
+    /// The NEE rays of `n` samples under [`Lighting::budget`] (0 without lights).
+    pub fn light_rays(&self, n: usize) -> usize {
+        if !self.has_lights() {
+            return 0;
+        }
+        match self.budget {
+            LightBudget::Quarter => n / 4,
+            LightBudget::Energy => {
+                let k = (n as f64 * self.split.energy_share()).round() as usize;
+                k.clamp(1, (n / 4).max(1))
+            }
+        }
     }
 
     /// Whether the split found any light.

@@ -120,3 +120,30 @@ pub fn heat_map(x: &HdrImage, r: &HdrImage, mask: &[bool]) -> image::RgbImage {
     }
     img
 }
+
+/// Coverage of per-pixel standard deviations against the reference (luminance, surface pixels):
+/// the shares of `|x − r| ≤ σ` and `≤ 2σ` (a calibrated σ gives 0.683 and 0.954, less the
+/// reference's own noise). Pixels with `σ = 0` count as covered only if the error is 0.
+pub fn coverage(x: &[DVec3], r: &[DVec3], sigma: &[f64], mask: &[bool]) -> (f64, f64) {
+    let (mut one, mut two, mut count) = (0usize, 0usize, 0usize);
+    for k in 0..x.len() {
+        if !mask[k] {
+            continue;
+        }
+        let e = (luminance(x[k]) - luminance(r[k])).abs();
+        count += 1;
+        one += usize::from(e <= sigma[k]);
+        two += usize::from(e <= 2.0 * sigma[k]);
+    }
+    let c = count.max(1) as f64;
+    (one as f64 / c, two as f64 / c)
+}
+
+/// Per-pixel relative values `v / (Y(r) + √ε)` on surface pixels (`None` elsewhere), for the
+/// common heat map ([`crate::common::heatmap`]): the true error `|Y(x) − Y(r)|` or a σ.
+pub fn relative_map(v: &[f64], r: &[DVec3], mask: &[bool]) -> Vec<Option<f64>> {
+    let eps = epsilon(r, mask).sqrt();
+    (0..v.len())
+        .map(|k| mask[k].then(|| v[k] / (luminance(r[k]) + eps)))
+        .collect()
+}

@@ -11,6 +11,7 @@
 //! | [`integrand`] | direct / one-bounce: what the rays along a direction return |
 //! | [`estimators`] | MIS family and BQ over the visibility (per pixel) |
 //! | [`fixed`] | the paper's fixed-direction estimators (precomputed plans) |
+//! | [`lobe`] | lobe-adapted fixed directions (`LobeWarp`) with QMC and BMC plans per view bin |
 //! | [`render`] | image passes, method list, the reference |
 //! | [`metrics`] | per-pixel error metrics and heat maps |
 //!
@@ -25,6 +26,7 @@ pub mod estimators;
 pub mod fixed;
 pub mod integrand;
 pub mod lighting;
+pub mod lobe;
 pub mod mesh;
 pub mod metrics;
 pub mod render;

@@ -13,8 +13,9 @@ use crate::common::hdrimage::HdrImage;
 use crate::common::render::progress_bar;
 
 use super::estimators::{self, PixelValue, Stream};
-use super::fixed::{self, FixedPlans};
+use super::fixed::FixedPlans;
 use super::integrand::Integrand;
+use super::lobe::LobePlans;
 use super::scene::{Pixel, Primary};
 
 /// The estimators of the study.
@@ -26,6 +27,8 @@ pub enum Method {
     Abmc,
     /// QMC on lobe-warped fixed directions.
     AqmcLobe,
+    /// BMC on the same lobe-warped fixed directions (precomputed plans per view bin).
+    AbmcLobe,
     /// pbrt-v4-grade MIS.
     Mis,
     /// The previous renderer's MIS.
@@ -43,10 +46,11 @@ pub enum Method {
 
 impl Method {
     /// Every method, in table order.
-    pub const ALL: [Method; 9] = [
+    pub const ALL: [Method; 10] = [
         Method::Aqmc,
         Method::Abmc,
         Method::AqmcLobe,
+        Method::AbmcLobe,
         Method::MisBasic,
         Method::Mis,
         Method::MisSplit,
@@ -61,6 +65,7 @@ impl Method {
             Method::Aqmc => "aqmc",
             Method::Abmc => "abmc",
             Method::AqmcLobe => "aqmc_lobe",
+            Method::AbmcLobe => "abmc_lobe",
             Method::Mis => "mis",
             Method::MisBasic => "mis_basic",
             Method::MisSplit => "mis_split",
@@ -68,6 +73,15 @@ impl Method {
             Method::BqVisibility => "bq_visibility",
             Method::AbmcEnv => "abmc_env",
         }
+    }
+
+    /// Whether the method renders on fixed directions with precomputed plans
+    /// ([`render_fixed`], [`render_lobe`]).
+    pub fn is_fixed(self) -> bool {
+        matches!(
+            self,
+            Method::Aqmc | Method::Abmc | Method::AqmcLobe | Method::AbmcLobe
+        )
     }
 
     /// Parses a name.
@@ -165,9 +179,10 @@ pub fn render(
                         Method::MisCv => estimators::mis_cv(ig, sp, n, &mut s),
                         Method::BqVisibility => estimators::bq_visibility(ig, sp, n, &mut s, &bq),
                         Method::AbmcEnv => estimators::abmc_env(ig, sp, n, &mut s, &bq),
-                        Method::AqmcLobe => fixed::aqmc_lobe(ig, sp, n),
-                        Method::Aqmc | Method::Abmc => {
-                            unreachable!("fixed-plan methods render through render_fixed")
+                        Method::Aqmc | Method::Abmc | Method::AqmcLobe | Method::AbmcLobe => {
+                            unreachable!(
+                                "fixed-plan methods render through render_fixed / render_lobe"
+                            )
                         }
                     }
                 })
@@ -190,6 +205,37 @@ pub fn render_fixed(ig: &Integrand, primary: &Primary, plans: &FixedPlans) -> (R
     rq.refined = Some(refined.clone());
     rb.refined = Some(refined);
     (rq, rb)
+}
+
+/// Renders `bq_visibility` (`replicate` 0, the same samples as [`render`]) with its per-pixel
+/// standard deviation of the luminance ([`estimators::bq_visibility_std`]; 0 off surfaces).
+pub fn render_bq_std(ig: &Integrand, primary: &Primary, n: usize) -> (Rendered, Vec<f64>) {
+    let bq = estimators::visibility_rule();
+    let t = Instant::now();
+    let (values, sigma): (Vec<PixelValue>, Vec<f64>) = primary
+        .pixels
+        .par_iter()
+        .enumerate()
+        .map(|(k, p)| match p {
+            Pixel::Background(_) => (PixelValue::default(), 0.0),
+            Pixel::Surface(sp) => {
+                let mut s = Stream::sobol(k, Method::BqVisibility.salt(), 0);
+                estimators::bq_visibility_std(ig, sp, n, &mut s, &bq)
+            }
+        })
+        .unzip();
+    (
+        assemble(ig, primary, values, t.elapsed().as_secs_f64()),
+        sigma,
+    )
+}
+
+/// Renders `aqmc_lobe` and `abmc_lobe` in one pass (same samples); both get the pass's time.
+pub fn render_lobe(ig: &Integrand, primary: &Primary, plans: &LobePlans) -> (Rendered, Rendered) {
+    let t = Instant::now();
+    let (q, b) = plans.render(ig, &primary.pixels);
+    let s = t.elapsed().as_secs_f64();
+    (assemble(ig, primary, q, s), assemble(ig, primary, b, s))
 }
 
 /// A reference: the mean of `replicates` independent `mis` renders of `spp` samples each, and the
