@@ -260,13 +260,28 @@ pub fn exp_neg(x: f64) -> f64 {
     if x >= 0.0 {
         return x.exp();
     }
+    let (t, p) = exp_reduce(x);
+    let k = t - MAGIC;
+    // 2^k for k in [−1010, 0]: split to stay in the normal range.
+    let k = k as i64;
+    let (k1, k2) = (k / 2, k - k / 2);
+    let two = |e: i64| f64::from_bits(((e + 1023) as u64) << 52);
+    p * two(k1) * two(k2)
+}
+
+/// The 1.5·2^52 rounding constant (`f64::round` is a libm call).
+const MAGIC: f64 = 6_755_399_441_055_744.0;
+
+/// `(t, e^r)` with `t = x log2(e) + MAGIC` (its low bits hold `k = round(x log2 e)`) and
+/// `r = x − k ln 2` (Cody–Waite), `e^r` by Taylor to degree 8 (`|r| ≤ ln2/2`: remainder < 3e-10
+/// relative).
+#[inline(always)]
+fn exp_reduce(x: f64) -> (f64, f64) {
     const LN2_HI: f64 = 0.693_147_180_369_123_8;
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    // Round to nearest by the 1.5·2^52 trick (f64::round is a libm call).
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
-    let k = (x * std::f64::consts::LOG2_E + MAGIC) - MAGIC;
+    let t = x * std::f64::consts::LOG2_E + MAGIC;
+    let k = t - MAGIC;
     let r = (x - k * LN2_HI) - k * LN2_LO;
-    // exp(r), |r| ≤ ln2/2: Taylor to degree 8 (remainder < 3e-10 relative).
     let p = 1.0
         + r * (1.0
             + r * (0.5
@@ -274,11 +289,7 @@ pub fn exp_neg(x: f64) -> f64 {
                     + r * (1.0 / 24.0
                         + r * (1.0 / 120.0
                             + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0))))))));
-    // 2^k for k in [−1010, 0]: split to stay in the normal range.
-    let k = k as i64;
-    let (k1, k2) = (k / 2, k - k / 2);
-    let two = |e: i64| f64::from_bits(((e + 1023) as u64) << 52);
-    p * two(k1) * two(k2)
+    (t, p)
 }
 
 /// How the kernel length scale is set.
@@ -642,20 +653,7 @@ fn local_lobes(known: &KnownRadiance, frame: &Frame) -> Vec<(SphericalGaussian, 
 /// reduction of [`exp_neg`] with `2^k` assembled in the exponent bits.
 #[inline(always)]
 fn exp_small(x: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
-    const LN2_HI: f64 = 0.693_147_180_369_123_8;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    let x = x.clamp(-30.0, 0.0);
-    let t = x * std::f64::consts::LOG2_E + MAGIC;
-    let k = t - MAGIC;
-    let r = (x - k * LN2_HI) - k * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0
-                    + r * (1.0 / 24.0
-                        + r * (1.0 / 120.0
-                            + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0))))))));
+    let (t, p) = exp_reduce(x.clamp(-30.0, 0.0));
     // The low bits of t hold k (two's complement): 2^k = (k + 1023) << 52.
     let two_k = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
     p * two_k

@@ -93,6 +93,13 @@ fn embedding_matches_brute_force() {
     }
 }
 
+/// `V = 0` in the cap `cos θ > 0.8`, 1 elsewhere.
+fn cap(x: &[DVec3]) -> Vec<f64> {
+    x.iter()
+        .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
+        .collect()
+}
+
 #[test]
 fn converges_to_a_partially_occluded_integral() {
     // Uniform sky, diffuse measure, V = 0 above elevation cos θ > 0.8 (a cap): the exact answer is
@@ -100,10 +107,7 @@ fn converges_to_a_partially_occluded_integral() {
     let bq = VisibilityQuadrature::new(LengthScale::default_grid(), 1e-4).unwrap();
     let m = SgMeasure::diffuse(1.0).unwrap();
     let x = dirs(300);
-    let v: Vec<f64> = x
-        .iter()
-        .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
-        .collect();
+    let v = cap(&x);
     let e = bq.integrate(&Frame::default(), &m, &sky(), &x, &v).unwrap();
     assert!((e.mean.x - 0.64).abs() < 0.01, "{}", e.mean.x);
     // A tilted frame: the cap is in world coordinates now, the answer is the same.
@@ -203,10 +207,7 @@ fn cell_radiance_fine_and_coarse_kernel_means_agree_with_the_closed_form() {
     let known = sky_cells(64);
     let m = SgMeasure::diffuse(1.0).unwrap();
     let x = dirs(300);
-    let v: Vec<f64> = x
-        .iter()
-        .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
-        .collect();
+    let v = cap(&x);
     const { assert!(adaptive_bmc::visibility::COARSE_MIN_LENGTH > 0.22) };
     for bq in [
         VisibilityQuadrature::new(LengthScale::Fixed(0.22), 1e-4).unwrap(),
@@ -292,10 +293,7 @@ fn calibrated_std_is_bounded_and_covers_the_cap() {
     // within 3σ.
     for n in [40, 120] {
         let x = dirs(n);
-        let v: Vec<f64> = x
-            .iter()
-            .map(|d| if d.z > 0.8 { 0.0 } else { 1.0 })
-            .collect();
+        let v = cap(&x);
         let e = bq
             .integrate_with_std(&Frame::default(), &m, &known, &x, &v)
             .unwrap();
