@@ -4,7 +4,9 @@
 //! * `estimate`: n lookups + `BmcQuadrature::estimate_rgb` (diffuse, constant weights);
 //! * `calibrated`: the same + `Calibrator::calibrate` (the residuals' quadratic form
 //!   `‖L⁻¹ r‖²` per channel: one fused 3-channel forward substitution, n²/2 multiply-adds per
-//!   channel).
+//!   channel);
+//! * `luminance`: the same + `Calibrator::calibrate_luminance` (the luminance σ only: one
+//!   forward substitution of the combined residual, four accumulators per row).
 //!
 //! The ratios `calibrated / estimate` of this run are printed at the end (from criterion's
 //! estimates). Run: `cargo bench --bench calibration` (< 1 min).
@@ -66,6 +68,13 @@ fn bench_calibration(c: &mut Criterion) {
                 black_box(cal.calibrate(&plan, &values).unwrap())
             })
         });
+        group.bench_function(format!("luminance/n={n}"), |b| {
+            b.iter(|| {
+                k = (k + 1) & 255;
+                fill(k, &mut values);
+                black_box(cal.calibrate_luminance(&plan, &values).unwrap())
+            })
+        });
     }
     group.finish();
 }
@@ -83,15 +92,16 @@ fn report(_: &mut Criterion) {
     };
     println!("\ncalibrated σ on top of the estimate (lookups included), this run:");
     for n in SIZES {
-        if let (Some(e), Some(c)) = (
+        if let (Some(e), Some(c), Some(y)) = (
             mean(&format!("estimate_n={n}")),
             mean(&format!("calibrated_n={n}")),
+            mean(&format!("luminance_n={n}")),
         ) {
             println!(
-                "  n = {n:>2}: estimate {:7.1} ns, calibrated {:7.1} ns, ratio {:.3}",
-                e,
-                c,
-                c / e
+                "  n = {n:>2}: estimate {e:7.1} ns, calibrated (RGB) {c:7.1} ns (ratio {:.3}), \
+                 luminance σ {y:7.1} ns (ratio {:.3})",
+                c / e,
+                y / e
             );
         }
     }

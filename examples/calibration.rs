@@ -7,7 +7,9 @@
 //!   the same map with the compact lights split out (`env = <map>+split`: BMC on the remainder,
 //!   the lights integrated by the split's rule),
 //!
-//! diffuse and glossy (the studies' lobe), n = 20 / 40 / 80, Sobol points (cosine map), the
+//! diffuse and glossy (the studies' lobe), n = 20 / 40 / 80, Sobol points (cosine map; for the
+//! glossy measure pushed through the lobe's vMF warp, the default renderer's lobe-adapted
+//! directions), the
 //! crate's default prior (`EnvironmentPrior`, SG-mixture mean, held-out hyperparameter rule).
 //! Methods: `plan` (the plan's fixed-σf² σ), `ml` (ML-rescaled Gaussian σ), `student_t`
 //! (`Calibrator::default()`, ν = n), `eb` (inverse-gamma prior by empirical Bayes on the
@@ -22,7 +24,8 @@
 //! (`env,measure,n,method,coverage_1sigma,coverage_2sigma,median_abs_z`), `reliability.png`
 //! (+ `.csv`), `refinement.csv`; the tables on stdout.
 //!
-//! Run: `cargo run --release --example calibration [-- --quick] [--maps DIR] [--normals N]`.
+//! Run: `cargo run --release --example calibration [-- --quick] [--maps DIR] [--normals N]
+//! [--out DIR]`; an unknown flag is an error with the usage.
 
 mod common;
 
@@ -37,6 +40,8 @@ use adaptive_bmc::hyper::fibonacci_sphere;
 use adaptive_bmc::lights::{LatLongMap, LightSplit, Reconstruction, SplitOptions};
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::refine::LUMINANCE;
+use adaptive_bmc::warp::LobeWarp;
+use clap::Parser;
 use common::envmap::EnvMap;
 use common::metrics::ErrorStats;
 use common::plot::{write_plot, PlotSpec, Series, PALETTE};
@@ -50,54 +55,62 @@ const METHODS: [&str; 5] = ["default", "student_t", "eb", "ml", "plan"];
 /// Nominal levels of the reliability plot.
 const LEVELS: [f64; 10] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.683, 0.8, 0.9, 0.954];
 
+/// Command line (clap, as the other examples).
+#[derive(Parser, Debug)]
+#[command(about = "Calibration study of the BMC error bars (docs/calibration.md)")]
 struct Args {
+    /// The bundled maps and fewer shading points (a run under 2 minutes after the build).
+    #[arg(long)]
+    quick: bool,
+    /// Folder of .hdr/.exr maps (default: $ABMC_MAP_DIR or /work/shared/data/envmaps; with
+    /// --quick the bundled maps).
+    #[arg(long)]
+    maps: Option<PathBuf>,
+    /// Study shading points (Fibonacci normals); default 1024, or 128 with --quick.
+    #[arg(long)]
+    normals: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "out/calibration")]
+    out: PathBuf,
+}
+
+/// The resolved settings of a run.
+struct Settings {
     quick: bool,
     maps: PathBuf,
     normals: usize,
     out: PathBuf,
 }
 
-fn args() -> Args {
-    let mut a = Args {
-        quick: false,
-        maps: std::env::var_os(common::envmap::MAP_DIR_ENV)
-            .map_or_else(|| "/work/shared/data/envmaps".into(), Into::into),
-        normals: 0,
-        out: "out/calibration".into(),
+fn args() -> Settings {
+    let a = Args::parse();
+    let maps = if a.quick {
+        common::envmap::bundled_dir()
+    } else {
+        a.maps.unwrap_or_else(|| {
+            std::env::var_os(common::envmap::MAP_DIR_ENV)
+                .map_or_else(|| "/work/shared/data/envmaps".into(), Into::into)
+        })
     };
-    let v: Vec<String> = std::env::args().skip(1).collect();
-    let mut i = 0;
-    while i < v.len() {
-        match v[i].as_str() {
-            "--quick" => a.quick = true,
-            "--maps" => {
-                a.maps = v.get(i + 1).expect("--maps DIR").into();
-                i += 1;
-            }
-            "--normals" => {
-                a.normals = v
-                    .get(i + 1)
-                    .and_then(|s| s.parse().ok())
-                    .expect("--normals N");
-                i += 1;
-            }
-            "--out" => {
-                a.out = v.get(i + 1).expect("--out DIR").into();
-                i += 1;
-            }
-            other => {
-                panic!("unknown argument {other} (--quick, --maps DIR, --normals N, --out DIR)")
-            }
+    Settings {
+        quick: a.quick,
+        maps,
+        normals: a.normals.unwrap_or(if a.quick { 128 } else { 1024 }),
+        out: a.out,
+    }
+}
+
+/// The directions of the default renderer configuration (`abmc_env`, THEORY §11.6) for a
+/// measure: the cosine set itself for the diffuse measure; for a glossy measure the set pushed
+/// through the folded vMF warp of its lobe (as `examples/common/lobe.rs` does per view bin).
+fn lobe_adapted(measure: &SgMeasure, set: &PointSet) -> PointSet {
+    match measure.terms() {
+        [t] if t.lobe.sharpness() > 0.0 => {
+            let warp = LobeWarp::vmf(t.lobe.axis(), t.lobe.sharpness()).unwrap();
+            warp.warp_set(set, HemisphereMap::Cosine).unwrap().0
         }
-        i += 1;
+        _ => set.clone(),
     }
-    if a.quick {
-        a.maps = common::envmap::bundled_dir();
-    }
-    if a.normals == 0 {
-        a.normals = if a.quick { 128 } else { 1024 };
-    }
-    a
 }
 
 /// One z sample: the error and the estimate it belongs to (for the reliability curve).
@@ -381,7 +394,9 @@ fn main() {
             let pts = Sobol::new(HemisphereMap::Cosine).generate(n).unwrap();
             let prior = EnvironmentPrior::from_fn(f, &pts, &EnvPriorOptions::default()).unwrap();
             for (k, (mname, m)) in measures.iter().enumerate() {
-                let plan = prior.plan((*m).clone(), vec![pts.clone()]).unwrap();
+                let plan = prior
+                    .plan((*m).clone(), vec![lobe_adapted(m, &pts)])
+                    .unwrap();
                 let offset = |fr: &Frame| {
                     env.split
                         .as_ref()
@@ -415,7 +430,8 @@ fn main() {
         let prior = EnvironmentPrior::from_fn(f, &pts, &EnvPriorOptions::default()).unwrap();
         let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
         for (k, (mname, m)) in measures.iter().enumerate() {
-            let plan = prior.plan((*m).clone(), levels.clone()).unwrap();
+            let lv = levels.iter().map(|l| lobe_adapted(m, l)).collect();
+            let plan = prior.plan((*m).clone(), lv).unwrap();
             let cal = fit_environment(&plan, 1, m, f, &held).unwrap();
             struct Pt {
                 e1: DVec3,

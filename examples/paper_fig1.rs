@@ -112,6 +112,15 @@ struct Args {
     /// Only these point sets (comma-separated: sobol, fibonacci, optimized); default all.
     #[arg(long, value_delimiter = ',')]
     point_sets: Option<Vec<String>>,
+    /// Also render `abmc_env` with error-targeted refinement (calibrated σ above a relative or
+    /// absolute target) at the colour-entropy row's total samples: rows `abmc_env_sigma_rel`,
+    /// `abmc_env_sigma_abs` of the main configuration (docs/calibration.md).
+    #[arg(long)]
+    error_target: bool,
+    /// Skip `abmc_env_errormap.png` (the σ plans of the glossy lobes need their prior variances,
+    /// one double integral per view bin: ~30–140 s per map on the shared 2 cores).
+    #[arg(long)]
+    no_error_map: bool,
 }
 
 /// `--prior-mean`.
@@ -348,6 +357,25 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
 
         if cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
             write_images(&out, &ctx, &images, &mask)?;
+            // The calibrated error bars of abmc_env (examples/common/errormap.rs).
+            if !args.no_error_map || args.error_target {
+                let env = &images
+                    .iter()
+                    .find(|(n, _)| *n == "abmc_env")
+                    .expect("rendered");
+                for t in common::errormap::run(
+                    &out,
+                    &ctx.name,
+                    &ss,
+                    &split_plans,
+                    &mask,
+                    &env.1,
+                    &ctx.reference,
+                    args.error_target,
+                )? {
+                    rows.push(row(&ctx, t.name, cfg, &t.image, &t.mask, t.seconds));
+                }
+            }
         }
         report_per_material(&ctx, cfg, &images);
         if cfg.n1 == 10 {

@@ -55,6 +55,7 @@ use crate::hyper::{fibonacci_sphere, TrainingSet};
 use crate::measure::{Measure, SgMeasure};
 use crate::points::{PointSet, SampleDensity};
 use crate::quadrature::BmcQuadrature;
+use crate::refine::LUMINANCE;
 
 /// What a calibrated σ needs from one shading point's samples (see
 /// [`Quadrature::scale_statistics`]).
@@ -435,6 +436,69 @@ impl Calibrator {
         })
     }
 
+    /// The calibrated estimate of the **luminance** integral `I_Y = Σ_c w_c I_c` only
+    /// (`w` = [`LUMINANCE`], Rec. 709): what a refinement decision or an error map needs, at a
+    /// third of the triangular solves of [`calibrate`](Self::calibrate). The residuals are
+    /// combined first, `r_Y = w · (Y − F̄)`, and `q_Y = ‖L⁻¹ r_Y‖²` takes one forward
+    /// substitution (`n²/2` multiply-adds, split over four accumulators).
+    ///
+    /// What it assumes: the luminance `w · f` of the radiance is a GP with the plan's kernel
+    /// shape and an unknown amplitude. That holds whenever the three channels are GPs with the
+    /// plan's kernel, whatever their amplitudes and cross-correlation (a linear combination of
+    /// such GPs is one), so under the model `(I_Y − Î_Y)/s_Y` is exactly `t_ν`, `ν = 2α + n`,
+    /// `s_Y² = c² · V (2β + q_Y) / ν`. The scale prior's `β` and the inflation `c` are used as
+    /// fitted on the channels (in units of the plan's σf²): exact for the non-informative
+    /// default; a fitted calibrator treats the luminance as one more channel.
+    ///
+    /// # Errors
+    /// As [`Quadrature::estimate_rgb`]; [`Error::Missing`] for a plan built
+    /// `with_variance(false)`; [`Error::TooFewSamples`] for fewer than 2 samples.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use adaptive_bmc::calibration::Calibrator;
+    /// use adaptive_bmc::refine::LUMINANCE;
+    /// let prior = GpPrior::new(SeKernel::new(0.5, 1.0)?, ConstantMean::grey(0.0));
+    /// let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0)?)
+    ///     .level(Sobol::new(HemisphereMap::Cosine).generate(40)?)
+    ///     .build()?;
+    /// let values: Vec<_> = plan.directions().iter().map(|d| glam::DVec3::splat(1.0 + d.z)).collect();
+    /// let y = Calibrator::default().calibrate_luminance(&plan, &values)?;
+    /// let rgb = Calibrator::default().calibrate(&plan, &values)?;
+    /// // Grey radiance: the luminance σ is each channel's σ.
+    /// assert!((y.std_dev() - rgb.std_dev().x).abs() <= 1e-12 * rgb.std_dev().x);
+    /// assert!((y.mean - rgb.mean.dot(LUMINANCE)).abs() < 1e-12);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn calibrate_luminance<K, M, F>(
+        &self,
+        plan: &BmcQuadrature<K, M, F>,
+        values: &[DVec3],
+    ) -> Result<Estimate<f64>>
+    where
+        K: Send + Sync,
+        M: Send + Sync,
+        F: Send + Sync,
+    {
+        let estimate = plan.estimate_rgb(values)?;
+        let level = crate::estimate::level_for_len(plan.level_ends(), values.len())?;
+        let variance = plan.variance(level)?;
+        let mut r: Vec<f64> = values
+            .iter()
+            .zip(plan.mean_at_points())
+            .map(|(y, m)| (*y - *m).dot(LUMINANCE))
+            .collect();
+        let q = plan.factor().forward_norm2(&mut r);
+        let (nu, s2) = self.student_t(values.len(), 0, DVec3::splat(q), variance)?;
+        Ok(Estimate {
+            mean: estimate.mean.dot(LUMINANCE),
+            variance: s2.x,
+            dof: Some(nu),
+            variance_clamped: estimate.variance_clamped,
+        })
+    }
+
     /// Fits the calibrator on held-out shading points with accurate references (an automatic
     /// rule, run once per scene and plan like the hyperparameter rule):
     ///
@@ -547,9 +611,7 @@ impl Default for HeldOutOptions {
 /// the SG-mixture-mean plan of [`EnvironmentPrior::plan`](crate::envprior::EnvironmentPrior::plan).
 ///
 /// # Errors
-/// [`Error::LevelOutOfRange`]; [`Error::InvalidParameter`] for `normals == 0`; as
-/// [`TrainingSet::from_fn`], [`TrainingSet::with_references`] and
-/// [`Calibrator::fit_held_out`].
+/// As [`fit_environment_levels`].
 pub fn fit_environment<Q: Quadrature>(
     plan: &MixtureControlVariate<Q>,
     level: usize,
@@ -557,8 +619,28 @@ pub fn fit_environment<Q: Quadrature>(
     f: impl Fn(DVec3) -> DVec3,
     options: &HeldOutOptions,
 ) -> Result<Calibrator> {
+    let mut fitted = fit_environment_levels(plan, &[level], measure, f, options)?;
+    Ok(fitted.remove(0))
+}
+
+/// [`fit_environment`] for several levels of one plan at once (one calibrator per entry of
+/// `levels`): the training normals, their samples (of the deepest level) and the dense-QMC
+/// references are computed once and shared, which is most of the cost.
+///
+/// # Errors
+/// [`Error::Empty`] for no levels; [`Error::LevelOutOfRange`]; [`Error::InvalidParameter`] for
+/// `normals == 0`; as [`TrainingSet::from_fn`], [`TrainingSet::with_references`] and
+/// [`Calibrator::fit_held_out`].
+pub fn fit_environment_levels<Q: Quadrature>(
+    plan: &MixtureControlVariate<Q>,
+    levels: &[usize],
+    measure: &SgMeasure,
+    f: impl Fn(DVec3) -> DVec3,
+    options: &HeldOutOptions,
+) -> Result<Vec<Calibrator>> {
     let base = plan.base();
-    if level == 0 || level > base.num_levels() {
+    let deepest = *levels.iter().max().ok_or(Error::Empty { what: "levels" })?;
+    if let Some(&level) = levels.iter().find(|&&l| l == 0 || l > base.num_levels()) {
         return Err(Error::LevelOutOfRange {
             level,
             levels: base.num_levels(),
@@ -571,9 +653,10 @@ pub fn fit_environment<Q: Quadrature>(
             reason: "need at least one training normal",
         });
     }
-    let n = base.level_end(level);
-    let points =
-        PointSet::from_directions(base.directions()[..n].to_vec(), SampleDensity::Unknown)?;
+    let points = PointSet::from_directions(
+        base.directions()[..base.level_end(deepest)].to_vec(),
+        SampleDensity::Unknown,
+    )?;
     let normals = fibonacci_sphere(options.normals, 0.5);
     let training = TrainingSet::from_fn(&points, &normals, &f)?.with_references(
         measure,
@@ -584,19 +667,24 @@ pub fn fit_environment<Q: Quadrature>(
     let references = training.references().ok_or(Error::Missing {
         what: "training references",
     })?;
-    let mut held = Vec::with_capacity(training.len());
-    for (h, &reference) in references.iter().enumerate() {
-        let at = plan.at(training.frame(h));
-        let mut values = training.values(h).to_vec();
-        // The training values cover levels 1..=level; pad nothing: `n` is that level's end.
-        values.truncate(n);
-        held.push(HeldOut {
-            estimate: at.estimate_rgb(&values)?,
-            stats: at.scale_statistics(&values)?,
-            reference,
-        });
-    }
-    Calibrator::fit_held_out(&held)
+    levels
+        .iter()
+        .map(|&level| {
+            // The training values cover levels 1..=deepest; level `level` uses the first `n`.
+            let n = base.level_end(level);
+            let mut held = Vec::with_capacity(training.len());
+            for (h, &reference) in references.iter().enumerate() {
+                let at = plan.at(training.frame(h));
+                let values = &training.values(h)[..n];
+                held.push(HeldOut {
+                    estimate: at.estimate_rgb(values)?,
+                    stats: at.scale_statistics(values)?,
+                    reference,
+                });
+            }
+            Calibrator::fit_held_out(&held)
+        })
+        .collect()
 }
 
 /// Exact draws from a plan's GP prior: the values at the directions of levels `1..=level`

@@ -159,6 +159,34 @@ impl LowerFactor {
         norm2
     }
 
+    /// `‖L[..m, ..m]⁻¹ b‖²` for one right-hand side (`m = b.len()`, `b` overwritten by the
+    /// solution): the forward substitution with each row's dot product split over four
+    /// accumulators, so that the multiply-adds are not one dependent chain (the luminance-only
+    /// calibrated σ, [`crate::calibration::Calibrator::calibrate_luminance`]).
+    pub(crate) fn forward_norm2(&self, b: &mut [f64]) -> f64 {
+        let m = b.len();
+        debug_assert!(m <= self.n);
+        let mut norm2 = 0.0;
+        for i in 0..m {
+            let row = self.row(i);
+            let (done, rest) = b.split_at_mut(i);
+            let mut acc = [0.0f64; 4];
+            let (l4, lt) = row[..i].split_at(i - i % 4);
+            let (y4, yt) = done.split_at(i - i % 4);
+            for (l, y) in l4.chunks_exact(4).zip(y4.chunks_exact(4)) {
+                for k in 0..4 {
+                    acc[k] += l[k] * y[k];
+                }
+            }
+            let tail: f64 = lt.iter().zip(yt).map(|(l, y)| l * y).sum();
+            let s = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
+            let y = (rest[0] - s) / row[i];
+            rest[0] = y;
+            norm2 += y * y;
+        }
+        norm2
+    }
+
     /// Backward substitution `L[..m, ..m]ᵀ x = b` with `m = b.len()`, in place.
     pub(crate) fn backward(&self, b: &mut [f64]) {
         let m = b.len();

@@ -289,3 +289,62 @@ fn clamped_variance_is_reported() {
         }
     }
 }
+
+/// The luminance-only σ: `q_Y` equals the dense quadratic form `r_Yᵀ Q⁻¹ r_Y` (nalgebra solve of
+/// the plan's matrix rebuilt from the kernel), and on GP draws (three independent channels, so
+/// the luminance is a GP with the same kernel) the Student-t on `Y` covers at its level.
+#[test]
+fn luminance_sigma_is_exact_and_covers_gp_draws() {
+    use adaptive_bmc::kernel::Kernel;
+    use adaptive_bmc::refine::LUMINANCE;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    for &n in &[10usize, 40] {
+        let p = plan(&[n], 0.5, 0.3);
+        let sampler = GpSampler::new(&p, 1).unwrap();
+        let dirs = p.directions();
+        let k = p.prior().kernel();
+        let noise = p.prior().noise_variance() + p.jitter() * k.variance();
+        let q = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+            k.eval(dirs[i], dirs[j]) + if i == j { noise } else { 0.0 }
+        });
+        let chol = q.cholesky().unwrap();
+        let v = p.variance(1).unwrap();
+        let q1 = student_t_quantile(0.5 + 0.5 * ONE_SIGMA, n as f64);
+        let (mut hit, mut total) = (0usize, 0usize);
+        for draw in 0..3000 {
+            let scale = 10f64.powf(rng.random_range(-1.0..1.0));
+            let (y, exact) = sampler.draw(scale, &mut rng).unwrap();
+            let e = Calibrator::default().calibrate_luminance(&p, &y).unwrap();
+            assert_eq!(e.dof, Some(n as f64));
+            if draw < 5 {
+                let r =
+                    nalgebra::DVector::from_fn(n, |i, _| (y[i] - DVec3::splat(0.3)).dot(LUMINANCE));
+                let dense = r.dot(&chol.solve(&r));
+                let s2 = v * dense / n as f64;
+                assert!(
+                    (e.variance / s2 - 1.0).abs() < 1e-9,
+                    "n = {n}: {} vs {s2}",
+                    e.variance
+                );
+            }
+            let z = (e.mean - exact.dot(LUMINANCE)) / e.std_dev();
+            hit += usize::from(z.abs() <= q1);
+            total += 1;
+        }
+        let cov = hit as f64 / total as f64;
+        // 3000 draws: binomial sd ≈ 0.0085.
+        assert!((cov - ONE_SIGMA).abs() < 0.03, "n = {n}: {cov}");
+    }
+    let p = BmcQuadrature::builder(
+        GpPrior::new(SeKernel::new(0.5, 1.0).unwrap(), ConstantMean::grey(0.0)),
+        SgMeasure::diffuse(1.0).unwrap(),
+    )
+    .level(Sobol::new(HemisphereMap::Cosine).generate(8).unwrap())
+    .with_variance(false)
+    .build()
+    .unwrap();
+    assert!(matches!(
+        Calibrator::default().calibrate_luminance(&p, &[DVec3::ONE; 8]),
+        Err(adaptive_bmc::Error::Missing { .. })
+    ));
+}

@@ -32,6 +32,7 @@ pub mod abmc;
 pub mod csvout;
 pub mod envmap;
 pub mod envsampling;
+pub mod errormap;
 pub mod hdrimage;
 pub mod heatmap;
 pub mod image_out;
