@@ -228,22 +228,25 @@ fn golden_max(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, tol: f64) -> f64 {
 /// Turns a plan's estimate and the residuals' quadratic form into a calibrated Student-t
 /// estimate (module docs): `ν = 2α + n` (`− 1` with a GLS mean), per channel
 /// `s_c² = c² · V (2β + q_c) / ν`, with `c` an inflation factor (1 unless fitted by
-/// [`fit_held_out`](Self::fit_held_out)).
+/// [`fit_held_out`](Self::fit_held_out)); with a pooling exponent `γ ≠ 1` the scale is
+/// `c · s_c · (s_c / s̄_c)^(γ − 1)` instead ([`with_pooling`](Self::with_pooling)).
 ///
-/// The default is the non-informative prior without inflation: exact for draws from the GP.
+/// The default is the non-informative prior without inflation or pooling: exact for draws from
+/// the GP.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Calibrator {
     prior: ScalePrior,
     inflation: f64,
+    /// The pooling exponent γ (1: the point's own scale).
+    pooling: f64,
+    /// The typical scale `s̄_c` per channel the point's scale is pooled towards.
+    pool_scale: DVec3,
 }
 
 impl Default for Calibrator {
     fn default() -> Self {
-        Self {
-            prior: ScalePrior::NON_INFORMATIVE,
-            inflation: 1.0,
-        }
+        Self::new(ScalePrior::NON_INFORMATIVE)
     }
 }
 
@@ -270,7 +273,48 @@ impl Calibrator {
         Self {
             prior,
             inflation: 1.0,
+            pooling: 1.0,
+            pool_scale: DVec3::ZERO,
         }
+    }
+
+    /// The same calibrator with partial pooling of the per-point scale towards a typical scale:
+    /// `s_c ↦ s_c · (s_c / s̄_c)^(γ − 1)` before the inflation (`γ = 1`: the point's own scale,
+    /// `γ = 0`: the same scale `s̄_c` at every point; the luminance path pools towards
+    /// `w · s̄`). [`fit_held_out`](Self::fit_held_out) fits γ with `s̄` the geometric mean of the
+    /// held-out scales.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] unless `exponent ∈ [0, 2]` and every `scale` entry is finite
+    /// and > 0.
+    pub fn with_pooling(mut self, exponent: f64, scale: DVec3) -> Result<Self> {
+        if !(exponent.is_finite() && (0.0..=2.0).contains(&exponent)) {
+            return Err(Error::InvalidParameter {
+                name: "pooling exponent",
+                value: exponent,
+                reason: "must be in [0, 2]",
+            });
+        }
+        if let Some(&v) = scale
+            .to_array()
+            .iter()
+            .find(|v| !(v.is_finite() && **v > 0.0))
+        {
+            return Err(Error::InvalidParameter {
+                name: "pooling scale",
+                value: v,
+                reason: "must be finite and > 0",
+            });
+        }
+        self.pooling = exponent;
+        self.pool_scale = scale;
+        Ok(self)
+    }
+
+    /// The pooling exponent γ (1 without pooling).
+    #[must_use]
+    pub fn pooling(&self) -> f64 {
+        self.pooling
     }
 
     /// The same calibrator with every σ multiplied by `factor`.
@@ -301,13 +345,15 @@ impl Calibrator {
         self.inflation
     }
 
-    /// The degrees of freedom `2α + n − mean_dof` and the per-channel squared scale.
+    /// The degrees of freedom `2α + n − mean_dof` and the per-channel squared scale, pooled
+    /// towards `pool_scale` (per entry).
     fn student_t(
         &self,
         samples: usize,
         mean_dof: usize,
         quad_form: DVec3,
         variance: f64,
+        pool_scale: DVec3,
     ) -> Result<(f64, DVec3)> {
         let resid = samples.saturating_sub(mean_dof);
         if (resid as f64) < MIN_DOF {
@@ -318,10 +364,17 @@ impl Calibrator {
             });
         }
         let nu = 2.0 * self.prior.alpha + resid as f64;
-        let s2 = (quad_form + DVec3::splat(2.0 * self.prior.beta))
-            * (variance / nu)
-            * (self.inflation * self.inflation);
-        Ok((nu, s2.max(DVec3::ZERO)))
+        let mut s2 =
+            ((quad_form + DVec3::splat(2.0 * self.prior.beta)) * (variance / nu)).max(DVec3::ZERO);
+        if self.pooling != 1.0 {
+            for c in 0..3 {
+                let bar2 = pool_scale[c] * pool_scale[c];
+                if s2[c] > 0.0 && bar2 > 0.0 {
+                    s2[c] *= (s2[c] / bar2).powf(self.pooling - 1.0);
+                }
+            }
+        }
+        Ok((nu, s2 * (self.inflation * self.inflation)))
     }
 
     /// The calibrated estimate from a plan's estimate and the statistics of the same samples:
@@ -334,7 +387,13 @@ impl Calibrator {
         estimate: Estimate<DVec3>,
         stats: &ScaleStatistics,
     ) -> Result<Estimate<DVec3>> {
-        let (nu, s2) = self.student_t(stats.samples, 0, stats.quad_form, stats.variance)?;
+        let (nu, s2) = self.student_t(
+            stats.samples,
+            0,
+            stats.quad_form,
+            stats.variance,
+            self.pool_scale,
+        )?;
         Ok(Estimate {
             mean: estimate.mean,
             variance: s2,
@@ -427,7 +486,7 @@ impl Calibrator {
         }
         let q = (stats.quad_form - cross * cross / uu).max(DVec3::ZERO);
         let v = stats.variance + gap * gap / uu;
-        let (nu, s2) = self.student_t(n, 1, q, v)?;
+        let (nu, s2) = self.student_t(n, 1, q, v, self.pool_scale)?;
         Ok(Estimate {
             mean,
             variance: s2,
@@ -490,7 +549,13 @@ impl Calibrator {
             .map(|(y, m)| (*y - *m).dot(LUMINANCE))
             .collect();
         let q = plan.factor().forward_norm2(&mut r);
-        let (nu, s2) = self.student_t(values.len(), 0, DVec3::splat(q), variance)?;
+        let (nu, s2) = self.student_t(
+            values.len(),
+            0,
+            DVec3::splat(q),
+            variance,
+            DVec3::splat(self.pool_scale.dot(LUMINANCE)),
+        )?;
         Ok(Estimate {
             mean: estimate.mean.dot(LUMINANCE),
             variance: s2.x,
@@ -507,8 +572,14 @@ impl Calibrator {
     /// 2. the inflation `c` whose intervals `Î ± c·s` and `Î ± 2c·s` cover the held-out
     ///    references as closely as the model says they should (`P(|t_ν| ≤ 1)` and
     ///    `P(|t_ν| ≤ 2)`, ≈ 0.683 and 0.954), in least squares over the two coverages; channels
-    ///    with a zero reference are skipped. With heavy-tailed errors no single `c` matches both,
-    ///    and the fit splits the difference (1σ over-covers, 2σ under-covers).
+    ///    with a zero reference are skipped;
+    /// 3. jointly with `c`, the pooling exponent `γ ∈ {0, 0.05, …, 1.5}` of
+    ///    [`with_pooling`](Self::with_pooling), towards the geometric mean `s̄_c` of the held-out
+    ///    scales: one factor `c` only rescales the |z| distribution, but when the per-point
+    ///    scales rank the errors too strongly (light tails: 2σ over-covers) or too weakly (heavy
+    ///    tails) no `c` matches both coverages; γ changes the distribution's shape. A move of γ
+    ///    by 0.5 from 1 must buy a loss reduction of at least the coverages' binomial variance,
+    ///    so γ stays 1 where the model's own shape fits (GP draws).
     ///
     /// Step 2 is what makes the σ honest when the GP is misspecified (sun and lamp maps: samples
     /// that miss a light give a small `q` but a large error); it needs references accurate to a
@@ -535,51 +606,98 @@ impl Calibrator {
             .flat_map(|p| p.stats.quad_form.to_array())
             .collect();
         let base = Self::new(ScalePrior::fit(&qs, n)?);
-        let mut ratios = Vec::with_capacity(3 * points.len());
+        // (|error|, base scale, channel) of every usable channel.
+        let mut pairs: Vec<(f64, f64, usize)> = Vec::with_capacity(3 * points.len());
         for p in points {
             let e = base.apply(p.estimate, &p.stats)?;
             let s = e.std_dev();
             for c in 0..3 {
                 let err = (p.estimate.mean[c] - p.reference[c]).abs();
                 if p.reference[c] != 0.0 && s[c] > 0.0 && err.is_finite() {
-                    ratios.push(err / s[c]);
+                    pairs.push((err, s[c], c));
                 }
             }
         }
-        if ratios.is_empty() {
+        if pairs.is_empty() {
             return Err(Error::InvalidParameter {
                 name: "held-out points",
                 value: 0.0,
                 reason: "no channel has a positive scale and a non-zero reference",
             });
         }
+        // The typical scale per channel: the geometric mean of the held-out scales (a channel
+        // without any takes the others' mean).
+        let mut log_sum = [0.0f64; 3];
+        let mut count = [0usize; 3];
+        for &(_, s, c) in &pairs {
+            log_sum[c] += s.ln();
+            count[c] += 1;
+        }
+        let all = (log_sum.iter().sum::<f64>() / pairs.len() as f64).exp();
+        let scale = DVec3::from_array(std::array::from_fn(|c| {
+            if count[c] > 0 {
+                (log_sum[c] / count[c] as f64).exp()
+            } else {
+                all
+            }
+        }));
         let nu = 2.0 * base.prior.alpha + n as f64;
         // The model's own coverage of ±1 and ±2 scales (t_ν: ≈ 0.683 / 0.954 for large ν).
         let p1 = 2.0 * student_t_cdf(1.0, nu) - 1.0;
         let p2 = 2.0 * student_t_cdf(2.0, nu) - 1.0;
-        ratios.sort_by(f64::total_cmp);
-        let m = ratios.len() as f64;
-        let share = |x: f64| ratios.partition_point(|&r| r <= x) as f64 / m;
-        let loss = |c: f64| (share(c) - p1).powi(2) + (share(2.0 * c) - p2).powi(2);
-        // The loss is piecewise constant in c: scan a fine log grid, then take the midpoint (in
-        // log c) of the best run of grid points.
-        let grid: Vec<f64> = (0..=4000)
-            .map(|i| 10f64.powf(-4.0 + 8.0 * i as f64 / 4000.0))
-            .collect();
-        let losses: Vec<f64> = grid.iter().map(|&c| loss(c)).collect();
-        let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
-        let first = losses.iter().position(|&l| l == best).unwrap_or(0);
-        let last = first + losses[first..].iter().take_while(|&&l| l == best).count() - 1;
-        let c = (grid[first] * grid[last]).sqrt();
-        if !(c.is_finite() && c > 0.0) || share(f64::MAX) == 0.0 {
+        let m = pairs.len() as f64;
+        // A move of γ by 0.5 away from the model's γ = 1 must buy a loss reduction of at least
+        // the binomial variance of the two held-out coverages (so noise alone does not move it).
+        let noise = (p1 * (1.0 - p1) + p2 * (1.0 - p2)) / m;
+        let mut best = (f64::INFINITY, 1.0, 1.0);
+        for k in 0..=30 {
+            let gamma = 0.05 * k as f64;
+            let mut ratios: Vec<f64> = pairs
+                .iter()
+                .map(|&(err, s, c)| err / (s * (s / scale[c]).powf(gamma - 1.0)))
+                .collect();
+            let (c, loss) = best_inflation(&mut ratios, p1, p2);
+            let total = loss + noise * ((gamma - 1.0) / 0.5).powi(2);
+            if c.is_finite() && c > 0.0 && total < best.0 {
+                best = (total, gamma, c);
+            }
+        }
+        let (_, gamma, c) = best;
+        if !(c.is_finite() && c > 0.0) || !best.0.is_finite() {
             return Err(Error::InvalidParameter {
                 name: "held-out points",
                 value: c,
                 reason: "the held-out errors are not finite",
             });
         }
-        base.with_inflation(c)
+        let fitted = base.with_inflation(c)?;
+        if gamma == 1.0 {
+            Ok(fitted)
+        } else {
+            fitted.with_pooling(gamma, scale)
+        }
     }
+}
+
+/// The inflation `c` whose shares of `ratios ≤ c` and `≤ 2c` are closest to `p1` and `p2` in
+/// least squares, and that loss. The loss is piecewise constant in `c`: a fine log grid is
+/// scanned and the midpoint (in log c) of the best run of grid points taken. `ratios` is sorted.
+fn best_inflation(ratios: &mut [f64], p1: f64, p2: f64) -> (f64, f64) {
+    ratios.sort_by(f64::total_cmp);
+    let m = ratios.len() as f64;
+    let share = |x: f64| ratios.partition_point(|&r| r <= x) as f64 / m;
+    if ratios.is_empty() || share(f64::MAX) == 0.0 {
+        return (f64::NAN, f64::INFINITY);
+    }
+    let loss = |c: f64| (share(c) - p1).powi(2) + (share(2.0 * c) - p2).powi(2);
+    let grid: Vec<f64> = (0..=4000)
+        .map(|i| 10f64.powf(-4.0 + 8.0 * i as f64 / 4000.0))
+        .collect();
+    let losses: Vec<f64> = grid.iter().map(|&c| loss(c)).collect();
+    let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
+    let first = losses.iter().position(|&l| l == best).unwrap_or(0);
+    let last = first + losses[first..].iter().take_while(|&&l| l == best).count() - 1;
+    ((grid[first] * grid[last]).sqrt(), best)
 }
 
 /// Options of [`fit_environment`].
@@ -961,6 +1079,52 @@ mod tests {
     }
 
     #[test]
+    fn pooling_follows_the_shape_of_the_errors() {
+        // Errors of unit sd at every point while the reported scales are pure noise
+        // (log-normal, uncorrelated with the errors): the best σ is the same at every point, so
+        // the fit pools (γ well below 1; two coverages cannot tell γ = 0 from a mild remaining
+        // spread) and then covers like a Gaussian.
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let n = 40;
+        let points: Vec<HeldOut> = (0..2000)
+            .map(|_| {
+                let q = DVec3::from_array(std::array::from_fn(|_| {
+                    let g: f64 = StandardNormal.sample(&mut rng);
+                    n as f64 * (1.0 * g).exp()
+                }));
+                let err =
+                    DVec3::from_array(std::array::from_fn(|_| StandardNormal.sample(&mut rng)));
+                HeldOut {
+                    estimate: Estimate::new(DVec3::splat(10.0) + err, DVec3::ONE),
+                    stats: ScaleStatistics {
+                        samples: n,
+                        quad_form: q,
+                        variance: 1.0,
+                        variance_clamped: false,
+                    },
+                    reference: DVec3::splat(10.0),
+                }
+            })
+            .collect();
+        let fit = Calibrator::fit_held_out(&points).unwrap();
+        assert!(fit.pooling() <= 0.6, "{fit:?}");
+        let mut z: Vec<f64> = points
+            .iter()
+            .flat_map(|p| {
+                let e = fit.apply(p.estimate, &p.stats).unwrap();
+                let s = e.std_dev();
+                (0..3).map(move |c| (e.mean[c] - p.reference[c]).abs() / s[c])
+            })
+            .collect();
+        z.sort_by(f64::total_cmp);
+        let share = |x: f64| z.partition_point(|&v| v <= x) as f64 / z.len() as f64;
+        assert!((share(1.0) - ONE_SIGMA).abs() < 0.02, "{}", share(1.0));
+        assert!((share(2.0) - TWO_SIGMA).abs() < 0.015, "{}", share(2.0));
+    }
+
+    #[test]
     fn bad_inputs_are_typed_errors() {
         assert!(ScalePrior::new(-1.0, 1.0).is_err());
         assert!(ScalePrior::new(1.0, 0.0).is_err());
@@ -971,6 +1135,15 @@ mod tests {
         assert!(ScalePrior::fit(&[1.0, f64::NAN], 3).is_err());
         assert!(Calibrator::default().with_inflation(0.0).is_err());
         assert!(Calibrator::default().with_inflation(f64::NAN).is_err());
+        assert!(Calibrator::default()
+            .with_pooling(-0.1, DVec3::ONE)
+            .is_err());
+        assert!(Calibrator::default()
+            .with_pooling(0.5, DVec3::ZERO)
+            .is_err());
+        assert!(Calibrator::default()
+            .with_pooling(f64::NAN, DVec3::ONE)
+            .is_err());
         assert!(Calibrator::fit_held_out(&[]).is_err());
         let stats = ScaleStatistics {
             samples: 1,

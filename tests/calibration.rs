@@ -348,3 +348,46 @@ fn luminance_sigma_is_exact_and_covers_gp_draws() {
         Err(adaptive_bmc::Error::Missing { .. })
     ));
 }
+
+/// On held-out GP draws (the model holds) the fitted rule keeps the model's shape: the pooling
+/// exponent stays near 1 and the inflation near 1, and its coverage on fresh draws is the
+/// model's.
+#[test]
+fn held_out_fit_keeps_the_model_on_gp_draws() {
+    use adaptive_bmc::calibration::HeldOut;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(17);
+    let p = plan(&[30], 0.5, 0.3);
+    let sampler = GpSampler::new(&p, 1).unwrap();
+    let mut draw = |k: usize| -> Vec<HeldOut> {
+        (0..k)
+            .map(|_| {
+                let scale = 10f64.powf(rng.random_range(-1.0..1.0));
+                let (y, exact) = sampler.draw(scale, &mut rng).unwrap();
+                HeldOut {
+                    estimate: p.estimate_rgb(&y).unwrap(),
+                    stats: p.scale_statistics(&y).unwrap(),
+                    reference: exact,
+                }
+            })
+            .collect()
+    };
+    let fit = Calibrator::fit_held_out(&draw(1500)).unwrap();
+    assert!((fit.pooling() - 1.0).abs() <= 0.2, "{fit:?}");
+    assert!((fit.inflation() - 1.0).abs() < 0.1, "{fit:?}");
+    let fresh = draw(1500);
+    let q1 = fit
+        .apply(fresh[0].estimate, &fresh[0].stats)
+        .unwrap()
+        .dof
+        .unwrap();
+    let k1 = student_t_quantile(0.5 + 0.5 * ONE_SIGMA, q1);
+    let mut hit = 0usize;
+    for h in &fresh {
+        let e = fit.apply(h.estimate, &h.stats).unwrap();
+        for c in 0..3 {
+            hit += usize::from((e.mean[c] - h.reference[c]).abs() <= k1 * e.std_dev()[c]);
+        }
+    }
+    let cov = hit as f64 / (3 * fresh.len()) as f64;
+    assert!((cov - ONE_SIGMA).abs() < 0.035, "{cov}");
+}
