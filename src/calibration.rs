@@ -663,7 +663,7 @@ impl Calibrator {
             }
         }
         let (_, gamma, c) = best;
-        if !(c.is_finite() && c > 0.0) || !best.0.is_finite() {
+        if !(c.is_finite() && c > 0.0 && best.0.is_finite()) {
             return Err(Error::InvalidParameter {
                 name: "held-out points",
                 value: c,
