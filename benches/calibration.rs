@@ -9,7 +9,7 @@
 //!   forward substitution of the combined residual, four accumulators per row).
 //!
 //! The ratios `calibrated / estimate` of this run are printed at the end (from criterion's
-//! estimates). Run: `cargo bench --bench calibration` (< 1 min).
+//! estimates), and again from interleaved batches (robust to a loaded machine). Run: `cargo bench --bench calibration` (< 1 min).
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -23,6 +23,17 @@ use support::{shading_points, LatLong};
 
 const SIZES: [usize; 3] = [16, 40, 80];
 
+/// The diffuse plan of the bench (ℓ = 0.4, σn² = 1e-3 σf², constant mean, Sobol cosine points).
+fn plan(n: usize) -> BmcQuadrature {
+    let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.3))
+        .with_noise_variance(1e-3)
+        .unwrap();
+    BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0).unwrap())
+        .level(Sobol::new(HemisphereMap::Cosine).generate(n).unwrap())
+        .build()
+        .unwrap()
+}
+
 fn bench_calibration(c: &mut Criterion) {
     let map = LatLong::synthetic();
     let frames: Vec<Frame> = shading_points()
@@ -35,13 +46,7 @@ fn bench_calibration(c: &mut Criterion) {
         .measurement_time(Duration::from_millis(1500))
         .sample_size(20);
     for n in SIZES {
-        let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.3))
-            .with_noise_variance(1e-3)
-            .unwrap();
-        let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0).unwrap())
-            .level(Sobol::new(HemisphereMap::Cosine).generate(n).unwrap())
-            .build()
-            .unwrap();
+        let plan = plan(n);
         let cal = Calibrator::default();
         let mut values: Vec<DVec3> = Vec::with_capacity(n);
         let mut k = 0usize;
@@ -79,6 +84,59 @@ fn bench_calibration(c: &mut Criterion) {
     group.finish();
 }
 
+/// Interleaved ratios, robust to a loaded machine: batches of the three variants over the 256
+/// shading points alternate (estimate, calibrated, luminance, estimate, …) 200 times, and the
+/// median over batches of each variant's time over the neighbouring estimate batch is printed
+/// (adjacent batches see the same load).
+fn interleaved(_: &mut Criterion) {
+    let map = LatLong::synthetic(512, 256);
+    let frames = frames();
+    println!("\ninterleaved batches (median ratio to the estimate, 200 × 256 points):");
+    for n in SIZES {
+        let plan = plan(n);
+        let cal = Calibrator::default();
+        let mut values: Vec<DVec3> = Vec::with_capacity(n);
+        let mut batch = |variant: usize| {
+            let t = std::time::Instant::now();
+            for f in &frames {
+                values.clear();
+                values.extend(plan.directions().iter().map(|&d| map.lookup(f.to_world(d))));
+                match variant {
+                    0 => {
+                        black_box(plan.estimate_rgb(&values).unwrap());
+                    }
+                    1 => {
+                        black_box(cal.calibrate(&plan, &values).unwrap());
+                    }
+                    _ => {
+                        black_box(cal.calibrate_luminance(&plan, &values).unwrap());
+                    }
+                }
+            }
+            t.elapsed().as_secs_f64()
+        };
+        let (mut rgb, mut lum) = (Vec::new(), Vec::new());
+        for _ in 0..200 {
+            let e0 = batch(0);
+            let c = batch(1);
+            let y = batch(2);
+            let e1 = batch(0);
+            let e = 0.5 * (e0 + e1);
+            rgb.push(c / e);
+            lum.push(y / e);
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        println!(
+            "  n = {n:>2}: calibrated (RGB) {:.3}, luminance σ {:.3}",
+            median(&mut rgb),
+            median(&mut lum)
+        );
+    }
+}
+
 /// Prints `calibrated / estimate` per n from this run's criterion estimates.
 fn report(_: &mut Criterion) {
     let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -107,5 +165,5 @@ fn report(_: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench_calibration, report);
+criterion_group!(benches, bench_calibration, report, interleaved);
 criterion_main!(benches);

@@ -114,13 +114,15 @@ struct Args {
     point_sets: Option<Vec<String>>,
     /// Also render `abmc_env` with error-targeted refinement (calibrated σ above a relative or
     /// absolute target) at the colour-entropy row's total samples: rows `abmc_env_sigma_rel`,
-    /// `abmc_env_sigma_abs` of the main configuration (docs/calibration.md).
+    /// `abmc_env_sigma_abs` of the main configuration (docs/calibration.md); implies
+    /// `--error-map`.
     #[arg(long)]
     error_target: bool,
-    /// Skip `abmc_env_errormap.png` (the σ plans of the glossy lobes need their prior variances,
-    /// one double integral per view bin: ~30–140 s per map on the shared 2 cores).
+    /// Write `abmc_env_errormap.png` (calibrated σ next to the true error) for the main
+    /// configuration. Off by default: the σ plans of the glossy lobes need their prior
+    /// variances, one double integral per view bin (minutes per map on a loaded 2-core machine).
     #[arg(long)]
-    no_error_map: bool,
+    error_map: bool,
 }
 
 /// `--prior-mean`.
@@ -358,7 +360,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         if cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
             write_images(&out, &ctx, &images, &mask)?;
             // The calibrated error bars of abmc_env (examples/common/errormap.rs).
-            if !args.no_error_map || args.error_target {
+            if args.error_map || args.error_target {
                 let env = &images
                     .iter()
                     .find(|(n, _)| *n == "abmc_env")
