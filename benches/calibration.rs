@@ -34,12 +34,17 @@ fn plan(n: usize) -> BmcQuadrature {
         .unwrap()
 }
 
-fn bench_calibration(c: &mut Criterion) {
-    let map = LatLong::synthetic();
-    let frames: Vec<Frame> = shading_points()
+/// The shading frames of the bench (the normals of the shared shading points).
+fn frames() -> Vec<Frame> {
+    shading_points()
         .iter()
         .map(|(n, _)| Frame::from_normal(*n).unwrap())
-        .collect();
+        .collect()
+}
+
+fn bench_calibration(c: &mut Criterion) {
+    let map = LatLong::synthetic();
+    let frames = frames();
     let mut group = c.benchmark_group("calibration");
     group
         .warm_up_time(Duration::from_millis(300))
@@ -89,7 +94,7 @@ fn bench_calibration(c: &mut Criterion) {
 /// median over batches of each variant's time over the neighbouring estimate batch is printed
 /// (adjacent batches see the same load).
 fn interleaved(_: &mut Criterion) {
-    let map = LatLong::synthetic(512, 256);
+    let map = LatLong::synthetic();
     let frames = frames();
     println!("\ninterleaved batches (median ratio to the estimate, 200 × 256 points):");
     for n in SIZES {
@@ -100,16 +105,20 @@ fn interleaved(_: &mut Criterion) {
             let t = std::time::Instant::now();
             for f in &frames {
                 values.clear();
-                values.extend(plan.directions().iter().map(|&d| map.lookup(f.to_world(d))));
+                values.extend(
+                    plan.directions()
+                        .iter()
+                        .map(|&d| map.lookup64(f.to_world(d))),
+                );
                 match variant {
                     0 => {
-                        black_box(plan.estimate_rgb(&values).unwrap());
+                        let _ = black_box(plan.estimate_rgb(&values).unwrap());
                     }
                     1 => {
-                        black_box(cal.calibrate(&plan, &values).unwrap());
+                        let _ = black_box(cal.calibrate(&plan, &values).unwrap());
                     }
                     _ => {
-                        black_box(cal.calibrate_luminance(&plan, &values).unwrap());
+                        let _ = black_box(cal.calibrate_luminance(&plan, &values).unwrap());
                     }
                 }
             }

@@ -369,7 +369,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
                     &out,
                     &ctx.name,
                     &ss,
-                    &split_plans,
+                    split_plans,
                     &mask,
                     &env.1,
                     &ctx.reference,
