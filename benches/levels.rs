@@ -4,8 +4,9 @@
 //! samples (view-independent, diffuse). Run: `cargo bench --bench levels`.
 
 use adaptive_bmc::prelude::*;
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use glam::DVec3;
+use std::hint::black_box;
 use std::time::Duration;
 
 mod support;
