@@ -746,17 +746,22 @@ fn weights_for(
     Some(w)
 }
 
+/// The estimate of held-out integral `h` with weights `w`: its prior-mean integral plus `wᵀ r_h`.
+fn held_out_estimate(ho: &HeldOut, w: &[f64], h: usize) -> DVec3 {
+    ho.mean_integrals[h]
+        + w.iter()
+            .zip(&ho.residuals[h])
+            .map(|(wi, r)| *wi * *r)
+            .sum::<DVec3>()
+}
+
 fn score_held_out(points: &[DVec3], ho: &HeldOut, c: &Cand, ell: f64, gls: bool) -> f64 {
     let Some(w) = weights_for(points, c, ell, &ho.measure, gls) else {
         return f64::NEG_INFINITY;
     };
     let mut se = 0.0;
     for h in 0..ho.refs.len() {
-        let est: DVec3 = ho.mean_integrals[h]
-            + w.iter()
-                .zip(&ho.residuals[h])
-                .map(|(wi, r)| *wi * *r)
-                .sum::<DVec3>();
+        let est = held_out_estimate(ho, &w, h);
         let e = est - ho.refs[h];
         se += e.length_squared() / 3.0;
     }
@@ -773,11 +778,7 @@ fn score_held_out_relative(points: &[DVec3], ho: &HeldOut, c: &Cand, ell: f64, g
     let eps = (RELMSE_EPS_FACTOR * mean_ref * mean_ref).max(f64::MIN_POSITIVE);
     let mut total = 0.0;
     for h in 0..ho.refs.len() {
-        let est: DVec3 = ho.mean_integrals[h]
-            + w.iter()
-                .zip(&ho.residuals[h])
-                .map(|(wi, r)| *wi * *r)
-                .sum::<DVec3>();
+        let est = held_out_estimate(ho, &w, h);
         let r = luminance(ho.refs[h]);
         let e = luminance(est) - r;
         total += e * e / (r * r + eps);
