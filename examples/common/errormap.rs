@@ -92,8 +92,9 @@ impl SigmaPlans {
             .collect::<adaptive_bmc::Result<Vec<_>>>()?;
         let rebuild = t.elapsed().as_secs_f64();
         let measure = diffuse.measure().clone();
+        // The calibrators are fitted on the same diffuse plan (built once above).
         let cv = MixtureControlVariate::new(
-            with_variances(&plans.bmc_zero)?,
+            diffuse.clone(),
             sc.mixture.clone(),
             measure.clone().with_route(Route::Fast),
         );
