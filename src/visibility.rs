@@ -429,6 +429,110 @@ impl VisibilityQuadrature {
         self.search
     }
 
+    /// The rule with `(ℓ, η)` fixed, once for many shading points, to the grid pair with the
+    /// largest **pooled** profiled log marginal likelihood `Σ_s log p(V_s − 1 | ℓ, η)` over the
+    /// `pilots` (each a shading point's local sample directions and visibilities; `σf²` is
+    /// profiled per pilot), searched as [`search`](Self::search) says. Pilots whose samples
+    /// show no contrast (all unoccluded or all occluded) carry no information about `(ℓ, η)`
+    /// and are skipped; with none left, the first grid values are used.
+    ///
+    /// This is the per-image rule of the occlusion renderer (`docs/occlusion.md`): a pilot
+    /// subset of the image's pixels fixes `(ℓ, η)` per material, so each pixel factors one
+    /// kernel matrix instead of one per grid candidate.
+    ///
+    /// # Errors
+    /// As [`integrate`](Self::integrate), for any pilot.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use adaptive_bmc::visibility::VisibilityQuadrature;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let dirs = Fibonacci.generate(24)?.directions().to_vec();
+    /// // Occluded below 40° elevation at two shading points.
+    /// let vis: Vec<f64> = dirs.iter().map(|d| if d.z < 0.64 { 0.0 } else { 1.0 }).collect();
+    /// let rule = VisibilityQuadrature::recommended()
+    ///     .pooled(&[(&dirs[..], &vis[..]), (&dirs[..], &vis[..])])?;
+    /// assert!(rule.fixed_hyperparameters().is_some());
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn pooled(&self, pilots: &[(&[DVec3], &[f64])]) -> Result<Self> {
+        for (d, v) in pilots {
+            check_samples(d, v)?;
+        }
+        let grid: Vec<f64> = match &self.length_scale {
+            LengthScale::Fixed(l) => vec![*l],
+            LengthScale::MaxLikelihood(g) => g.clone(),
+        };
+        let informative: Vec<(&[DVec3], Vec<f64>)> = pilots
+            .iter()
+            .filter(|(_, v)| {
+                let occluded: f64 = v.iter().map(|x| 1.0 - x).sum();
+                occluded != 0.0 && occluded != v.len() as f64
+            })
+            .map(|(d, v)| (*d, v.iter().map(|x| x - 1.0).collect()))
+            .collect();
+        let fixed = |l: f64, eta: f64| Self {
+            length_scale: LengthScale::Fixed(l),
+            noise_ratios: vec![eta],
+            search: self.search,
+            jitter: self.jitter,
+        };
+        if informative.is_empty() {
+            return Ok(fixed(grid[0], self.noise_ratios[0]));
+        }
+        // The grams of every pilot for one ℓ, then the pooled score of each η asked for.
+        let pooled = |l: f64, etas: &[f64]| -> Result<Vec<f64>> {
+            let kernel = SeKernel::new(l, 1.0)?;
+            let mut total = vec![0.0; etas.len()];
+            for (d, r) in &informative {
+                let gram = gram_matrix(&kernel, d);
+                for (t, &eta) in total.iter_mut().zip(etas) {
+                    let (factor, _) = LowerFactor::factor(&gram, d.len(), eta, 1.0, &self.jitter)?;
+                    *t += profiled_score(&factor, r);
+                }
+            }
+            Ok(total)
+        };
+        // The first of equal maxima, as the per-call search.
+        let argmax = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] > v[b] { i } else { b });
+        let (l, eta) = match self.search {
+            Search::Joint => {
+                let mut best = (f64::NEG_INFINITY, grid[0], self.noise_ratios[0]);
+                for &l in &grid {
+                    let scores = pooled(l, &self.noise_ratios)?;
+                    let i = argmax(&scores);
+                    if scores[i] > best.0 {
+                        best = (scores[i], l, self.noise_ratios[i]);
+                    }
+                }
+                (best.1, best.2)
+            }
+            Search::Coordinate => {
+                let mid = self.noise_ratios[self.noise_ratios.len() / 2];
+                let mut by_l = Vec::with_capacity(grid.len());
+                for &l in &grid {
+                    by_l.push(pooled(l, &[mid])?[0]);
+                }
+                let l = grid[argmax(&by_l)];
+                let scores = pooled(l, &self.noise_ratios)?;
+                (l, self.noise_ratios[argmax(&scores)])
+            }
+        };
+        Ok(fixed(l, eta))
+    }
+
+    /// `(ℓ, η)` when both are fixed (one value each, e.g. after [`pooled`](Self::pooled)).
+    #[must_use]
+    pub fn fixed_hyperparameters(&self) -> Option<(f64, f64)> {
+        match (&self.length_scale, self.noise_ratios.as_slice()) {
+            (LengthScale::Fixed(l), [eta]) => Some((*l, *eta)),
+            (LengthScale::MaxLikelihood(g), [eta]) if g.len() == 1 => Some((g[0], *eta)),
+            _ => None,
+        }
+    }
+
     /// The embedding `z_c(x) = ∫_H k(x, ω) μ_c(ω) dω` of one local direction, all channels.
     #[must_use]
     pub fn embedding(
@@ -498,25 +602,8 @@ impl VisibilityQuadrature {
         visibility: &[f64],
         want_std: bool,
     ) -> Result<VisibilityEstimate> {
+        check_samples(directions, visibility)?;
         let n = directions.len();
-        if n == 0 {
-            return Err(Error::Empty {
-                what: "visibility samples",
-            });
-        }
-        if visibility.len() != n {
-            return Err(Error::LengthMismatch {
-                what: "visibility values",
-                expected: n,
-                found: visibility.len(),
-            });
-        }
-        for (i, &d) in directions.iter().enumerate() {
-            check_direction(i, d)?;
-        }
-        if let Some((i, &v)) = visibility.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(Error::NonFiniteSample { index: i, value: v });
-        }
         let points = known.local_points(frame, measure);
         let unoccluded = known.integral_from(frame, measure, &points);
         let residual: Vec<f64> = visibility.iter().map(|v| v - 1.0).collect();
@@ -549,13 +636,10 @@ impl VisibilityQuadrature {
         let single = grid.len() == 1 && self.noise_ratios.len() == 1;
         let score = |factor: &LowerFactor| {
             if single {
-                return 0.0;
+                0.0
+            } else {
+                profiled_score(factor, &residual)
             }
-            let mut y = residual.clone();
-            factor.forward_from(&mut y, 0);
-            let quad: f64 = y.iter().map(|v| v * v).sum();
-            let s2 = (quad / n as f64).max(1e-300);
-            -0.5 * n as f64 * s2.ln() - 0.5 * factor.log_det(n)
         };
         // Choose (ℓ, η) by the profiled likelihood, keeping the factor of the winner: over the
         // whole grid (joint) or ℓ at the middle η, then η at that ℓ (coordinate).
@@ -630,6 +714,41 @@ impl VisibilityQuadrature {
     }
 }
 
+/// Checks a sample set: non-empty, matching lengths, unit directions, finite values.
+fn check_samples(directions: &[DVec3], visibility: &[f64]) -> Result<()> {
+    let n = directions.len();
+    if n == 0 {
+        return Err(Error::Empty {
+            what: "visibility samples",
+        });
+    }
+    if visibility.len() != n {
+        return Err(Error::LengthMismatch {
+            what: "visibility values",
+            expected: n,
+            found: visibility.len(),
+        });
+    }
+    for (i, &d) in directions.iter().enumerate() {
+        check_direction(i, d)?;
+    }
+    if let Some((i, &v)) = visibility.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(Error::NonFiniteSample { index: i, value: v });
+    }
+    Ok(())
+}
+
+/// The log marginal likelihood of `residual = V − 1` under `Q = L Lᵀ` with `σf²` profiled out
+/// (up to a constant): `−n/2 ln(rᵀQ⁻¹r / n) − ½ ln det Q`.
+fn profiled_score(factor: &LowerFactor, residual: &[f64]) -> f64 {
+    let n = residual.len();
+    let mut y = residual.to_vec();
+    factor.forward_from(&mut y, 0);
+    let quad: f64 = y.iter().map(|v| v * v).sum();
+    let s2 = (quad / n as f64).max(1e-300);
+    -0.5 * n as f64 * s2.ln() - 0.5 * factor.log_det(n)
+}
+
 /// The mixture lobes in the local frame, with their colours.
 fn local_lobes(known: &KnownRadiance, frame: &Frame) -> Vec<(SphericalGaussian, DVec3)> {
     known.mixture.as_ref().map_or_else(Vec::new, |m| {
@@ -671,15 +790,33 @@ fn points_correction(
     let xs: Vec<f64> = directions.iter().map(|d| d.x).collect();
     let ys: Vec<f64> = directions.iter().map(|d| d.y).collect();
     let zs: Vec<f64> = directions.iter().map(|d| d.z).collect();
+    // Eight independent accumulators (a lane-wise sum the compiler can vectorise; one running
+    // sum is a dependent chain it must keep scalar), the samples padded with zero weights.
+    const LANES: usize = 8;
+    let padded = xs.len().div_ceil(LANES) * LANES;
+    let pad = |mut v: Vec<f64>| {
+        v.resize(padded, 0.0);
+        v
+    };
+    let (xs, ys, zs) = (pad(xs), pad(ys), pad(zs));
+    let w = pad(w.to_vec());
     let mut total = DVec3::ZERO;
     for (p, weight) in points {
         let (px, py, pz) = (p.x * lam, p.y * lam, p.z * lam);
-        let mut g = 0.0;
-        for i in 0..xs.len() {
-            let e = xs[i] * px + ys[i] * py + zs[i] * pz - lam;
-            g += w[i] * exp_small(e);
+        let mut acc = [0.0f64; LANES];
+        for (((x, y), z), wc) in xs
+            .chunks_exact(LANES)
+            .zip(ys.chunks_exact(LANES))
+            .zip(zs.chunks_exact(LANES))
+            .zip(w.chunks_exact(LANES))
+        {
+            let e: [f64; LANES] =
+                std::array::from_fn(|k| exp_small(x[k] * px + y[k] * py + z[k] * pz - lam));
+            for k in 0..LANES {
+                acc[k] += wc[k] * e[k];
+            }
         }
-        total += *weight * g;
+        total += *weight * acc.iter().sum::<f64>();
     }
     total * s2
 }

@@ -304,3 +304,55 @@ fn calibrated_std_is_bounded_and_covers_the_cap() {
         assert!(err < 3.0 * s, "n {n}: error {err} vs σ {s}");
     }
 }
+
+#[test]
+fn pooled_rule_with_one_pilot_is_the_per_call_choice() {
+    use adaptive_bmc::visibility::Search;
+    let m = SgMeasure::diffuse(1.0).unwrap();
+    let x = dirs(40);
+    let v = cap(&x);
+    for search in [Search::Joint, Search::Coordinate] {
+        let rule = VisibilityQuadrature::recommended().with_search(search);
+        let per_call = rule
+            .integrate(&Frame::default(), &m, &sky(), &x, &v)
+            .unwrap();
+        let pooled = rule.pooled(&[(&x[..], &v[..])]).unwrap();
+        assert_eq!(
+            pooled.fixed_hyperparameters(),
+            Some((per_call.length_scale, per_call.noise_ratio))
+        );
+        let e = pooled
+            .integrate(&Frame::default(), &m, &sky(), &x, &v)
+            .unwrap();
+        assert!((e.mean - per_call.mean).abs().max_element() < 1e-12);
+    }
+    // Pooling two pilots: the sum of their profiled likelihoods, so the choice is a grid pair
+    // and the same whatever their order.
+    let y = dirs(24);
+    let w: Vec<f64> = y
+        .iter()
+        .map(|d| if d.x > 0.2 { 0.0 } else { 1.0 })
+        .collect();
+    let rule = VisibilityQuadrature::recommended().with_search(Search::Joint);
+    let ab = rule.pooled(&[(&x[..], &v[..]), (&y[..], &w[..])]).unwrap();
+    let ba = rule.pooled(&[(&y[..], &w[..]), (&x[..], &v[..])]).unwrap();
+    assert_eq!(ab.fixed_hyperparameters(), ba.fixed_hyperparameters());
+    // Pilots without contrast say nothing: the first grid values.
+    let none = rule
+        .pooled(&[(&x[..], &[1.0; 40][..]), (&x[..], &[0.0; 40][..])])
+        .unwrap();
+    assert_eq!(none.fixed_hyperparameters(), Some((0.15, 0.01)));
+    assert_eq!(
+        rule.pooled(&[]).unwrap().fixed_hyperparameters(),
+        Some((0.15, 0.01))
+    );
+    // Bad pilots are typed errors.
+    assert!(matches!(
+        rule.pooled(&[(&x[..], &v[..3])]),
+        Err(adaptive_bmc::Error::LengthMismatch { .. })
+    ));
+    assert!(matches!(
+        rule.pooled(&[(&x[..0], &v[..0])]),
+        Err(adaptive_bmc::Error::Empty { .. })
+    ));
+}

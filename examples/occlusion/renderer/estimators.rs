@@ -279,61 +279,6 @@ pub fn mis_split(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Strea
     PixelValue { value, rays }
 }
 
-/// `abmc_env` with `n` samples: the split sampling of `mis_split`; NEE on the lights, BQ over the
-/// visibility for the remainder (its measure `R ρ`), using every visibility sample (NEE and
-/// remainder), and MIS on what the remainder's measure misses (`f_R ρ − R ρ_SG V`).
-pub fn abmc_env(
-    ig: &Integrand,
-    sp: &ShadingPoint,
-    n: usize,
-    stream: &mut Stream,
-    bq: &VisibilityQuadrature,
-) -> PixelValue {
-    let (nee, nee_dirs, s, rays) = split_samples(ig, sp, n, stream);
-    let plain = |s: &[MisSample]| {
-        nee + s
-            .iter()
-            .map(|s| remainder_f(ig, s) * (s.c * s.rho))
-            .sum::<DVec3>()
-    };
-    let Some(m) = sg_measure(ig, sp) else {
-        return PixelValue {
-            value: plain(&s),
-            rays,
-        };
-    };
-    let mut dirs: Vec<DVec3> = s.iter().map(|s| s.local).collect();
-    let mut vis: Vec<f64> = s.iter().map(|s| s.ray.vis).collect();
-    for (d, v) in &nee_dirs {
-        dirs.push(*d);
-        vis.push(*v);
-    }
-    let bq_part = if dirs.is_empty() {
-        Ok(ig.light.known.integral(&sp.frame, &m))
-    } else {
-        bq.integrate(&sp.frame, &m, &ig.light.known, &dirs, &vis)
-            .map(|e| e.mean)
-    };
-    let Ok(bq_part) = bq_part else {
-        return PixelValue {
-            value: plain(&s),
-            rays,
-        };
-    };
-    let resid: DVec3 = s
-        .iter()
-        .map(|s| {
-            (remainder_f(ig, s) * s.rho
-                - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis))
-                * s.c
-        })
-        .sum();
-    PixelValue {
-        value: nee + bq_part + resid,
-        rays,
-    }
-}
-
 /// The known integrand's SG measure at a shading point (`ρ_SG`), or `None` if the crate rejects
 /// the view (then the estimators fall back to plain MIS).
 fn sg_measure(ig: &Integrand, sp: &ShadingPoint) -> Option<adaptive_bmc::measure::SgMeasure> {
@@ -368,34 +313,162 @@ pub fn mis_cv(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) 
     }
 }
 
-/// The BQ rule of `bq_visibility`: the crate's recommended visibility rule.
+/// The BQ rule of `bq_visibility` and `abmc_env` before the per-image choice of `(ℓ, η)`: the
+/// crate's recommended grid ([`VisibilityQuadrature::recommended`]), fixed per material by
+/// [`VisibilityQuadrature::pooled`] over a pilot subset of the pixels
+/// ([`render`](super::render)).
 pub fn visibility_rule() -> VisibilityQuadrature {
     VisibilityQuadrature::recommended()
 }
 
-/// `bq_visibility` with `n` samples (the MIS's own positions).
-pub fn bq_visibility(
-    ig: &Integrand,
-    sp: &ShadingPoint,
-    n: usize,
-    stream: &mut Stream,
-    bq: &VisibilityQuadrature,
-) -> PixelValue {
-    bq_visibility_impl(ig, sp, n, stream, bq, false).0
+/// The traced samples of a BQ-over-the-visibility estimator at one pixel, before the GP:
+/// `bq_visibility` (the MIS samples of the full map) or `abmc_env` (the split sampling: NEE on
+/// the lights + MIS samples of the remainder).
+pub struct VisibilitySamples {
+    /// The NEE estimate of `∫ S V ρ` (0 for `bq_visibility`).
+    pub nee: DVec3,
+    /// The NEE directions (local) with their visibility.
+    pub nee_dirs: Vec<(DVec3, f64)>,
+    /// The MIS samples.
+    pub mis: Vec<MisSample>,
+    /// MIS draws per strategy (environment, BRDF).
+    pub counts: (usize, usize),
+    /// Whether the MIS samples estimate the remainder (`abmc_env`) or the full map.
+    pub split: bool,
+    /// Rays cast.
+    pub rays: u32,
 }
 
-/// `bq_visibility` with its standard deviation (luminance): the library's calibrated BQ σ
-/// ([`VisibilityQuadrature::integrate_with_std`]) and the MIS residual's sample variance
-/// (per strategy, `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in
-/// quadrature. Same samples and estimate as [`bq_visibility`].
-pub fn bq_visibility_std(
-    ig: &Integrand,
-    sp: &ShadingPoint,
-    n: usize,
-    stream: &mut Stream,
-    bq: &VisibilityQuadrature,
-) -> (PixelValue, f64) {
-    bq_visibility_impl(ig, sp, n, stream, bq, true)
+impl VisibilitySamples {
+    /// `bq_visibility`'s samples: `mis`'s own (same stream).
+    pub fn full(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) -> Self {
+        let (ne, nb) = (n / 2, n - n / 2);
+        let env = EnvStrategy::Texel(&ig.light.mis_env);
+        let (mis, rays) = mis_samples(ig, sp, ne, nb, env, stream);
+        Self {
+            nee: DVec3::ZERO,
+            nee_dirs: Vec::new(),
+            mis,
+            counts: (ne, nb),
+            split: false,
+            rays,
+        }
+    }
+
+    /// `abmc_env`'s samples: the split sampling of `mis_split` (same stream).
+    pub fn split(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) -> Self {
+        let (nee, nee_dirs, mis, rays) = split_samples(ig, sp, n, stream);
+        let m = n - ig.light.light_rays(n);
+        Self {
+            nee,
+            nee_dirs,
+            mis,
+            counts: (m / 2, m - m / 2),
+            split: true,
+            rays,
+        }
+    }
+
+    /// The radiance the MIS samples estimate at sample `s` (the remainder or the full map).
+    fn f(&self, ig: &Integrand, s: &MisSample) -> DVec3 {
+        if self.split {
+            remainder_f(ig, s)
+        } else {
+            full_f(ig, s)
+        }
+    }
+
+    /// The visibility samples of the GP (local directions, values): every MIS and NEE sample.
+    pub fn gp_samples(&self) -> (Vec<DVec3>, Vec<f64>) {
+        self.mis
+            .iter()
+            .map(|s| (s.local, s.ray.vis))
+            .chain(self.nee_dirs.iter().copied())
+            .unzip()
+    }
+
+    /// Whether the samples show both occluded and unoccluded directions (only such pixels tell
+    /// the pooled rule anything about `(ℓ, η)`).
+    pub fn has_contrast(&self) -> bool {
+        let vis = || {
+            self.mis
+                .iter()
+                .map(|s| s.ray.vis)
+                .chain(self.nee_dirs.iter().map(|d| d.1))
+        };
+        vis().any(|v| v < 1.0) && vis().any(|v| v > 0.0)
+    }
+
+    /// Plain MIS (plus NEE) on these samples: the fallback where the crate rejects the BRDF's
+    /// SG form or the GP fails.
+    fn plain(&self, ig: &Integrand) -> DVec3 {
+        self.nee
+            + self
+                .mis
+                .iter()
+                .map(|s| self.f(ig, s) * (s.c * s.rho))
+                .sum::<DVec3>()
+    }
+
+    /// The estimate `NEE + ∫ μ + zᵀQ⁻¹(V − 1) + MIS[f ρ − μ V]` with the GP rule `bq`, and with
+    /// `want_std` its standard deviation (luminance): the library's calibrated BQ σ
+    /// ([`VisibilityQuadrature::integrate_with_std`]) and the MIS residual's sample variance
+    /// (per strategy, `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in
+    /// quadrature (the NEE part's variance is not included; `bq_visibility` has none).
+    pub fn estimate(
+        &self,
+        ig: &Integrand,
+        sp: &ShadingPoint,
+        bq: &VisibilityQuadrature,
+        want_std: bool,
+    ) -> (PixelValue, f64) {
+        let rays = self.rays;
+        let (ne, nb) = self.counts;
+        let plain = || {
+            let var = mis_variance(&self.mis, |x| luminance(self.f(ig, x) * x.rho), ne, nb);
+            (
+                PixelValue {
+                    value: self.plain(ig),
+                    rays,
+                },
+                var.sqrt(),
+            )
+        };
+        let Some(m) = sg_measure(ig, sp) else {
+            return plain();
+        };
+        let (dirs, vis) = self.gp_samples();
+        let est = if dirs.is_empty() {
+            let u = ig.light.known.integral(&sp.frame, &m);
+            Ok((u, u * 0.5))
+        } else if want_std {
+            bq.integrate_with_std(&sp.frame, &m, &ig.light.known, &dirs, &vis)
+                .map(|e| (e.mean, e.std.unwrap_or(DVec3::ZERO)))
+        } else {
+            bq.integrate(&sp.frame, &m, &ig.light.known, &dirs, &vis)
+                .map(|e| (e.mean, DVec3::ZERO))
+        };
+        let Ok((mean, bq_std)) = est else {
+            return plain();
+        };
+        let resid_f = |s: &MisSample| {
+            self.f(ig, s) * s.rho - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis)
+        };
+        let resid: DVec3 = self.mis.iter().map(|s| resid_f(s) * s.c).sum();
+        let sigma = if want_std {
+            let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb);
+            (luminance(bq_std).powi(2) + var).sqrt()
+        } else {
+            0.0
+        };
+        (
+            PixelValue {
+                value: self.nee + mean + resid,
+                rays,
+            },
+            sigma,
+        )
+    }
 }
 
 /// The sample variance of a multi-sample MIS estimate `Σ c_i g_i` (luminance), per strategy
@@ -424,63 +497,4 @@ fn mis_variance(
         var += ((sum2 - sum * sum / nf) / (nf - 1.0)).max(0.0) / nf;
     }
     var
-}
-
-fn bq_visibility_impl(
-    ig: &Integrand,
-    sp: &ShadingPoint,
-    n: usize,
-    stream: &mut Stream,
-    bq: &VisibilityQuadrature,
-    want_std: bool,
-) -> (PixelValue, f64) {
-    let (ne, nb) = (n / 2, n - n / 2);
-    let (s, rays) = mis_samples(
-        ig,
-        sp,
-        ne,
-        nb,
-        EnvStrategy::Texel(&ig.light.mis_env),
-        stream,
-    );
-    let plain = || {
-        let value = s.iter().map(|s| full_f(ig, s) * (s.c * s.rho)).sum();
-        let var = mis_variance(&s, |x| luminance(full_f(ig, x) * x.rho), ne, nb);
-        (PixelValue { value, rays }, var.sqrt())
-    };
-    let Some(m) = sg_measure(ig, sp) else {
-        return plain();
-    };
-    let dirs: Vec<DVec3> = s.iter().map(|s| s.local).collect();
-    let vis: Vec<f64> = s.iter().map(|s| s.ray.vis).collect();
-    let est = if s.is_empty() {
-        let u = ig.light.known.integral(&sp.frame, &m);
-        Ok((u, u * 0.5))
-    } else if want_std {
-        bq.integrate_with_std(&sp.frame, &m, &ig.light.known, &dirs, &vis)
-            .map(|e| (e.mean, e.std.unwrap_or(DVec3::ZERO)))
-    } else {
-        bq.integrate(&sp.frame, &m, &ig.light.known, &dirs, &vis)
-            .map(|e| (e.mean, DVec3::ZERO))
-    };
-    let Ok((mean, bq_std)) = est else {
-        return plain();
-    };
-    let resid_f = |s: &MisSample| {
-        full_f(ig, s) * s.rho - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis)
-    };
-    let resid: DVec3 = s.iter().map(|s| resid_f(s) * s.c).sum();
-    let sigma = if want_std {
-        let var = mis_variance(&s, |x| luminance(resid_f(x)), ne, nb);
-        (luminance(bq_std).powi(2) + var).sqrt()
-    } else {
-        0.0
-    };
-    (
-        PixelValue {
-            value: mean + resid,
-            rays,
-        },
-        sigma,
-    )
 }

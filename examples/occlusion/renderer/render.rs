@@ -12,7 +12,9 @@ use rayon::prelude::*;
 use crate::common::hdrimage::HdrImage;
 use crate::common::render::progress_bar;
 
-use super::estimators::{self, PixelValue, Stream};
+use adaptive_bmc::visibility::VisibilityQuadrature;
+
+use super::estimators::{self, PixelValue, Stream, VisibilitySamples};
 use super::fixed::FixedPlans;
 use super::integrand::Integrand;
 use super::lobe::LobePlans;
@@ -143,6 +145,101 @@ fn assemble(ig: &Integrand, primary: &Primary, values: Vec<PixelValue>, seconds:
     }
 }
 
+/// Pilot pixels per material for the per-image `(ℓ, η)` of the BQ rows
+/// ([`VisibilityQuadrature::pooled`]): at most this many pixels with occlusion contrast, evenly
+/// strided over the image. Two hyperparameters from 64 pooled likelihoods; the pilot's cost is
+/// fixed per material (`64 × 7` factorisations), not per pixel.
+pub const PILOT_PIXELS: usize = 64;
+
+/// Renders a BQ-over-the-visibility row in two passes over the same samples: trace every
+/// pixel's samples, fix `(ℓ, η)` per material on a pilot subset ([`PILOT_PIXELS`],
+/// [`VisibilityQuadrature::pooled`]), then estimate every pixel with one factorisation. No
+/// sample is drawn twice; the time covers all three steps. Returns the values and each pixel's
+/// σ (luminance; 0 unless `want_std`).
+fn render_visibility(
+    ig: &Integrand,
+    primary: &Primary,
+    method: Method,
+    n: usize,
+    replicate: u64,
+    want_std: bool,
+    pb: &indicatif::ProgressBar,
+) -> Vec<(PixelValue, f64)> {
+    let pixels = &primary.pixels;
+    let samples: Vec<Option<VisibilitySamples>> = pixels
+        .par_iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let Pixel::Surface(sp) = p else {
+                return None;
+            };
+            let mut s = Stream::sobol(k, method.salt(), replicate);
+            Some(if method == Method::AbmcEnv {
+                VisibilitySamples::split(ig, sp, n, &mut s)
+            } else {
+                VisibilitySamples::full(ig, sp, n, &mut s)
+            })
+        })
+        .collect();
+    let rules = pooled_rules(ig, pixels, &samples);
+    pb.inc(primary.height as u64 / 2);
+    let out = pixels
+        .par_iter()
+        .zip(&samples)
+        .map(|(p, s)| match (p, s) {
+            (Pixel::Surface(sp), Some(s)) => s.estimate(ig, sp, &rules[sp.material], want_std),
+            _ => (PixelValue::default(), 0.0),
+        })
+        .collect();
+    pb.inc(primary.height as u64 - primary.height as u64 / 2);
+    out
+}
+
+/// The BQ rule of each material: the recommended grid with `(ℓ, η)` fixed by the pooled
+/// likelihood of up to [`PILOT_PIXELS`] of its pixels with contrast (evenly strided); a
+/// material without such pixels keeps the grid's first values (its pixels are unoccluded or
+/// fully occluded, where `ℓ` hardly matters).
+fn pooled_rules(
+    ig: &Integrand,
+    pixels: &[Pixel],
+    samples: &[Option<VisibilitySamples>],
+) -> Vec<VisibilityQuadrature> {
+    let base = estimators::visibility_rule();
+    (0..ig.scene.materials.len())
+        .map(|mat| {
+            let candidates: Vec<(Vec<_>, Vec<f64>)> = pixels
+                .iter()
+                .zip(samples)
+                .filter_map(|(p, s)| match (p, s) {
+                    (Pixel::Surface(sp), Some(s)) if sp.material == mat && s.has_contrast() => {
+                        Some(s)
+                    }
+                    _ => None,
+                })
+                .collect::<Vec<_>>()
+                .iter()
+                .map(|s| s.gp_samples())
+                .collect();
+            let stride = candidates.len().div_ceil(PILOT_PIXELS).max(1);
+            let pilots: Vec<(&[_], &[f64])> = candidates
+                .iter()
+                .step_by(stride)
+                .map(|(d, v)| (d.as_slice(), v.as_slice()))
+                .collect();
+            let rule = base.pooled(&pilots).unwrap_or_else(|_| base.clone());
+            if std::env::var_os("OCCLUSION_VERBOSE").is_some() {
+                eprintln!(
+                    "    material {mat}: {} pilots of {} with contrast, (ℓ, η) = {:?}",
+                    pilots.len(),
+                    candidates.len(),
+                    rule.fixed_hyperparameters()
+                );
+            }
+            rule
+        })
+        .collect()
+}
+
 /// Renders one per-pixel method (`replicate` picks the random streams).
 pub fn render(
     ig: &Integrand,
@@ -153,11 +250,18 @@ pub fn render(
     label: Option<&str>,
 ) -> Rendered {
     let (width, height, pixels) = (primary.width, primary.height, &primary.pixels);
-    let bq = estimators::visibility_rule();
     let pb = label.map_or_else(indicatif::ProgressBar::hidden, |l| {
         progress_bar(height as u64, l)
     });
     let t = Instant::now();
+    if matches!(method, Method::BqVisibility | Method::AbmcEnv) {
+        let values = render_visibility(ig, primary, method, n, replicate, false, &pb)
+            .into_iter()
+            .map(|v| v.0)
+            .collect();
+        pb.finish_and_clear();
+        return assemble(ig, primary, values, t.elapsed().as_secs_f64());
+    }
     let values: Vec<PixelValue> = (0..height)
         .into_par_iter()
         .flat_map_iter(|y| {
@@ -177,11 +281,14 @@ pub fn render(
                         Method::MisBasic => estimators::mis_basic(ig, sp, n, &mut s),
                         Method::MisSplit => estimators::mis_split(ig, sp, n, &mut s),
                         Method::MisCv => estimators::mis_cv(ig, sp, n, &mut s),
-                        Method::BqVisibility => estimators::bq_visibility(ig, sp, n, &mut s, &bq),
-                        Method::AbmcEnv => estimators::abmc_env(ig, sp, n, &mut s, &bq),
-                        Method::Aqmc | Method::Abmc | Method::AqmcLobe | Method::AbmcLobe => {
+                        Method::BqVisibility
+                        | Method::AbmcEnv
+                        | Method::Aqmc
+                        | Method::Abmc
+                        | Method::AqmcLobe
+                        | Method::AbmcLobe => {
                             unreachable!(
-                                "fixed-plan methods render through render_fixed / render_lobe"
+                                "BQ rows render through render_visibility, fixed-plan rows through render_fixed / render_lobe"
                             )
                         }
                     }
@@ -207,23 +314,16 @@ pub fn render_fixed(ig: &Integrand, primary: &Primary, plans: &FixedPlans) -> (R
     (rq, rb)
 }
 
-/// Renders `bq_visibility` (`replicate` 0, the same samples as [`render`]) with its per-pixel
-/// standard deviation of the luminance ([`estimators::bq_visibility_std`]; 0 off surfaces).
+/// Renders `bq_visibility` (`replicate` 0, the same samples and rule as [`render`]) with its
+/// per-pixel standard deviation of the luminance ([`VisibilitySamples::estimate`]; 0 off
+/// surfaces).
 pub fn render_bq_std(ig: &Integrand, primary: &Primary, n: usize) -> (Rendered, Vec<f64>) {
-    let bq = estimators::visibility_rule();
     let t = Instant::now();
-    let (values, sigma): (Vec<PixelValue>, Vec<f64>) = primary
-        .pixels
-        .par_iter()
-        .enumerate()
-        .map(|(k, p)| match p {
-            Pixel::Background(_) => (PixelValue::default(), 0.0),
-            Pixel::Surface(sp) => {
-                let mut s = Stream::sobol(k, Method::BqVisibility.salt(), 0);
-                estimators::bq_visibility_std(ig, sp, n, &mut s, &bq)
-            }
-        })
-        .unzip();
+    let pb = indicatif::ProgressBar::hidden();
+    let (values, sigma): (Vec<PixelValue>, Vec<f64>) =
+        render_visibility(ig, primary, Method::BqVisibility, n, 0, true, &pb)
+            .into_iter()
+            .unzip();
     (
         assemble(ig, primary, values, t.elapsed().as_secs_f64()),
         sigma,
