@@ -10,12 +10,23 @@
 //!
 //! The ratios `calibrated / estimate` of this run are printed at the end (from criterion's
 //! estimates), and again from interleaved batches (robust to a loaded machine). Run: `cargo bench --bench calibration` (< 1 min).
+//!
+//! Instruction counts (independent of the load): with `CALIB_COUNTS=<n>` the binary instead
+//! shades the 256 points once per variant (after a warm-up pass) in the functions
+//! `run_estimate`, `run_calibrated` and `run_luminance`, for callgrind:
+//!
+//! ```text
+//! cargo bench --bench calibration --no-run
+//! CALIB_COUNTS=40 valgrind --tool=callgrind --toggle-collect='calibration::run_*' \
+//!     target/release/deps/calibration-<hash>
+//! callgrind_annotate --inclusive=yes callgrind.out.<pid> | grep run_   # Ir / 256 per point
+//! ```
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use adaptive_bmc::prelude::*;
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, Criterion};
 use glam::DVec3;
 
 mod support;
@@ -174,5 +185,69 @@ fn report(_: &mut Criterion) {
     }
 }
 
+/// Shades every frame once with one variant (0 estimate, 1 RGB σ, 2 luminance σ).
+fn shade_all(
+    variant: usize,
+    plan: &BmcQuadrature,
+    map: &LatLong,
+    frames: &[Frame],
+    values: &mut Vec<DVec3>,
+) -> f64 {
+    let cal = Calibrator::default();
+    let mut sum = 0.0;
+    for f in frames {
+        values.clear();
+        values.extend(
+            plan.directions()
+                .iter()
+                .map(|&d| map.lookup64(f.to_world(d))),
+        );
+        sum += match variant {
+            0 => plan.estimate_rgb(values).unwrap().mean.x,
+            1 => cal.calibrate(plan, values).unwrap().variance.x,
+            _ => cal.calibrate_luminance(plan, values).unwrap().variance,
+        };
+    }
+    sum
+}
+
+#[inline(never)]
+fn run_estimate(p: &BmcQuadrature, m: &LatLong, f: &[Frame], v: &mut Vec<DVec3>) -> f64 {
+    shade_all(0, p, m, f, v)
+}
+
+#[inline(never)]
+fn run_calibrated(p: &BmcQuadrature, m: &LatLong, f: &[Frame], v: &mut Vec<DVec3>) -> f64 {
+    shade_all(1, p, m, f, v)
+}
+
+#[inline(never)]
+fn run_luminance(p: &BmcQuadrature, m: &LatLong, f: &[Frame], v: &mut Vec<DVec3>) -> f64 {
+    shade_all(2, p, m, f, v)
+}
+
+/// The `CALIB_COUNTS=<n>` mode (module docs): one pass per variant after a warm-up pass.
+fn counts(n: usize) {
+    let (map, frames, plan) = (LatLong::synthetic(), frames(), plan(n));
+    let mut values = Vec::with_capacity(n);
+    for variant in 0..3 {
+        black_box(shade_all(variant, &plan, &map, &frames, &mut values));
+    }
+    black_box(run_estimate(&plan, &map, &frames, &mut values));
+    black_box(run_calibrated(&plan, &map, &frames, &mut values));
+    black_box(run_luminance(&plan, &map, &frames, &mut values));
+}
+
 criterion_group!(benches, bench_calibration, report, interleaved);
-criterion_main!(benches);
+
+fn main() {
+    if let Some(n) = std::env::var("CALIB_COUNTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        counts(n);
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -72,11 +72,16 @@ struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/calibration")]
     out: PathBuf,
+    /// Also write `points.csv`: every map and SG-scene shading point's raw statistics (estimate,
+    /// reference, quadratic form, plan variance, the default σ), for offline analysis.
+    #[arg(long)]
+    dump: bool,
 }
 
 /// The resolved settings of a run.
 struct Settings {
     quick: bool,
+    dump: bool,
     maps: PathBuf,
     normals: usize,
     out: PathBuf,
@@ -94,6 +99,7 @@ fn args() -> Settings {
     };
     Settings {
         quick: a.quick,
+        dump: a.dump,
         maps,
         normals: a.normals.unwrap_or(if a.quick { 128 } else { 1024 }),
         out: a.out,
@@ -375,6 +381,9 @@ fn main() {
     }
 
     let mut refine_rows: Vec<RefineRow> = Vec::new();
+    let mut dump = String::from(
+        "env,measure,n,point,channel,estimate,offset,reference,quad_form,variance,default_sigma\n",
+    );
     let train_normals = 256;
     let held = HeldOutOptions {
         normals: train_normals,
@@ -416,6 +425,24 @@ fn main() {
                     })
                     .collect();
                 let eb = Calibrator::new(ScalePrior::fit(&train, n).unwrap());
+                if a.dump {
+                    for (i, ((e, s), r)) in p.est.iter().zip(&p.stats).zip(&p.refs).enumerate() {
+                        let sd = default.apply(*e, s).unwrap().std_dev();
+                        let off = offset(&frames[i]);
+                        for c in 0..3 {
+                            dump.push_str(&format!(
+                                "{},{mname},{n},{i},{c},{:e},{:e},{:e},{:e},{:e},{:e}\n",
+                                env.name,
+                                e.mean[c],
+                                off[c],
+                                r[c],
+                                s.quad_form[c],
+                                s.variance,
+                                sd[c]
+                            ));
+                        }
+                    }
+                }
                 for (method, z) in methods(&p, &default, &eb) {
                     rows.push(summarize(&env.name, mname, n, method, &z));
                     if !env.name.starts_with("sg_scene") {
@@ -500,6 +527,9 @@ fn main() {
     }
 
     // ---- Output ----------------------------------------------------------------------------------
+    if a.dump {
+        std::fs::write(a.out.join("points.csv"), &dump).expect("write points.csv");
+    }
     let mut csv =
         String::from("env,measure,n,method,coverage_1sigma,coverage_2sigma,median_abs_z\n");
     println!("## Coverage (share of |z| ≤ 1 and ≤ 2, median |z|; ideal 0.683 / 0.954 / 0.674)\n");

@@ -498,8 +498,9 @@ impl Calibrator {
     /// The calibrated estimate of the **luminance** integral `I_Y = Σ_c w_c I_c` only
     /// (`w` = [`LUMINANCE`], Rec. 709): what a refinement decision or an error map needs, at a
     /// third of the triangular solves of [`calibrate`](Self::calibrate). The residuals are
-    /// combined first, `r_Y = w · (Y − F̄)`, and `q_Y = ‖L⁻¹ r_Y‖²` takes one forward
-    /// substitution (`n²/2` multiply-adds, split over four accumulators).
+    /// combined first, `r_Y = w · (Y − F̄)`, and `q_Y = ‖L⁻¹ r_Y‖²` is one dense mat-vec with the
+    /// plan's inverse factor (`n²/2` independent multiply-adds that vectorise; `L⁻¹` is computed
+    /// on the first call and kept with the plan's factor, `n³/6` multiply-adds once).
     ///
     /// What it assumes: the luminance `w · f` of the radiance is a GP with the plan's kernel
     /// shape and an unknown amplitude. That holds whenever the three channels are GPs with the
@@ -543,12 +544,10 @@ impl Calibrator {
         let estimate = plan.estimate_rgb(values)?;
         let level = crate::estimate::level_for_len(plan.level_ends(), values.len())?;
         let variance = plan.variance(level)?;
-        let mut r: Vec<f64> = values
-            .iter()
-            .zip(plan.mean_at_points())
-            .map(|(y, m)| (*y - *m).dot(LUMINANCE))
-            .collect();
-        let q = plan.factor().forward_norm2(&mut r);
+        let mean = plan.mean_at_points();
+        let q = plan
+            .factor()
+            .inverse_norm2(values.len(), |j| [(values[j] - mean[j]).dot(LUMINANCE)])[0];
         let (nu, s2) = self.student_t(
             values.len(),
             0,

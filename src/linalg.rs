@@ -76,11 +76,65 @@ impl JitterPolicy {
 ///
 /// The leading `m × m` block of `L` is the factor of the leading block of `Q`, so one factor of
 /// the joint matrix of all levels serves every level (THEORY §4.4).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub(crate) struct LowerFactor {
     n: usize,
     data: Vec<f64>,
+    /// `L⁻¹` in row blocks for the calibrated σ ([`inverse_norm2`](Self::inverse_norm2)),
+    /// computed on first use (not serialised, not compared).
+    #[cfg_attr(feature = "serde", serde(skip))]
+    inverse: std::sync::OnceLock<InverseBlocks>,
+}
+
+impl PartialEq for LowerFactor {
+    fn eq(&self, other: &Self) -> bool {
+        self.n == other.n && self.data == other.data
+    }
+}
+
+/// Rows per block of [`InverseBlocks`]: eight f64 accumulators stay in registers.
+const INV_BLOCK: usize = 8;
+
+/// The inverse `M = L⁻¹` of a lower-triangular factor, stored for a dense mat-vec without a
+/// dependency chain: row block `b` (rows `8b..8b+8`) holds, for each column `j < 8(b+1)`, the
+/// eight entries `M[8b..8b+8, j]` contiguously (zeros above the diagonal and below row `n`).
+/// The leading `m × m` block of `M` is the inverse of the leading block of `L`, so one `M`
+/// serves every level.
+#[derive(Clone, Debug, Default)]
+struct InverseBlocks {
+    data: Vec<f64>,
+}
+
+impl InverseBlocks {
+    fn of(l: &LowerFactor) -> Self {
+        let n = l.n;
+        // Column j of M solves L x = e_j (x_i = 0 for i < j).
+        let mut m = vec![0.0; n * n];
+        let mut x = vec![0.0; n];
+        for j in 0..n {
+            x[j] = 1.0 / l.data[j * n + j];
+            for i in j + 1..n {
+                let row = l.row(i);
+                let s: f64 = row[j..i].iter().zip(&x[j..i]).map(|(a, b)| a * b).sum();
+                x[i] = -s / row[i];
+            }
+            for i in j..n {
+                m[i * n + j] = x[i];
+            }
+        }
+        let blocks = n.div_ceil(INV_BLOCK);
+        let mut data = Vec::with_capacity(INV_BLOCK * INV_BLOCK * blocks * (blocks + 1) / 2);
+        for b in 0..blocks {
+            for j in 0..(b + 1) * INV_BLOCK {
+                for k in 0..INV_BLOCK {
+                    let i = b * INV_BLOCK + k;
+                    data.push(if i < n && j <= i { m[i * n + j] } else { 0.0 });
+                }
+            }
+        }
+        Self { data }
+    }
 }
 
 impl LowerFactor {
@@ -108,7 +162,8 @@ impl LowerFactor {
                     }
                 }
                 if data.iter().all(|v| v.is_finite()) {
-                    return Ok((Self { n, data }, extra));
+                    let inverse = std::sync::OnceLock::new();
+                    return Ok((Self { n, data, inverse }, extra));
                 }
             }
             let next = if extra == 0.0 {
@@ -143,50 +198,69 @@ impl LowerFactor {
         }
     }
 
-    /// [`forward_from`](Self::forward_from)`(b, 0)` for three right-hand sides at once (one pass
-    /// over `L`), returning `‖L⁻¹ b‖²` per channel; `b` is overwritten by the solution.
-    pub(crate) fn forward_rgb_norm2(&self, b: &mut [glam::DVec3]) -> glam::DVec3 {
-        let m = b.len();
+    /// `‖L[..m, ..m]⁻¹ r_c‖²` for `C` right-hand sides at once, `r_{j,c} = residual(j)[c]`,
+    /// `j < m`: a dense mat-vec with the precomputed inverse factor (computed on the first
+    /// call, `n³/6` multiply-adds, and kept), row block by row block with eight independent
+    /// accumulators per right-hand side, so that the `C m²/2` multiply-adds vectorise instead
+    /// of forming the forward substitution's dependent chain (the calibrated σ,
+    /// [`crate::calibration`]). Each residual is evaluated once, in order.
+    pub(crate) fn inverse_norm2<const C: usize>(
+        &self,
+        m: usize,
+        residual: impl FnMut(usize) -> [f64; C],
+    ) -> [f64; C] {
         debug_assert!(m <= self.n);
-        let mut norm2 = glam::DVec3::ZERO;
-        for i in 0..m {
-            let row = self.row(i);
-            let s: glam::DVec3 = row[..i].iter().zip(&b[..i]).map(|(&l, &y)| l * y).sum();
-            let y = (b[i] - s) / row[i];
-            b[i] = y;
-            norm2 += y * y;
-        }
-        norm2
+        let inv = self.inverse.get_or_init(|| InverseBlocks::of(self));
+        RESIDUALS.with_borrow_mut(|rs| {
+            if rs.len() < m * C {
+                rs.resize(m * C, 0.0);
+            }
+            inv.norm2(&mut rs[..m * C], m, residual)
+        })
     }
+}
 
-    /// `‖L[..m, ..m]⁻¹ b‖²` for one right-hand side (`m = b.len()`, `b` overwritten by the
-    /// solution): the forward substitution with each row's dot product split over four
-    /// accumulators, so that the multiply-adds are not one dependent chain (the luminance-only
-    /// calibrated σ, [`crate::calibration::Calibrator::calibrate_luminance`]).
-    pub(crate) fn forward_norm2(&self, b: &mut [f64]) -> f64 {
-        let m = b.len();
-        debug_assert!(m <= self.n);
-        let mut norm2 = 0.0;
-        for i in 0..m {
-            let row = self.row(i);
-            let (done, rest) = b.split_at_mut(i);
-            let mut acc = [0.0f64; 4];
-            let (l4, lt) = row[..i].split_at(i - i % 4);
-            let (y4, yt) = done.split_at(i - i % 4);
-            for (l, y) in l4.chunks_exact(4).zip(y4.chunks_exact(4)) {
-                for k in 0..4 {
-                    acc[k] += l[k] * y[k];
+thread_local! {
+    /// Scratch for the residuals of [`LowerFactor::inverse_norm2`] (grows, never shrinks).
+    static RESIDUALS: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl InverseBlocks {
+    /// The kernel of [`LowerFactor::inverse_norm2`], `rs` (length `C m`) as scratch.
+    fn norm2<const C: usize>(
+        &self,
+        rs: &mut [f64],
+        m: usize,
+        mut residual: impl FnMut(usize) -> [f64; C],
+    ) -> [f64; C] {
+        for (j, r) in rs.as_chunks_mut::<C>().0.iter_mut().enumerate() {
+            *r = residual(j);
+        }
+        let rs = rs.as_chunks::<C>().0;
+        let mut norm2 = [0.0; C];
+        let mut start = 0;
+        for b in 0..m.div_ceil(INV_BLOCK) {
+            let cols = ((b + 1) * INV_BLOCK).min(m);
+            let (block, _) = self.data[start..start + cols * INV_BLOCK].as_chunks::<INV_BLOCK>();
+            start += (b + 1) * INV_BLOCK * INV_BLOCK;
+            let mut acc = [[0.0f64; INV_BLOCK]; C];
+            for (col, rj) in block.iter().zip(&rs[..cols]) {
+                for c in 0..C {
+                    for k in 0..INV_BLOCK {
+                        acc[c][k] += col[k] * rj[c];
+                    }
                 }
             }
-            let tail: f64 = lt.iter().zip(yt).map(|(l, y)| l * y).sum();
-            let s = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
-            let y = (rest[0] - s) / row[i];
-            rest[0] = y;
-            norm2 += y * y;
+            let rows = cols - b * INV_BLOCK;
+            for c in 0..C {
+                norm2[c] += acc[c][..rows].iter().map(|y| y * y).sum::<f64>();
+            }
         }
         norm2
     }
+}
 
+impl LowerFactor {
     /// Backward substitution `L[..m, ..m]ᵀ x = b` with `m = b.len()`, in place.
     pub(crate) fn backward(&self, b: &mut [f64]) {
         let m = b.len();

@@ -335,6 +335,31 @@ fn luminance_sigma_is_exact_and_covers_gp_draws() {
         // 3000 draws: binomial sd ≈ 0.0085.
         assert!((cov - ONE_SIGMA).abs() < 0.03, "n = {n}: {cov}");
     }
+    // Levels that end inside a block of the inverse factor, and one beyond the stack buffer
+    // (150 samples): the leading blocks of one inverse serve every level.
+    let p = plan(&[13, 90, 47], 0.5, 0.3);
+    let sampler = GpSampler::new(&p, 3).unwrap();
+    let (y, _) = sampler.draw(1.0, &mut rng).unwrap();
+    let dirs = p.directions();
+    let k = p.prior().kernel();
+    let noise = p.prior().noise_variance() + p.jitter() * k.variance();
+    for level in 1..=3 {
+        let m = p.level_end(level);
+        let q = nalgebra::DMatrix::from_fn(m, m, |i, j| {
+            k.eval(dirs[i], dirs[j]) + if i == j { noise } else { 0.0 }
+        });
+        let r = nalgebra::DVector::from_fn(m, |i, _| (y[i] - DVec3::splat(0.3)).dot(LUMINANCE));
+        let dense = r.dot(&q.cholesky().unwrap().solve(&r));
+        let s2 = p.variance(level).unwrap() * dense / m as f64;
+        let e = Calibrator::default()
+            .calibrate_luminance(&p, &y[..m])
+            .unwrap();
+        assert!(
+            (e.variance / s2 - 1.0).abs() < 1e-8,
+            "level {level}: {} vs {s2}",
+            e.variance
+        );
+    }
     let p = BmcQuadrature::builder(
         GpPrior::new(SeKernel::new(0.5, 1.0).unwrap(), ConstantMean::grey(0.0)),
         SgMeasure::diffuse(1.0).unwrap(),

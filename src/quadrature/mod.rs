@@ -383,17 +383,14 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     }
 
     /// `‖L⁻¹ r_c‖² = r_cᵀ Q⁻¹ r_c` per channel for the residuals `r = Y − F̄` of the first
-    /// `values.len()` directions (one fused 3-channel forward substitution with the plan's factor;
-    /// the calibration hook, THEORY §11.5). `scratch` is overwritten.
-    pub(crate) fn residual_quad_form(&self, values: &[DVec3], scratch: &mut Vec<DVec3>) -> DVec3 {
-        scratch.clear();
-        scratch.extend(
-            values
-                .iter()
-                .zip(&self.mean_at_points)
-                .map(|(y, m)| *y - *m),
-        );
-        self.factor.forward_rgb_norm2(scratch)
+    /// `values.len()` directions (one 3-channel mat-vec with the plan's inverse factor; the
+    /// calibration hook, THEORY §11.5).
+    pub(crate) fn residual_quad_form(&self, values: &[DVec3]) -> DVec3 {
+        let mean = &self.mean_at_points;
+        DVec3::from_array(
+            self.factor
+                .inverse_norm2(values.len(), |j| (values[j] - mean[j]).to_array()),
+        )
     }
 
     /// [`Quadrature::scale_statistics`] for a given posterior variance `v` (at the plan's σf²) of
@@ -414,10 +411,9 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         if !values.iter().all(|v| v.is_finite()) {
             return Err(find_non_finite(values.iter().copied()));
         }
-        let mut scratch = Vec::new();
         Ok(ScaleStatistics {
             samples: values.len(),
-            quad_form: self.residual_quad_form(values, &mut scratch),
+            quad_form: self.residual_quad_form(values),
             variance: v,
             variance_clamped: clamped,
         })
