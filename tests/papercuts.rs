@@ -223,17 +223,29 @@ fn fused_constant_weight_path_matches_two_pass() {
         assert_eq!(a.mean, b.mean);
         assert_eq!(a.variance, b.variance);
     }
+    // Sample 4 of every pass is NaN: the unchecked pass sees a NaN sum, the second pass names it.
+    let n = plan.level_end(2);
     let mut calls = 0;
     let r = plan.integrate_rgb_f32(2, frame, |_| {
         calls += 1;
-        if calls == 5 {
+        if calls % n == 5 {
             Vec3::new(0.0, f32::NAN, 0.0)
         } else {
             Vec3::ONE
         }
     });
     assert!(
-        matches!(r, Err(Error::NonFiniteSample { index: 4, .. })),
+        matches!(r, Err(Error::NonFiniteSample { index: 4, value }) if value.is_nan()),
+        "{r:?}"
+    );
+    assert_eq!(
+        calls,
+        n + 5,
+        "one pass, and a second one up to the bad sample"
+    );
+    let r = plan.integrate_rgb_f32(1, frame, |_| Vec3::new(1.0, f32::NEG_INFINITY, 1.0));
+    assert!(
+        matches!(r, Err(Error::NonFiniteSample { index: 0, value }) if value == f64::NEG_INFINITY),
         "{r:?}"
     );
     assert!(matches!(

@@ -275,8 +275,13 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
     /// [`Frame`](crate::frame::Frame) as f32); the result equals
     /// [`estimate_rgb_f32`](Self::estimate_rgb_f32) on the same values.
     ///
+    /// `radiance` is called once per direction; only if the estimate comes out non-finite is it
+    /// called again, direction by direction, to name the first non-finite sample.
+    ///
     /// # Errors
-    /// [`Error::LevelOutOfRange`]; [`Error::NonFiniteSample`] (the first non-finite radiance).
+    /// [`Error::LevelOutOfRange`]; [`Error::NonFiniteSample`] (the first non-finite radiance of
+    /// the second pass); [`Error::InvalidParameter`] `values` if every sample is finite but the
+    /// f32 sum overflows.
     ///
     /// # Example
     /// ```
@@ -301,26 +306,30 @@ impl<K, M, F> BmcQuadrature<K, M, F> {
         let l = self.level_ends.check(level)?;
         let w = &self.weights[l];
         let [t, b, n] = frame;
-        let mut acc = glam::Vec3::ZERO;
-        // `y.x + y.y + y.z` is NaN or ±inf iff a channel is (or the sum overflows f32, which
-        // the mean would too): one test per sample, the index kept for the error.
-        let mut bad = usize::MAX;
-        for (i, (&wi, &d)) in w.weights_f32.iter().zip(&self.directions32).enumerate() {
-            let y = radiance(t * d.x + b * d.y + n * d.z);
-            if !(y.x + y.y + y.z).is_finite() && bad == usize::MAX {
-                bad = i;
+        // One unchecked pass: a non-finite sample makes the sum non-finite (±inf times a weight is
+        // ±inf or NaN, and NaN or ±inf plus anything stays non-finite). Only then a second,
+        // checking pass names the first bad sample. Both passes are the same loop, so the radiance
+        // closure has a single call site and stays inlined into it.
+        let mut checking = false;
+        loop {
+            let mut acc = glam::Vec3::ZERO;
+            for (i, (&wi, &d)) in w.weights_f32.iter().zip(&self.directions32).enumerate() {
+                let y = radiance(t * d.x + b * d.y + n * d.z);
+                if checking && !y.is_finite() {
+                    return Err(non_finite_f32(i, y));
+                }
+                acc += wi * y;
             }
-            acc += wi * y;
+            let mean = self.offsets[l].as_vec3() + acc;
+            if mean.is_finite() {
+                let v = w.variance.unwrap_or(0.0) as f32;
+                return Ok(Estimate::new(mean, glam::Vec3::splat(v)).with_clamped(w.clamped));
+            }
+            if checking {
+                return Err(find_non_finite(std::iter::empty()));
+            }
+            checking = true;
         }
-        let mean = self.offsets[l].as_vec3() + acc;
-        if bad != usize::MAX || !mean.is_finite() {
-            return Err(Error::NonFiniteSample {
-                index: bad.min(w.weights_f32.len() - 1),
-                value: f64::from(acc.x + acc.y + acc.z),
-            });
-        }
-        let v = w.variance.unwrap_or(0.0) as f32;
-        Ok(Estimate::new(mean, glam::Vec3::splat(v)).with_clamped(w.clamped))
     }
 
     /// A 64-bit checksum over every number the plan holds (directions, level ends, the factor —
@@ -484,6 +493,21 @@ where
             what: "variances (the plan was built with_variance(false))",
         })?;
         self.scale_statistics_for(v, w.clamped, values)
+    }
+}
+
+/// The error for sample `index` with the non-finite f32 value `y` (cold: only on bad input).
+#[cold]
+#[inline(never)]
+fn non_finite_f32(index: usize, y: glam::Vec3) -> Error {
+    let value = y
+        .to_array()
+        .into_iter()
+        .find(|c| !c.is_finite())
+        .unwrap_or(f32::NAN);
+    Error::NonFiniteSample {
+        index,
+        value: f64::from(value),
     }
 }
 
