@@ -38,8 +38,9 @@ impl LatLong {
         Self { w, h, texels }
     }
 
-    /// Bilinear lookup in f32 (a renderer's texture fetch).
-    #[inline]
+    /// Bilinear lookup in f32 (a renderer's texture fetch). Always inlined, so that every apply
+    /// path (QMC's loop, the fused BMC loops) pays the same for it.
+    #[inline(always)]
     pub fn lookup(&self, d: Vec3) -> Vec3 {
         let u = (d.y.atan2(d.x) * std::f32::consts::FRAC_1_PI * 0.5 + 0.5) * self.w as f32 - 0.5;
         let v = d.z.clamp(-1.0, 1.0).acos() * std::f32::consts::FRAC_1_PI * self.h as f32 - 0.5;

@@ -593,6 +593,8 @@ pub struct GlossyScratch {
     values: Vec<DVec3>,
     values32: Vec<Vec3>,
     weights: Vec<f64>,
+    weights32: Vec<f32>,
+    rotated: Vec<Vec3>,
     state: ViewState,
 }
 
@@ -1111,6 +1113,49 @@ impl GlossyPlan {
         }
     }
 
+    /// Looks up the samples `range` of the f32 path (directions through the shade's frame),
+    /// appends them to `values32` and returns `Σ wᵢ yᵢ` over them (f64 or f32 by the weights).
+    /// A small function of its own, not generic over the weights, so that `radiance` has a single
+    /// caller and is inlined into the loop.
+    #[inline(never)]
+    fn sample_f32(
+        &self,
+        shade: &Shade<'_>,
+        range: std::ops::Range<usize>,
+        radiance: &mut impl FnMut(Vec3) -> Vec3,
+        values32: &mut Vec<Vec3>,
+        rotated: &mut Vec<Vec3>,
+        weights: LevelWeights32<'_>,
+    ) -> (DVec3, Vec3) {
+        let [t, b, nn] = shade.frame32();
+        let dirs: &[Vec3] = if shade.rot.is_none() {
+            &self.directions32[range.clone()]
+        } else {
+            // Rotated about the lobe axis in f64, then through the same f32 frame.
+            rotated.clear();
+            rotated.extend(
+                self.quadrature.directions()[range.clone()]
+                    .iter()
+                    .map(|&d| shade.local(d).as_vec3()),
+            );
+            rotated
+        };
+        values32.resize(range.end, Vec3::ZERO);
+        let weights = match weights {
+            LevelWeights32::F64(w) => LevelWeights32::F64(&w[..range.end]),
+            LevelWeights32::F32(w) => LevelWeights32::F32(&w[..range.end]),
+        };
+        let (mut acc64, mut acc32) = (DVec3::ZERO, Vec3::ZERO);
+        for ((y, d), i) in values32[range.clone()].iter_mut().zip(dirs).zip(range) {
+            *y = radiance(t * d.x + b * d.y + nn * d.z);
+            match weights {
+                LevelWeights32::F64(w) => acc64 += w[i] * y.as_dvec3(),
+                LevelWeights32::F32(w) => acc32 += w[i] * *y,
+            }
+        }
+        (acc64, acc32)
+    }
+
     fn refine(
         &self,
         criterion: &dyn RefinementCriterion,
@@ -1169,98 +1214,84 @@ impl GlossyPlan {
         let GlossyScratch {
             values,
             values32,
+            weights32,
+            rotated,
             state,
             ..
         } = scratch;
         values32.clear();
-        let frame32 = shade.frame32();
         let on_the_fly = self.mode == GlossyMode::OnTheFly;
-        let dirs = q.directions();
         let levels = q.num_levels();
         let mut level = 1;
         loop {
             let end = q.level_end(level);
             let start = values32.len();
-            if shade.rot.is_none() {
-                // f32 directions through the f32 frame (the reflection folded into the frame).
-                let [t, b, nn] = frame32;
-                values32.extend(
-                    self.directions32[start..end]
-                        .iter()
-                        .map(|d| radiance(t * d.x + b * d.y + nn * d.z)),
-                );
-            } else {
-                values32.extend(
-                    dirs[start..end]
-                        .iter()
-                        .map(|&d| radiance(shade.frame.to_world(shade.local(d)).as_vec3())),
-                );
-            }
-            let (mean, variance) = if on_the_fly {
+            let l = level - 1;
+            // The level's weights first (they do not depend on the samples): f64 on the fly, f32
+            // interpolated from the table.
+            let (w64, mut acc64, mut acc32): (&[f64], DVec3, Vec3) = if on_the_fly {
                 if level == 1 {
                     let m = self.material.measure(cos)?.with_route(self.route);
                     q.begin_view_owned(m, state)?;
                 } else {
                     q.refine_view(state)?;
                 }
-                let mut acc = state.mean_integral;
+                let mean_integral = state.mean_integral;
                 let w = q.view_weights(state)?;
-                for ((&wi, &y), &m) in w.iter().zip(values32.iter()).zip(q.mean_at_points()) {
-                    acc += wi * (y.as_dvec3() - m);
+                // Ī + Σ wᵢ (yᵢ − f̄ᵢ) = (Ī − Σ wᵢ f̄ᵢ) + Σ wᵢ yᵢ.
+                let f: DVec3 = w
+                    .iter()
+                    .zip(q.mean_at_points())
+                    .map(|(&wi, &m)| wi * m)
+                    .sum();
+                (w, mean_integral - f, Vec3::ZERO)
+            } else {
+                let offset = interp_weights_f32(&shade.nodes, l, weights32);
+                (&[], DVec3::ZERO, offset)
+            };
+            // The samples of earlier levels (their weights change with the level) from the
+            // buffer, then the new ones looked up and summed in one pass. `radiance` has this
+            // one call site, so that it is inlined into the loop.
+            if on_the_fly {
+                for (&wi, &y) in w64.iter().zip(&values32[..start]) {
+                    acc64 += wi * y.as_dvec3();
                 }
+            } else {
+                for (&wi, &y) in weights32.iter().zip(&values32[..start]) {
+                    acc32 += wi * y;
+                }
+            }
+            let weights = if on_the_fly {
+                LevelWeights32::F64(w64)
+            } else {
+                LevelWeights32::F32(weights32)
+            };
+            let (a64, a32) = self.sample_f32(
+                &shade,
+                start..end,
+                &mut radiance,
+                values32,
+                rotated,
+                weights,
+            );
+            acc64 += a64;
+            acc32 += a32;
+            let (mean, variance) = if on_the_fly {
                 let variance = if self.with_variance {
                     let zhat2 = state.zhat[..end].iter().map(|x| x * x).sum();
                     let nodes = self.resolve(self.table()?, shade.theta)?;
-                    self.interp_variance(&nodes, level - 1, Some(zhat2))
+                    self.interp_variance(&nodes, l, Some(zhat2))
                 } else {
                     0.0
                 };
-                (acc.as_vec3(), variance as f32)
+                (acc64.as_vec3(), variance as f32)
             } else {
-                let l = level - 1;
-                let mut acc = Vec3::ZERO;
-                let mut k = 0;
-                let mut w = [&[][..]; 4];
-                let mut c = [0.0f32; 4];
-                for (n, cf) in &shade.nodes {
-                    if let Some(n) = n {
-                        acc += n.levels[l].offset32 * *cf as f32;
-                        w[k] = &n.levels[l].w32;
-                        c[k] = *cf as f32;
-                        k += 1;
-                    }
-                }
-                let ys = &values32[..end];
-                match k {
-                    2 => {
-                        for ((&y, &a), &b) in ys.iter().zip(w[0]).zip(w[1]) {
-                            acc += (c[0] * a + c[1] * b) * y;
-                        }
-                    }
-                    3 => {
-                        for (((&y, &a), &b), &d) in ys.iter().zip(w[0]).zip(w[1]).zip(w[2]) {
-                            acc += (c[0] * a + c[1] * b + c[2] * d) * y;
-                        }
-                    }
-                    4 => {
-                        let it = ys.iter().zip(w[0]).zip(w[1]).zip(w[2]).zip(w[3]);
-                        for ((((&y, &a), &b), &d), &e) in it {
-                            acc += (c[0] * a + c[1] * b + c[2] * d + c[3] * e) * y;
-                        }
-                    }
-                    _ => {
-                        for i in 0..ys.len() {
-                            let wi: f32 = (0..k).map(|j| c[j] * w[j][i]).sum();
-                            acc += wi * ys[i];
-                        }
-                    }
-                }
                 let variance = if self.with_variance {
                     self.interp_variance(&shade.nodes, l, None)
                 } else {
                     0.0
                 };
-                (acc, variance as f32)
+                (acc32, variance as f32)
             };
             let estimate =
                 Estimate::new(mean, Vec3::splat(variance.max(0.0))).with_clamped(variance < 0.0);
@@ -1306,6 +1337,43 @@ fn interp_weights(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut Vec<f64
             }
         }
     }
+}
+
+/// The weights of a level on the f32 render path.
+#[derive(Clone, Copy)]
+enum LevelWeights32<'a> {
+    /// On the fly: f64 weights, summed in f64.
+    F64(&'a [f64]),
+    /// Tabulated: interpolated f32 weights, summed in f32.
+    F32(&'a [f32]),
+}
+
+/// `out = Σ_k c_k w32_k` for level `l` in f32 (always four terms, absent nodes with `c = 0`, so
+/// that the loop vectorises); returns the interpolated offset.
+fn interp_weights_f32(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut Vec<f32>) -> Vec3 {
+    let first = nodes.iter().find_map(|(n, _)| *n).map(|n| &n.levels[l]);
+    let Some(first) = first else {
+        out.clear();
+        return Vec3::ZERO;
+    };
+    let mut w = [&first.w32[..]; 4];
+    let mut c = [0.0f32; 4];
+    let mut offset = Vec3::ZERO;
+    for (k, (n, cf)) in nodes.iter().enumerate() {
+        if let Some(n) = n {
+            let nl = &n.levels[l];
+            w[k] = &nl.w32;
+            c[k] = *cf as f32;
+            offset += nl.offset32 * *cf as f32;
+        }
+    }
+    let n = first.w32.len();
+    let [a, b, d, e] = w.map(|w| &w[..n]);
+    out.resize(n, 0.0);
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = c[0] * a[i] + c[1] * b[i] + c[2] * d[i] + c[3] * e[i];
+    }
+    offset
 }
 
 #[allow(dead_code)]
