@@ -685,6 +685,34 @@ impl Table {
     }
 }
 
+/// `λ c²` from which a lobe counts as clear of the horizon in [`horizon_free`].
+pub(crate) const HORIZON_FREE_LC2: f64 = 66.0;
+/// The smallest `c` for which [`horizon_free`] takes the closed form of `Hcos`.
+pub(crate) const HORIZON_FREE_MIN_C: f64 = 1.0 / 16.0;
+
+/// The full-sphere closed forms `H ≈ 2π/λ`, `Hcos ≈ 2π c (λ − 1)/λ²` when the lobe's axis is
+/// above the horizon (`c > 0`) and its mass below the horizon is provably below 1e-13 of the
+/// result, else `None`.
+///
+/// **Bound.** Every direction below the horizon is at least the axis elevation `α = asin c` away
+/// from the axis, so the mass below the horizon is at most the mass outside the cap of radius
+/// `α`: `L ≤ (2π/λ) e^{−X}`, `X = λ (1 − cos α) = λ c²/(1 + √(1 − c²)) ≥ λ c²/2`. The full-sphere
+/// integrals are `S = 2π (1 − e^{−2λ})/λ` and `F = 2πc [(1 + e^{−2λ})/λ − (1 − e^{−2λ})/λ²]`
+/// (`H = S − L`, `Hcos = F + L'` with `0 ≤ L' ≤ L`). With `λ c² ≥ 66` (so `X ≥ 33`, `λ ≥ 66`)
+/// the relative error of `2π/λ` is `≤ e^{−33}/(1 − e^{−33} − e^{−132}) < 4.7e-15`; with also
+/// `c ≥ 1/16`, that of `2πc(λ − 1)/λ²` is `≤ e^{−33} · 16 · 66/65 + e^{−132} < 7.6e-14`.
+/// `tests/sg_integrals.rs` checks the bound against the exact route.
+#[inline]
+fn horizon_free(lambda: f64, c: f64, cosine: bool) -> Option<f64> {
+    if c <= 0.0 || lambda * c * c < HORIZON_FREE_LC2 {
+        return None;
+    }
+    if !cosine {
+        return Some(TAU / lambda);
+    }
+    (c >= HORIZON_FREE_MIN_C).then(|| TAU * c * (lambda - 1.0) / (lambda * lambda))
+}
+
 fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     debug_assert!(
         lambda.is_nan() || lambda >= 0.0,
@@ -692,6 +720,12 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     );
     if c.is_nan() || lambda.is_nan() {
         return f64::NAN;
+    }
+    let c = c.clamp(-1.0, 1.0);
+    if lambda < f64::INFINITY {
+        if let Some(v) = horizon_free(lambda, c, cosine) {
+            return v;
+        }
     }
     let l = lambda.log10();
     if !(TABLE_L_MIN..TABLE_L_MAX).contains(&l) {
@@ -702,7 +736,6 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
         };
         return exact(lambda, c, kernel);
     }
-    let c = c.clamp(-1.0, 1.0);
     let tables = fast_tables();
     let fl = FastLambda::new(lambda);
     let t = fl.sigmoid(c);

@@ -440,6 +440,62 @@ fn fast_route_worst_error_within_documented_bound() {
     assert!(w[3].0 <= FAST_REL_BOUND_HCOS, "{w:?}");
 }
 
+/// The fast route's closed form for lobes clear of the horizon (`λ c² ≥ 66`, and `c ≥ 1/16` for
+/// `Hcos`; `hemisphere::horizon_free`): the part below the horizon that it leaves out, computed
+/// by the exact route as `H(λ, −c)` / `Hcos(λ, −c)` (the lower hemisphere seen from the other
+/// side), is below the stated bound relative to the closed form, and the closed form matches the
+/// exact route to 1e-13 — from the threshold up to λ = 1e10 (past the table's end).
+#[test]
+fn fast_route_closed_form_above_the_horizon() {
+    const LC2: f64 = 66.0;
+    const MIN_C: f64 = 1.0 / 16.0;
+    let mut worst_bound = [0.0f64; 2];
+    let mut worst_err = [0.0f64; 2];
+    for lambda in log_grid(LC2, 1e10, 61) {
+        let c_h = (LC2 / lambda).sqrt();
+        let c_cos = c_h.max(MIN_C);
+        for (k, c0) in [c_h, c_cos].into_iter().enumerate() {
+            for t in [1e-12, 1e-9, 1e-3, 0.01, 0.1, 0.3, 0.6, 1.0] {
+                let c = c0 + (1.0 - c0) * t;
+                let (closed, fast, exact, below) = if k == 0 {
+                    (
+                        TAU / lambda,
+                        hemisphere_integral(lambda, c, Route::Fast),
+                        hemisphere_integral(lambda, c, Route::Exact),
+                        hemisphere_integral(lambda, -c, Route::Exact),
+                    )
+                } else {
+                    (
+                        TAU * c * (lambda - 1.0) / (lambda * lambda),
+                        hemisphere_cosine_integral(lambda, c, Route::Fast),
+                        hemisphere_cosine_integral(lambda, c, Route::Exact),
+                        hemisphere_cosine_integral(lambda, -c, Route::Exact),
+                    )
+                };
+                assert_eq!(
+                    fast, closed,
+                    "λ = {lambda}, c = {c}: the fast route is the closed form"
+                );
+                worst_bound[k] = worst_bound[k].max(below / closed);
+                worst_err[k] = worst_err[k].max(((fast - exact) / exact).abs());
+            }
+        }
+    }
+    println!("closed form: below-horizon share ≤ {worst_bound:?}, error vs exact ≤ {worst_err:?}");
+    assert!(worst_bound[0] < 4.7e-15, "{worst_bound:?}");
+    assert!(worst_bound[1] < 7.6e-14, "{worst_bound:?}");
+    assert!(
+        worst_err[0] < 1e-13 && worst_err[1] < 1e-13,
+        "{worst_err:?}"
+    );
+    // Just below the threshold the table is used (and stays within its 1e-12 bound).
+    let (lambda, c) = (100.0, (LC2 / 100.0f64).sqrt() * (1.0 - 1e-6));
+    let fast = hemisphere_cosine_integral(lambda, c, Route::Fast);
+    assert_ne!(fast, TAU * c * (lambda - 1.0) / (lambda * lambda));
+    let exact = hemisphere_cosine_integral(lambda, c, Route::Exact);
+    assert!(((fast - exact) / exact).abs() < 1e-12);
+}
+
 /// The dense measurement quoted in the docs (slow in debug builds: run with `--ignored`).
 #[test]
 #[ignore]
