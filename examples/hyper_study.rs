@@ -77,6 +77,7 @@ fn rule_name(r: Rule) -> &'static str {
         Rule::LeaveOneOut => "LOO",
         Rule::HeldOutIntegral => "held-out",
         Rule::HeldOutRelative => "held-out-rel",
+        Rule::HeldOutBalanced => "held-out-bal",
     }
 }
 

@@ -109,6 +109,16 @@ struct Args {
     /// paper's directions (shared by every sphere).
     #[arg(long, value_enum, default_value_t = LobeFitArg::Warped)]
     lobe_fit: LobeFitArg,
+    /// The held-out score of the hyperparameter rule: `balanced` (the default,
+    /// `hyper::Rule::HeldOutBalanced`: relMSE × median² of the held-out integrals) or
+    /// `relative` (`hyper::Rule::HeldOutRelative`: relMSE alone, the previous default).
+    #[arg(long, value_enum, default_value_t = FitScoreArg::Balanced)]
+    fit_score: FitScoreArg,
+    /// The levels the hyperparameter rule scores: `every` (the default: each training
+    /// hemisphere's estimate at level 1 and at both levels, as the renderer uses them) or
+    /// `union` (both levels only, the previous rule).
+    #[arg(long, value_enum, default_value_t = FitLevelsArg::Every)]
+    fit_levels: FitLevelsArg,
     /// Only these point sets (comma-separated: sobol, fibonacci, optimized); default all.
     #[arg(long, value_delimiter = ',')]
     point_sets: Option<Vec<String>>,
@@ -132,6 +142,24 @@ enum PriorMeanArg {
     Average,
     /// Estimated per pixel by GLS.
     Gls,
+}
+
+/// `--fit-score`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum FitScoreArg {
+    /// relMSE × median² of the held-out integrals.
+    Balanced,
+    /// relMSE of the held-out integrals.
+    Relative,
+}
+
+/// `--fit-levels`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum FitLevelsArg {
+    /// Every level's estimate.
+    Every,
+    /// The union of the levels only.
+    Union,
 }
 
 /// `--lobe-fit`.
@@ -164,6 +192,19 @@ struct Config {
     n1: usize,
     n2: usize,
     levels: Vec<PointSet>,
+}
+
+impl Config {
+    /// The cumulative level sizes `[n1, n1 + n2]` (prefixes of the levels' union).
+    fn level_sizes(&self) -> Vec<usize> {
+        self.levels
+            .iter()
+            .scan(0, |n, l| {
+                *n += l.len();
+                Some(*n)
+            })
+            .collect()
+    }
 }
 
 /// Per map: the map, the scene and its traced pixels, the reference and the SG-mixture fit.
@@ -379,7 +420,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
                 }
             }
         }
-        report_per_material(&ctx, cfg, &images);
+        report_per_material(&ctx, cfg, &images, &mask);
         if cfg.n1 == 10 {
             for r in rows.iter().rev().take(images.len()) {
                 let key = format!("{} {}", r.method, r.point_set);
@@ -618,8 +659,12 @@ impl MapContext {
 }
 
 /// Fits the hyperparameters by the crate's default rule (held-out integrals on Fibonacci
-/// training normals, `docs/hyperparameters.md`) for a mean model, on the union of the levels.
+/// training normals, `docs/hyperparameters.md`; `--fit-score`) for a mean model, on the union
+/// of the levels, scoring the estimate at every level of `levels` (`--fit-levels every`) or at
+/// the union only.
 fn fit(
+    args: &Args,
+    levels: &[usize],
     training: &TrainingSet,
     measure: &SgMeasure,
     mean: MeanModel,
@@ -627,8 +672,16 @@ fn fit(
     hyper::fit(
         training,
         &FitOptions {
+            rule: match args.fit_score {
+                FitScoreArg::Balanced => hyper::Rule::HeldOutBalanced,
+                FitScoreArg::Relative => hyper::Rule::HeldOutRelative,
+            },
             mean,
             measure: measure.clone(),
+            levels: match args.fit_levels {
+                FitLevelsArg::Every => levels.to_vec(),
+                FitLevelsArg::Union => Vec::new(),
+            },
             ..FitOptions::default()
         },
     )
@@ -672,7 +725,7 @@ fn fit_priors(
                 continue;
             }
         }
-        let (pair, text) = fit_pair(args, samples.clone(), &measure, env)?;
+        let (pair, text) = fit_pair(args, &cfg.level_sizes(), samples.clone(), &measure, env)?;
         priors.push(pair);
         fitted.push(format!(
             "{} {text}",
@@ -690,6 +743,7 @@ fn fit_priors(
 /// integrals of `measure`; also returns `ℓ a/b η a/b`.
 fn fit_pair(
     args: &Args,
+    levels: &[usize],
     samples: TrainingSet,
     measure: &SgMeasure,
     env: &Environment,
@@ -700,8 +754,14 @@ fn fit_pair(
         PriorMeanArg::Average => MeanModel::Constant(env.average),
         PriorMeanArg::Gls => MeanModel::Gls,
     };
-    let h_const = fit(&training, measure, const_mean)?;
-    let h_mix = fit(&training, measure, MeanModel::Mixture(env.mixture.clone()))?;
+    let h_const = fit(args, levels, &training, measure, const_mean)?;
+    let h_mix = fit(
+        args,
+        levels,
+        &training,
+        measure,
+        MeanModel::Mixture(env.mixture.clone()),
+    )?;
     Ok((
         (
             h_const.prior(ConstantMean(env.average))?,
@@ -750,7 +810,7 @@ fn fit_lobe_priors(
         let union = PointSet::from_directions(dirs, SampleDensity::Unknown)?;
         let measure = VmfMaterial { sharpness, albedo }.measure(cos)?;
         let samples = TrainingSet::from_fn(&union, &normals, f)?;
-        let (pair, text) = fit_pair(args, samples, &measure, env)?;
+        let (pair, text) = fit_pair(args, &cfg.level_sizes(), samples, &measure, env)?;
         priors.push(pair);
         fitted.push(format!("{} {text}", m.label()));
     }
@@ -858,11 +918,21 @@ fn row(
 }
 
 /// Per sphere (material): relMSE and median relative error of the paper's and the lobe rows,
-/// all surface pixels of that sphere (stderr).
-fn report_per_material(ctx: &MapContext, cfg: &Config, images: &[(&str, HdrImage)]) {
+/// all surface pixels of that sphere, then the lobe rows on the pixels with level 1 only and on
+/// the refined ones (stderr).
+fn report_per_material(
+    ctx: &MapContext,
+    cfg: &Config,
+    images: &[(&str, HdrImage)],
+    refined: &[bool],
+) {
     use common::scene::Pixel;
     let mut line = format!(
         "{}: {} {}+{} per sphere (relMSE/median):",
+        ctx.name, cfg.point_set, cfg.n1, cfg.n2
+    );
+    let mut by_level = format!(
+        "{}: {} {}+{} per sphere and level (relMSE/median, level 1 only | refined):",
         ctx.name, cfg.point_set, cfg.n1, cfg.n2
     );
     for (mi, m) in ctx.scene.materials.iter().enumerate() {
@@ -879,8 +949,26 @@ fn report_per_material(ctx: &MapContext, cfg: &Config, images: &[(&str, HdrImage
                 line += &format!(" {name} {:.2e}/{:.2e}", e.relmse, e.median_rel);
             }
         }
+        by_level += &format!(" [{}]", m.label());
+        for name in ["abmc_lobe", "aqmc_lobe"] {
+            if let Some((_, img)) = images.iter().find(|(n, _)| *n == name) {
+                let part = |want: bool| -> Vec<bool> {
+                    mask.iter()
+                        .zip(refined)
+                        .map(|(&a, &r)| a && r == want)
+                        .collect()
+                };
+                let e1 = ErrorStats::of(&img.pixels, &ctx.reference.pixels, Some(&part(false)));
+                let e2 = ErrorStats::of(&img.pixels, &ctx.reference.pixels, Some(&part(true)));
+                by_level += &format!(
+                    " {name} {:.2e}/{:.2e} | {:.2e}/{:.2e}",
+                    e1.relmse, e1.median_rel, e2.relmse, e2.median_rel
+                );
+            }
+        }
     }
     eprintln!("{line}");
+    eprintln!("{by_level}");
 }
 
 impl MapContext {

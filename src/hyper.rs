@@ -341,13 +341,23 @@ pub enum Rule {
     /// (what [`Rule::HeldOutIntegral`] does on sun and lamp maps: η = 1, every estimate shrunk
     /// towards the prior mean).
     HeldOutRelative,
+    /// Smallest `relMSE × median²` of the held-out integrals, where `median` is the median over
+    /// the held-out estimates of the relative error `|Y(Î_h) − Y(I_h)| / √(Y(I_h)² + ε)` (same
+    /// luminance and `ε` as [`Rule::HeldOutRelative`]): the product of the two image metrics the
+    /// studies report (relMSE for the tail, the median error for the typical pixel), so a
+    /// candidate wins only by the larger relative gain over both — the tail cannot be bought with
+    /// bias in the typical estimate (shrinkage), nor the typical estimate with a heavier tail.
+    HeldOutBalanced,
 }
 
 impl Rule {
     /// Whether the rule scores against reference integrals ([`TrainingSet::with_references`]).
     #[must_use]
     pub fn needs_references(self) -> bool {
-        matches!(self, Rule::HeldOutIntegral | Rule::HeldOutRelative)
+        matches!(
+            self,
+            Rule::HeldOutIntegral | Rule::HeldOutRelative | Rule::HeldOutBalanced
+        )
     }
 }
 
@@ -401,8 +411,15 @@ pub struct FitOptions {
     /// Channels scored by the likelihood rules.
     pub channels: Channels,
     /// The measure of the held-out integrals (must match the references' measure; used by
-    /// [`Rule::HeldOutIntegral`] only).
+    /// the held-out rules only).
     pub measure: SgMeasure,
+    /// The cumulative level sizes of the plan the fitted prior will serve (each a prefix of the
+    /// training directions, increasing, the last at most their number), e.g. `[n1, n1 + n2]`
+    /// for a two-level plan built on the training set's union: the held-out rules then score
+    /// every training hemisphere's estimate at every level (level ℓ's weights on its prefix,
+    /// THEORY §4.4), pooled, because a renderer uses every level's weights. Empty (the
+    /// default): the whole set as one level.
+    pub levels: Vec<usize>,
 }
 
 impl Default for FitOptions {
@@ -418,6 +435,7 @@ impl Default for FitOptions {
             refine_iterations: 12,
             channels: Channels::Luminance,
             measure: SgMeasure::diffuse(1.0).expect("albedo 1 is valid"),
+            levels: Vec::new(),
         }
     }
 }
@@ -726,27 +744,43 @@ fn prepare_held_out(t: &TrainingSet, mean: &MeanModel, measure: &SgMeasure) -> R
     })
 }
 
-/// BMC weights for unit σf² at (ℓ, η) for `measure` (GLS weights if `gls`).
+/// BMC weights for unit σf² at (ℓ, η) for `measure` on the first `m` points (the leading block
+/// of the factor is the factor of their kernel matrix; GLS weights if `gls`).
 fn weights_for(
     points: &[DVec3],
+    m: usize,
     c: &Cand,
     ell: f64,
     measure: &SgMeasure,
     gls: bool,
 ) -> Option<Vec<f64>> {
     let k = SeKernel::new(ell, 1.0).ok()?;
-    let z: Vec<f64> = points.iter().map(|&x| k.kernel_mean(measure, x)).collect();
+    let z: Vec<f64> = points[..m]
+        .iter()
+        .map(|&x| k.kernel_mean(measure, x))
+        .collect();
     let mut w = c.l.solve(&z);
     if gls {
-        let corr = (measure.mass() - w.iter().sum::<f64>()) / c.a;
-        for (wi, ui) in w.iter_mut().zip(&c.u) {
+        let (u, a) = if m == points.len() {
+            (c.u.clone(), c.a)
+        } else {
+            let u = c.l.solve(&vec![1.0; m]);
+            let a: f64 = u.iter().sum();
+            (u, a)
+        };
+        if !(a > 0.0) {
+            return None;
+        }
+        let corr = (measure.mass() - w.iter().sum::<f64>()) / a;
+        for (wi, ui) in w.iter_mut().zip(&u) {
             *wi += corr * ui;
         }
     }
     Some(w)
 }
 
-/// The estimate of held-out integral `h` with weights `w`: its prior-mean integral plus `wᵀ r_h`.
+/// The estimate of held-out integral `h` with weights `w` (on the first `w.len()` points): its
+/// prior-mean integral plus `wᵀ r_h`.
 fn held_out_estimate(ho: &HeldOut, w: &[f64], h: usize) -> DVec3 {
     ho.mean_integrals[h]
         + w.iter()
@@ -755,35 +789,87 @@ fn held_out_estimate(ho: &HeldOut, w: &[f64], h: usize) -> DVec3 {
             .sum::<DVec3>()
 }
 
-fn score_held_out(points: &[DVec3], ho: &HeldOut, c: &Cand, ell: f64, gls: bool) -> f64 {
-    let Some(w) = weights_for(points, c, ell, &ho.measure, gls) else {
-        return f64::NEG_INFINITY;
-    };
-    let mut se = 0.0;
-    for h in 0..ho.refs.len() {
-        let est = held_out_estimate(ho, &w, h);
-        let e = est - ho.refs[h];
-        se += e.length_squared() / 3.0;
+/// Every held-out estimate of the candidate — per level (prefix size in `levels`), per
+/// hemisphere — with the reference it is scored against; `None` if a level's weights fail.
+fn held_out_pairs(
+    points: &[DVec3],
+    levels: &[usize],
+    ho: &HeldOut,
+    c: &Cand,
+    ell: f64,
+    gls: bool,
+) -> Option<Vec<(DVec3, DVec3)>> {
+    let mut pairs = Vec::with_capacity(levels.len() * ho.refs.len());
+    for &m in levels {
+        let w = weights_for(points, m, c, ell, &ho.measure, gls)?;
+        for h in 0..ho.refs.len() {
+            pairs.push((held_out_estimate(ho, &w, h), ho.refs[h]));
+        }
     }
-    -(se / ho.refs.len() as f64).sqrt()
+    Some(pairs)
 }
 
-/// `−relMSE` (luminance, ε = 1e-2·mean(Y(ref))²) of the held-out integrals.
-fn score_held_out_relative(points: &[DVec3], ho: &HeldOut, c: &Cand, ell: f64, gls: bool) -> f64 {
-    let Some(w) = weights_for(points, c, ell, &ho.measure, gls) else {
-        return f64::NEG_INFINITY;
-    };
-    let n = ho.refs.len() as f64;
-    let mean_ref = ho.refs.iter().map(|r| luminance(*r)).sum::<f64>() / n;
-    let eps = (RELMSE_EPS_FACTOR * mean_ref * mean_ref).max(f64::MIN_POSITIVE);
-    let mut total = 0.0;
-    for h in 0..ho.refs.len() {
-        let est = held_out_estimate(ho, &w, h);
-        let r = luminance(ho.refs[h]);
-        let e = luminance(est) - r;
-        total += e * e / (r * r + eps);
+/// The level prefixes a held-out rule scores: `FitOptions::levels`, or the whole set.
+fn scored_levels(levels: &[usize], n: usize) -> Result<Vec<usize>> {
+    if levels.is_empty() {
+        return Ok(vec![n]);
     }
-    -(total / n)
+    let increasing = levels.windows(2).all(|p| p[0] < p[1]);
+    if !increasing || levels[0] < 1 || levels[levels.len() - 1] > n {
+        return Err(Error::InvalidParameter {
+            name: "levels",
+            value: levels[levels.len() - 1] as f64,
+            reason:
+                "level sizes must increase from at least 1 up to the number of training directions",
+        });
+    }
+    Ok(levels.to_vec())
+}
+
+/// `−RMSE` (RGB) of the held-out estimates.
+fn score_held_out(pairs: &[(DVec3, DVec3)]) -> f64 {
+    let se: f64 = pairs
+        .iter()
+        .map(|(est, r)| (*est - *r).length_squared() / 3.0)
+        .sum();
+    -(se / pairs.len() as f64).sqrt()
+}
+
+/// The squared relative errors `(Y(Î) − Y(I))² / (Y(I)² + ε)` of the held-out estimates
+/// (luminance, ε = 1e-2·mean(Y(ref))²).
+fn relative_squared_errors(pairs: &[(DVec3, DVec3)]) -> Vec<f64> {
+    let n = pairs.len() as f64;
+    let mean_ref = pairs.iter().map(|(_, r)| luminance(*r)).sum::<f64>() / n;
+    let eps = (RELMSE_EPS_FACTOR * mean_ref * mean_ref).max(f64::MIN_POSITIVE);
+    pairs
+        .iter()
+        .map(|(est, r)| {
+            let r = luminance(*r);
+            let e = luminance(*est) - r;
+            e * e / (r * r + eps)
+        })
+        .collect()
+}
+
+/// `−relMSE` of the held-out estimates ([`Rule::HeldOutRelative`]).
+fn score_held_out_relative(pairs: &[(DVec3, DVec3)]) -> f64 {
+    let e = relative_squared_errors(pairs);
+    -(e.iter().sum::<f64>() / e.len() as f64)
+}
+
+/// `−ln(relMSE · median²)` of the held-out estimates ([`Rule::HeldOutBalanced`]; the median of
+/// the squared relative errors is the squared median relative error).
+fn score_held_out_balanced(pairs: &[(DVec3, DVec3)]) -> f64 {
+    let mut e = relative_squared_errors(pairs);
+    let relmse = e.iter().sum::<f64>() / e.len() as f64;
+    e.sort_by(f64::total_cmp);
+    let k = e.len() / 2;
+    let median2 = if e.len() % 2 == 1 {
+        e[k]
+    } else {
+        0.5 * (e[k - 1] + e[k])
+    };
+    -(relmse.max(1e-300).ln() + median2.max(1e-300).ln())
 }
 
 /// `ε` of the relative held-out score as a multiple of the squared mean reference luminance
@@ -841,6 +927,7 @@ pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> 
         });
     }
     let gls = matches!(options.mean, MeanModel::Gls);
+    let levels = scored_levels(&options.levels, pts.len())?;
     let prepared = prepare(training, &options.mean, options.channels);
     let held_out = if options.rule.needs_references() {
         Some(prepare_held_out(training, &options.mean, &options.measure)?)
@@ -859,11 +946,16 @@ pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> 
             Some(c) => match options.rule {
                 Rule::MaximumLikelihood => score_ml(&prepared, &c, gls),
                 Rule::LeaveOneOut => score_loo(&prepared, &c, gls),
-                Rule::HeldOutIntegral => {
-                    score_held_out(pts, held_out.as_ref().expect("prepared"), &c, ell, gls)
-                }
-                Rule::HeldOutRelative => {
-                    score_held_out_relative(pts, held_out.as_ref().expect("prepared"), &c, ell, gls)
+                rule => {
+                    let ho = held_out.as_ref().expect("prepared");
+                    match held_out_pairs(pts, &levels, ho, &c, ell, gls) {
+                        None => f64::NEG_INFINITY,
+                        Some(pairs) => match rule {
+                            Rule::HeldOutIntegral => score_held_out(&pairs),
+                            Rule::HeldOutRelative => score_held_out_relative(&pairs),
+                            _ => score_held_out_balanced(&pairs),
+                        },
+                    }
                 }
             },
         };

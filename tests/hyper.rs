@@ -554,3 +554,78 @@ fn glossy_references_are_importance_sampled() {
         }
     }
 }
+
+/// The balanced held-out rule with two levels: its score is −ln(relMSE · median²) of the
+/// estimates at *both* levels of a two-level plan (level 1 on the first points, level 2 on all),
+/// pooled, computed here independently with the plan's own weights and the GLS estimate.
+#[test]
+fn balanced_held_out_score_pools_every_level_of_the_plan() {
+    let env = SgMixture::random(9, 8, (1.0, 30.0));
+    let measure = SgMeasure::diffuse(1.0).unwrap();
+    let sobol = Sobol::new(HemisphereMap::Cosine);
+    let levels = sobol.levels(&[12, 12]).unwrap();
+    let union = levels[0].concat(&levels[1]).unwrap();
+    let normals = fibonacci_sphere(40, 0.2);
+    let t = TrainingSet::from_fn(&union, &normals, |d| env.value(d))
+        .unwrap()
+        .with_references(&measure, 1024, Some(&env), |d| env.value(d))
+        .unwrap();
+    let fit = hyper::fit(
+        &t,
+        &FitOptions {
+            rule: Rule::HeldOutBalanced,
+            mean: MeanModel::Gls,
+            levels: vec![12, 24],
+            ..FitOptions::default()
+        },
+    )
+    .unwrap();
+    let plan = BmcQuadrature::builder(fit.prior(ConstantMean::ZERO).unwrap(), measure.clone())
+        .levels(levels.iter().cloned())
+        .with_variance(false)
+        .build()
+        .unwrap();
+    let y = |c: DVec3| hyper::luminance(c);
+    let refs = t.references().unwrap();
+    let mut pairs = Vec::new();
+    for (level, m) in [(1, 12), (2, 24)] {
+        let w = hyper::gls_weights(&plan, level).unwrap();
+        for (h, r) in refs.iter().enumerate() {
+            let est: DVec3 = w
+                .iter()
+                .zip(&t.values(h)[..m])
+                .map(|(wi, v)| *v * *wi)
+                .sum();
+            pairs.push((y(est), y(*r)));
+        }
+    }
+    let mean = pairs.iter().map(|p| p.1).sum::<f64>() / pairs.len() as f64;
+    let eps = 1e-2 * mean * mean;
+    let mut e: Vec<f64> = pairs
+        .iter()
+        .map(|(x, r)| (x - r) * (x - r) / (r * r + eps))
+        .collect();
+    let relmse = e.iter().sum::<f64>() / e.len() as f64;
+    e.sort_by(f64::total_cmp);
+    let median2 = 0.5 * (e[e.len() / 2 - 1] + e[e.len() / 2]);
+    let expected = -(relmse.ln() + median2.ln());
+    assert!(
+        (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
+        "expected {expected} vs score {}",
+        fit.score
+    );
+    // Level sizes must increase and fit the training set.
+    for bad in [vec![12, 12], vec![0, 24], vec![12, 25]] {
+        assert!(matches!(
+            hyper::fit(
+                &t,
+                &FitOptions {
+                    rule: Rule::HeldOutBalanced,
+                    levels: bad,
+                    ..FitOptions::default()
+                },
+            ),
+            Err(Error::InvalidParameter { name: "levels", .. })
+        ));
+    }
+}

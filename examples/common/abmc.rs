@@ -20,7 +20,7 @@ use super::hdrimage::HdrImage;
 use super::lobe::LobePlans;
 use super::mis;
 use super::reference::mis_estimate;
-use super::render::par_pixels;
+use super::render::{par_pixels, par_pixels_with};
 use super::rng::pixel_rng;
 use super::scene::{Frame as Pixels, MaterialKind, Pixel, Scene, Shading};
 use super::split_lights::SceneLights;
@@ -145,13 +145,25 @@ impl Gls {
     }
 }
 
-/// `Σ (w + g (P − Σ w))_i y_i` per channel.
+/// `Σ (w + g (P − Σ w))_i y_i` per channel (the estimate with [`hyper::gls_correct`]'s weights,
+/// without building them: `wᵀy + (P − Σ w) gᵀy`).
 fn gls_estimate(w: &[f64], g: &[f64], mass: f64, values: &[DVec3]) -> DVec3 {
-    hyper::gls_correct(&w[..values.len()], &g[..values.len()], mass)
-        .iter()
-        .zip(values)
-        .map(|(wi, y)| *y * *wi)
-        .sum()
+    let n = values.len();
+    let (mut wy, mut gy, mut sw) = (DVec3::ZERO, DVec3::ZERO, 0.0);
+    for ((wi, gi), y) in w[..n].iter().zip(&g[..n]).zip(values) {
+        wy += *y * *wi;
+        gy += *y * *gi;
+        sw += wi;
+    }
+    wy + gy * (mass - sw)
+}
+
+/// Per-row buffers of [`render_with`]: a pixel's world directions, samples and residuals.
+#[derive(Default)]
+struct Scratch {
+    world: Vec<DVec3>,
+    values: Vec<DVec3>,
+    residual: Vec<DVec3>,
 }
 
 /// The (constant-mean, zero-mean) priors of one material.
@@ -443,12 +455,17 @@ pub fn render_with(
     let (w, h) = (sc.pixels.width, sc.pixels.height);
     let paper_dirs = plans.bmc_const.directions();
     let criterion = ColorEntropy::new(plans.threshold).expect("threshold in [0, 1]");
-    let out: Vec<(DVec3, bool)> = par_pixels(w, h, None, |x, y| {
+    let out: Vec<(DVec3, bool)> = par_pixels_with(w, h, Scratch::default, |scratch, x, y| {
         let k = y * w + x;
         let s = match &sc.pixels.pixels[k] {
             Pixel::Background { dir } => return (sc.background(*dir), false),
             Pixel::Surface(s) => s,
         };
+        let Scratch {
+            world,
+            values,
+            residual,
+        } = scratch;
         let pf = pixel_frame(sc.scene, s, k, sc.seed);
         let frame = match &pf {
             PixelFrame::Diffuse(f, _) | PixelFrame::Glossy(f, _, _) => *f,
@@ -460,8 +477,9 @@ pub fn render_with(
             _ => None,
         };
         let dirs: &[DVec3] = lobe_bin.map_or(paper_dirs, |b| &b.directions);
-        let mut world: Vec<DVec3> = Vec::with_capacity(plans.n);
-        let mut values: Vec<DVec3> = Vec::with_capacity(plans.n);
+        world.clear();
+        values.clear();
+        residual.clear();
         for &d in &dirs[..plans.n1] {
             let wd = frame.to_world(d);
             world.push(wd);
@@ -472,7 +490,7 @@ pub fn render_with(
             Some(a) => a[k],
             None => criterion.should_refine(&LevelInfo {
                 level: 1,
-                values: &values,
+                values,
                 estimate: info_est,
                 scaled_std: None,
             }),
@@ -489,7 +507,7 @@ pub fn render_with(
             Method::AbmcSgPrior | Method::AqmcSgCv | Method::AbmcEnv
         );
         // The SG-mixture prior mean (or control variate) in this pixel's frame.
-        let (mean_integral, residual) = if sg {
+        let mean_integral = if sg {
             // Render time: the mixture's integral by the fast SG route (the same for both
             // SG variants, so the comparison stays fair).
             let m = match &pf {
@@ -504,19 +522,20 @@ pub fn render_with(
                         .with_route(Route::Fast)
                 }
             };
-            let r: Vec<DVec3> = values
-                .iter()
-                .zip(&world)
-                .map(|(v, &wd)| *v - sc.mixture.value(wd))
-                .collect();
-            (sc.mixture.integral_in(&frame, &m), r)
+            residual.extend(
+                values
+                    .iter()
+                    .zip(world.iter())
+                    .map(|(v, &wd)| *v - sc.mixture.value(wd)),
+            );
+            sc.mixture.integral_in(&frame, &m)
         } else {
-            (DVec3::ZERO, Vec::new())
+            DVec3::ZERO
         };
         let est = match (&pf, method) {
             (PixelFrame::Glossy(_, cos, _), Method::AbmcEnv) => lobe_bin
                 .expect("lobe plans of a glossy material")
-                .estimate(true, *cos, &residual)
+                .estimate(true, *cos, residual)
                 .map(|e| mean_integral + e),
             (PixelFrame::Glossy(_, cos, mi), Method::AbmcLobe) => {
                 let bin = lobe_bin.expect("lobe plans of a glossy material");
@@ -527,18 +546,19 @@ pub fn render_with(
                         // Each edge's GLS estimate per unit mass, interpolated in θ_view and
                         // scaled by this pixel's own mass: constants stay exact at every view.
                         let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
+                        // The pixel's mass by the fast route (1e-12, no panel quadrature).
                         zero.material().measure(*cos).and_then(|m| {
-                            let mass = m.mass();
+                            let mass = m.with_route(Route::Fast).mass();
                             bin.estimate_with(*cos, |e, plan| {
                                 let level = if values.len() > plans.n1 { 2 } else { 1 };
                                 let w = plan.weights(level)?;
                                 let m = plan.measure().mass();
-                                Ok(gls_estimate(w, &gl[e][level - 1], m, &values) / m)
+                                Ok(gls_estimate(w, &gl[e][level - 1], m, values) / m)
                             })
                             .map(|e| e * mass)
                         })
                     }
-                    None => bin.estimate(false, *cos, &values),
+                    None => bin.estimate(false, *cos, values),
                 }
             }
             (PixelFrame::Glossy(..), Method::AqmcLobe) => {
@@ -547,7 +567,7 @@ pub fn render_with(
                 let r = s.mirror();
                 let sum: DVec3 = values
                     .iter()
-                    .zip(&world)
+                    .zip(world.iter())
                     .zip(&bin.inv_pdf)
                     .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
                     .sum();
@@ -558,50 +578,53 @@ pub fn render_with(
                     let level = if values.len() > plans.n1 { 2 } else { 1 };
                     let q = &plans.bmc_const;
                     q.weights(level)
-                        .map(|w| gls_estimate(w, &g.paper[level - 1], q.measure().mass(), &values))
+                        .map(|w| gls_estimate(w, &g.paper[level - 1], q.measure().mass(), values))
                 }
-                None => plans.bmc_const.estimate_rgb(&values).map(|e| e.mean),
+                None => plans.bmc_const.estimate_rgb(values).map(|e| e.mean),
             },
             (PixelFrame::Diffuse(..), Method::Aqmc | Method::AqmcLobe) => {
-                plans.qmc.estimate_rgb(&values).map(|e| e.mean)
+                plans.qmc.estimate_rgb(values).map(|e| e.mean)
             }
             (PixelFrame::Diffuse(..), Method::AbmcSgPrior | Method::AbmcEnv) => plans
                 .bmc_zero
-                .estimate_rgb(&residual)
+                .estimate_rgb(residual)
                 .map(|e| mean_integral + e.mean),
             (PixelFrame::Diffuse(..), Method::AqmcSgCv) => plans
                 .qmc
-                .estimate_rgb(&residual)
+                .estimate_rgb(residual)
                 .map(|e| mean_integral + e.mean),
             (PixelFrame::Glossy(_, cos, mi), Method::Abmc) => {
                 let (p, _) = plans.glossy[*mi].as_ref().expect("glossy plan");
                 match &plans.gls {
                     Some(g) => {
                         let level = if values.len() > plans.n1 { 2 } else { 1 };
-                        let mass = p.material().measure(*cos).map(|m| m.mass());
+                        let mass = p
+                            .material()
+                            .measure(*cos)
+                            .map(|m| m.with_route(Route::Fast).mass());
                         mass.and_then(|mass| {
                             p.weights(*cos, level)
-                                .map(|w| gls_estimate(&w, &g.paper[level - 1], mass, &values))
+                                .map(|w| gls_estimate(&w, &g.paper[level - 1], mass, values))
                         })
                     }
                     None => p
-                        .estimate_local(GlossyMode::Tabulated, *cos, &values)
+                        .estimate_local(GlossyMode::Tabulated, *cos, values)
                         .map(|e| e.mean),
                 }
             }
             (PixelFrame::Glossy(_, cos, mi), Method::AbmcSgPrior) => {
                 let (_, p) = plans.glossy[*mi].as_ref().expect("glossy plan");
-                p.estimate_local(GlossyMode::Tabulated, *cos, &residual)
+                p.estimate_local(GlossyMode::Tabulated, *cos, residual)
                     .map(|e| mean_integral + e.mean)
             }
             (PixelFrame::Glossy(..), Method::Aqmc | Method::AqmcSgCv) => {
                 let material = sc.scene.material(s);
                 let r = s.mirror();
-                let ys = if sg { &residual } else { &values };
+                let ys: &[DVec3] = if sg { residual } else { values };
                 let nn = ys.len() as f64;
                 let sum: DVec3 = ys
                     .iter()
-                    .zip(&world)
+                    .zip(world.iter())
                     .zip(&plans.inv_pdf)
                     .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
                     .sum();

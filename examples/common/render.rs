@@ -58,6 +58,24 @@ where
     rows.into_iter().flatten().collect()
 }
 
+/// [`par_pixels`] with a scratch value per image row: `f(&mut scratch, x, y)`, the scratch made
+/// by `init` once per row, so per-pixel buffers are reused instead of allocated per pixel.
+pub fn par_pixels_with<T, S, I, F>(width: usize, height: usize, init: I, f: F) -> Vec<T>
+where
+    T: Send,
+    I: Fn() -> S + Sync,
+    F: Fn(&mut S, usize, usize) -> T + Sync,
+{
+    let rows: Vec<Vec<T>> = (0..height)
+        .into_par_iter()
+        .map(|y| {
+            let mut scratch = init();
+            (0..width).map(|x| f(&mut scratch, x, y)).collect()
+        })
+        .collect();
+    rows.into_iter().flatten().collect()
+}
+
 /// Renders a frame: background pixels get the map's (bilinear) radiance in
 /// the ray direction, surface pixels get `shade(pixel_index, shading)`.
 /// This is the hook for the library's BMC / QMC estimators.
