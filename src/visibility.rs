@@ -54,7 +54,7 @@ use glam::DVec3;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::kernel::SeKernel;
-use crate::linalg::{gram_matrix, JitterPolicy, LowerFactor};
+use crate::linalg::{JitterPolicy, LowerFactor};
 use crate::measure::SgMeasure;
 use crate::prior::SgMixture;
 use crate::sg::SphericalGaussian;
@@ -74,17 +74,117 @@ pub struct PointLight {
 pub struct KnownRadiance {
     mixture: Option<SgMixture>,
     points: Vec<PointLight>,
-    /// The points merged into [`COARSE_COLUMNS`] × [`COARSE_COLUMNS`]/2 lat-long cells (power
-    /// sums at power-weighted centroids), for the kernel means of broad kernels.
-    coarse: Vec<PointLight>,
+    /// The points in structure-of-arrays form.
+    fine: Cells,
+    /// The points merged into `cols × cols/2` lat-long cells (power sums at power-weighted
+    /// centroids) for each `cols` of [`COARSE_COLUMNS`] that gives fewer cells than points, for
+    /// the kernel means of broad kernels.
+    coarse: Vec<(usize, Cells)>,
 }
 
-/// Columns of the coarse cell grid of [`KnownRadiance`] (rows: half; cells 0.2 rad wide).
-pub const COARSE_COLUMNS: usize = 32;
+/// Point lights as structure of arrays (world directions by component, powers), so that the
+/// density pass over them vectorises.
+#[derive(Clone, Debug)]
+struct Cells {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+    power: Vec<DVec3>,
+}
 
-/// Kernel length scales at or above this use the coarse cells for the kernel means `z`
-/// (cell width ≤ 0.65 ℓ; the unoccluded integral always uses every point).
-pub const COARSE_MIN_LENGTH: f64 = 0.3;
+impl Cells {
+    fn new(points: &[PointLight]) -> Self {
+        Self {
+            x: points.iter().map(|p| p.direction.x).collect(),
+            y: points.iter().map(|p| p.direction.y).collect(),
+            z: points.iter().map(|p| p.direction.z).collect(),
+            power: points.iter().map(|p| p.power).collect(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.power.len()
+    }
+
+    /// `ρ(ω_p)` of every point in the shading frame (0 at and below the horizon): each term
+    /// `a e^{λ(ω·axis − 1)} [max(0, n·ω)]` evaluated in the world frame (axes taken there once),
+    /// in lanes of a branch-free exponential (terms below `e^−30` are 0).
+    fn density(&self, frame: &Frame, measure: &SgMeasure) -> Vec<f64> {
+        let n = frame.normal();
+        let terms: Vec<(DVec3, f64, f64, bool)> = measure
+            .terms()
+            .iter()
+            .map(|t| {
+                let a = frame.to_world(t.lobe.axis());
+                (a, t.lobe.sharpness(), t.lobe.amplitude(), t.cosine)
+            })
+            .collect();
+        let m = self.len();
+        let cos: Vec<f64> = self
+            .x
+            .iter()
+            .zip(&self.y)
+            .zip(&self.z)
+            .map(|((x, y), z)| x * n.x + y * n.y + z * n.z)
+            .collect();
+        let mut rho = vec![0.0; m];
+        for &(a, lam, amp, cosine) in &terms {
+            if lam == 0.0 {
+                // A constant term (Lambert): no exponential.
+                for (r, c) in rho.iter_mut().zip(&cos) {
+                    *r += if cosine { amp * c } else { amp };
+                }
+                continue;
+            }
+            let xyz = self.x.iter().zip(&self.y).zip(&self.z);
+            for ((r, c), ((x, y), z)) in rho.iter_mut().zip(&cos).zip(xyz) {
+                let e = lam * (x * a.x + y * a.y + z * a.z - 1.0);
+                let g = amp * exp_masked(e);
+                *r += if cosine { g * c } else { g };
+            }
+        }
+        for (r, c) in rho.iter_mut().zip(&cos) {
+            if *c <= 0.0 {
+                *r = 0.0;
+            }
+        }
+        rho
+    }
+
+    /// `Σ_p Φ_p ρ(ω_p)`.
+    fn integral(&self, frame: &Frame, measure: &SgMeasure) -> DVec3 {
+        let rho = self.density(frame, measure);
+        let mut sum = [0.0; 3];
+        for (p, r) in self.power.iter().zip(&rho) {
+            sum[0] += p.x * r;
+            sum[1] += p.y * r;
+            sum[2] += p.z * r;
+        }
+        DVec3::from_array(sum)
+    }
+
+    /// The points with a positive density: (local direction, `Φ_p ρ(ω_p)`).
+    fn local(&self, frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
+        let rho = self.density(frame, measure);
+        (0..self.len())
+            .filter(|&i| rho[i] > 0.0)
+            .map(|i| {
+                let d = DVec3::new(self.x[i], self.y[i], self.z[i]);
+                (frame.to_local(d), self.power[i] * rho[i])
+            })
+            .collect()
+    }
+}
+
+/// The column counts of the coarse cell grids of [`KnownRadiance`] (rows: half).
+pub const COARSE_COLUMNS: [usize; 7] = [48, 40, 32, 24, 20, 16, 12];
+
+/// The kernel means `z` of length scale `ℓ` use the coarsest cells of width `2π/cols ≤
+/// CELL_WIDTH_PER_LENGTH · ℓ` ([`COARSE_COLUMNS`]), or every point if none is fine enough (the
+/// unoccluded integral always uses every point). At 0.5 the coarse and fine kernel means agree
+/// to the cells' discretisation (`tests/visibility.rs`; at 0.65, 20 × 10 cells for `ℓ = 0.5`
+/// were off by 4 % of a partially occluded integral).
+pub const CELL_WIDTH_PER_LENGTH: f64 = 0.5;
 
 /// The points merged into `cols × cols/2` lat-long cells of the world sphere (z up).
 fn merge_points(points: &[PointLight], cols: usize) -> Vec<PointLight> {
@@ -147,9 +247,16 @@ impl KnownRadiance {
                 });
             }
         }
-        let coarse = merge_points(&points, COARSE_COLUMNS);
+        let coarse = COARSE_COLUMNS
+            .iter()
+            .map(|&cols| merge_points(&points, cols))
+            .zip(COARSE_COLUMNS)
+            .filter(|(cells, _)| cells.len() < points.len())
+            .map(|(cells, cols)| (cols, Cells::new(&cells)))
+            .collect();
         Ok(Self {
             mixture,
+            fine: Cells::new(&points),
             points,
             coarse,
         })
@@ -171,81 +278,42 @@ impl KnownRadiance {
     /// mixture in closed form plus `Σ_p Φ_p ρ(ω_p)`.
     #[must_use]
     pub fn integral(&self, frame: &Frame, measure: &SgMeasure) -> DVec3 {
-        self.integral_from(frame, measure, &self.local_points(frame, measure))
+        self.mixture_integral(frame, measure) + self.fine.integral(frame, measure)
     }
 
-    /// The point lights above the horizon of `frame` with a non-zero density ([`local_of`]).
+    fn mixture_integral(&self, frame: &Frame, measure: &SgMeasure) -> DVec3 {
+        self.mixture
+            .as_ref()
+            .map_or(DVec3::ZERO, |m| m.integral_in(frame, measure))
+    }
+
+    /// The point lights above the horizon of `frame` with a non-zero density: (local direction,
+    /// `Φ_p ρ(ω_p)`).
     fn local_points(&self, frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
-        local_of(&self.points, frame, measure)
+        self.fine.local(frame, measure)
     }
 
-    /// The points for the kernel means of length scale `l`: the coarse cells for broad kernels
-    /// when they are fewer ([`COARSE_MIN_LENGTH`]), else `fine` (the local points).
-    fn kernel_points(
+    /// `∫ μ` and the local points for the kernel means of length scale `l`: the coarsest cells
+    /// fine enough for it ([`CELL_WIDTH_PER_LENGTH`]), else every point.
+    fn integral_and_kernel_points(
         &self,
         l: f64,
         frame: &Frame,
         measure: &SgMeasure,
-        fine: Vec<(DVec3, DVec3)>,
-    ) -> Vec<(DVec3, DVec3)> {
-        if l >= COARSE_MIN_LENGTH && self.coarse.len() < self.points.len() {
-            local_of(&self.coarse, frame, measure)
-        } else {
-            fine
+    ) -> (DVec3, Vec<(DVec3, DVec3)>) {
+        let fits = |cols: usize| std::f64::consts::TAU / cols as f64 <= CELL_WIDTH_PER_LENGTH * l;
+        let mixture = self.mixture_integral(frame, measure);
+        match self.coarse.iter().rev().find(|(cols, _)| fits(*cols)) {
+            Some((_, cells)) => (
+                mixture + self.fine.integral(frame, measure),
+                cells.local(frame, measure),
+            ),
+            None => {
+                let fine = self.fine.local(frame, measure);
+                (mixture + fine.iter().map(|p| p.1).sum::<DVec3>(), fine)
+            }
         }
     }
-
-    /// `∫ μ` from local points (as [`integral`](Self::integral)).
-    fn integral_from(
-        &self,
-        frame: &Frame,
-        measure: &SgMeasure,
-        points: &[(DVec3, DVec3)],
-    ) -> DVec3 {
-        let mixture = self
-            .mixture
-            .as_ref()
-            .map_or(DVec3::ZERO, |m| m.integral_in(frame, measure));
-        mixture + points.iter().map(|p| p.1).sum::<DVec3>()
-    }
-}
-
-/// Points above the horizon of `frame` with a non-zero density: (local direction, `Φ_p ρ(ω_p)`).
-/// Lights below the horizon are culled by one dot product with the normal; the density is
-/// evaluated term by term with [`exp_neg`] (constant terms need no exponential).
-fn local_of(points: &[PointLight], frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
-    let n = frame.normal();
-    let terms = measure.terms();
-    let mut out = Vec::with_capacity(points.len() / 2 + 1);
-    for p in points {
-        if p.direction.dot(n) <= 0.0 {
-            continue;
-        }
-        let w = frame.to_local(p.direction);
-        if w.z <= 0.0 {
-            continue;
-        }
-        let rho: f64 = terms
-            .iter()
-            .map(|t| {
-                let lam = t.lobe.sharpness();
-                let g = if lam == 0.0 {
-                    t.lobe.amplitude()
-                } else {
-                    t.lobe.amplitude() * exp_neg(-0.5 * lam * (w - t.lobe.axis()).length_squared())
-                };
-                if t.cosine {
-                    g * w.z
-                } else {
-                    g
-                }
-            })
-            .sum();
-        if rho > 0.0 {
-            out.push((w, p.power * rho));
-        }
-    }
-    out
 }
 
 /// `e^x` for `x ≤ 0` to ~1e-9 relative (Cody–Waite reduction and a degree-8 polynomial; `0` below
@@ -487,7 +555,7 @@ impl VisibilityQuadrature {
             let kernel = SeKernel::new(l, 1.0)?;
             let mut total = vec![0.0; etas.len()];
             for (d, r) in &informative {
-                let gram = gram_matrix(&kernel, d);
+                let gram = unit_gram(&kernel, d);
                 for (t, &eta) in total.iter_mut().zip(etas) {
                     let (factor, _) = LowerFactor::factor(&gram, d.len(), eta, 1.0, &self.jitter)?;
                     *t += profiled_score(&factor, r);
@@ -516,8 +584,20 @@ impl VisibilityQuadrature {
                     by_l.push(pooled(l, &[mid])?[0]);
                 }
                 let l = grid[argmax(&by_l)];
-                let scores = pooled(l, &self.noise_ratios)?;
-                (l, self.noise_ratios[argmax(&scores)])
+                let others: Vec<f64> = self
+                    .noise_ratios
+                    .iter()
+                    .copied()
+                    .filter(|&e| e != mid)
+                    .collect();
+                let scores = pooled(l, &others)?;
+                let i = argmax(&scores);
+                // The mid value keeps ties (it was scored first in the per-call search).
+                if others.is_empty() || by_l[argmax(&by_l)] >= scores[i] {
+                    (l, mid)
+                } else {
+                    (l, others[i])
+                }
             }
         };
         Ok(fixed(l, eta))
@@ -604,8 +684,6 @@ impl VisibilityQuadrature {
     ) -> Result<VisibilityEstimate> {
         check_samples(directions, visibility)?;
         let n = directions.len();
-        let points = known.local_points(frame, measure);
-        let unoccluded = known.integral_from(frame, measure, &points);
         let residual: Vec<f64> = visibility.iter().map(|v| v - 1.0).collect();
         let grid: &[f64] = match &self.length_scale {
             LengthScale::Fixed(l) => std::slice::from_ref(l),
@@ -615,7 +693,7 @@ impl VisibilityQuadrature {
         // The floor applies where the samples show no contrast (all unoccluded or all occluded):
         // there the GP has nothing to learn its scale from.
         let uniform = occluded == 0.0 || occluded == n as f64;
-        let bounds = |sigma_gp: DVec3| {
+        let bounds = |unoccluded: DVec3, sigma_gp: DVec3| {
             let share = (occluded + 0.5) / (n as f64 + 1.0);
             let floor = if uniform {
                 unoccluded * (share * (1.0 - share) / (n as f64 + 1.0)).sqrt()
@@ -625,12 +703,13 @@ impl VisibilityQuadrature {
             sigma_gp.max(floor).min(unoccluded * 0.5)
         };
         if residual.iter().all(|&r| r == 0.0) {
+            let unoccluded = known.integral(frame, measure);
             return Ok(VisibilityEstimate {
                 mean: unoccluded,
                 unoccluded,
                 length_scale: grid[0],
                 noise_ratio: self.noise_ratios[0],
-                std: want_std.then(|| bounds(DVec3::ZERO)),
+                std: want_std.then(|| bounds(unoccluded, DVec3::ZERO)),
             });
         }
         let single = grid.len() == 1 && self.noise_ratios.len() == 1;
@@ -656,7 +735,7 @@ impl VisibilityQuadrature {
         match self.search {
             Search::Joint => {
                 for &l in grid {
-                    let gram = gram_matrix(&SeKernel::new(l, 1.0)?, directions);
+                    let gram = unit_gram(&SeKernel::new(l, 1.0)?, directions);
                     for &eta in &self.noise_ratios {
                         consider(&mut best, l, eta, &gram)?;
                     }
@@ -666,7 +745,7 @@ impl VisibilityQuadrature {
                 let mid = self.noise_ratios[self.noise_ratios.len() / 2];
                 let mut grams = Vec::with_capacity(grid.len());
                 for &l in grid {
-                    let gram = gram_matrix(&SeKernel::new(l, 1.0)?, directions);
+                    let gram = unit_gram(&SeKernel::new(l, 1.0)?, directions);
                     consider(&mut best, l, mid, &gram)?;
                     grams.push(gram);
                 }
@@ -685,7 +764,7 @@ impl VisibilityQuadrature {
         let mut w = residual.clone();
         factor.forward_from(&mut w, 0);
         factor.backward(&mut w);
-        let points = known.kernel_points(l, frame, measure, points);
+        let (unoccluded, points) = known.integral_and_kernel_points(l, frame, measure);
         let lobes = local_lobes(known, frame);
         // Σ_i w_i z_i: the mixture lobes per sample, the points by `points_correction`.
         let mut correction = points_correction(&kernel, directions, &w, &points);
@@ -702,7 +781,10 @@ impl VisibilityQuadrature {
         let std = want_std.then(|| {
             let quad: f64 = residual.iter().zip(&w).map(|(r, wi)| r * wi).sum();
             let s2 = (quad / n as f64).max(0.0);
-            bounds(gp_std(&kernel, &factor, directions, &points, s2))
+            bounds(
+                unoccluded,
+                gp_std(&kernel, &factor, directions, &points, s2),
+            )
         });
         Ok(VisibilityEstimate {
             mean,
@@ -778,8 +860,39 @@ fn exp_small(x: f64) -> f64 {
     p * two_k
 }
 
+/// `e^x` in `f32` for `x ∈ [−30, 0]` (clamped), branch-free so that lanes of it vectorise
+/// (four to an SSE register): Cody–Waite reduction, Taylor to degree 6 (`|r| ≤ ln2/2`:
+/// remainder < 2e-7 relative, the precision of `f32`).
+#[inline(always)]
+fn exp_small_f32(x: f32) -> f32 {
+    const MAGIC32: f32 = 12_582_912.0; // 1.5·2^23
+    let x = x.clamp(-30.0, 0.0);
+    let t = x * std::f32::consts::LOG2_E + MAGIC32;
+    let k = t - MAGIC32;
+    let r = x - k * std::f32::consts::LN_2;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // The low bits of t hold k (two's complement): 2^k = (k + 127) << 23.
+    p * f32::from_bits(t.to_bits().wrapping_add(127) << 23)
+}
+
+/// [`exp_small`] with 0 below `−30` (a select, so lanes of it still vectorise).
+#[inline(always)]
+fn exp_masked(x: f64) -> f64 {
+    let e = exp_small(x);
+    if x < -30.0 {
+        0.0
+    } else {
+        e
+    }
+}
+
 /// `Σ_i w_i Σ_p k(x_i, ω_p) μ_p` over the local points: for each point, the kernel against every
-/// sample (structure of arrays, a branch-free exponential; terms below `e^−30` relative are 0).
+/// sample (structure of arrays in `f32` lanes, a branch-free exponential; terms below `e^−30`
+/// relative are 0). The kernel values are exact to ~1e-6 relative, far below the Monte Carlo
+/// error of any renderer input; the point sums are `f64`.
 fn points_correction(
     kernel: &SeKernel,
     directions: &[DVec3],
@@ -787,38 +900,79 @@ fn points_correction(
     points: &[(DVec3, DVec3)],
 ) -> DVec3 {
     let (s2, lam) = (kernel.signal_variance(), kernel.sharpness());
-    let xs: Vec<f64> = directions.iter().map(|d| d.x).collect();
-    let ys: Vec<f64> = directions.iter().map(|d| d.y).collect();
-    let zs: Vec<f64> = directions.iter().map(|d| d.z).collect();
-    // Eight independent accumulators (a lane-wise sum the compiler can vectorise; one running
-    // sum is a dependent chain it must keep scalar), the samples padded with zero weights.
+    // Eight independent lanes (one running sum is a dependent chain the compiler must keep
+    // scalar), the samples padded with zero weights.
     const LANES: usize = 8;
-    let padded = xs.len().div_ceil(LANES) * LANES;
-    let pad = |mut v: Vec<f64>| {
-        v.resize(padded, 0.0);
-        v
+    let padded = directions.len().div_ceil(LANES) * LANES;
+    let lane = |f: &dyn Fn(usize) -> f64| -> Vec<f32> {
+        (0..padded)
+            .map(|i| {
+                if i < directions.len() {
+                    f(i) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect()
     };
-    let (xs, ys, zs) = (pad(xs), pad(ys), pad(zs));
-    let w = pad(w.to_vec());
+    let xs = lane(&|i| directions[i].x);
+    let ys = lane(&|i| directions[i].y);
+    let zs = lane(&|i| directions[i].z);
+    let ws = lane(&|i| w[i]);
+    let lam32 = lam as f32;
     let mut total = DVec3::ZERO;
     for (p, weight) in points {
-        let (px, py, pz) = (p.x * lam, p.y * lam, p.z * lam);
-        let mut acc = [0.0f64; LANES];
+        let (px, py, pz) = ((p.x * lam) as f32, (p.y * lam) as f32, (p.z * lam) as f32);
+        let mut acc = [0.0f32; LANES];
         for (((x, y), z), wc) in xs
             .chunks_exact(LANES)
             .zip(ys.chunks_exact(LANES))
             .zip(zs.chunks_exact(LANES))
-            .zip(w.chunks_exact(LANES))
+            .zip(ws.chunks_exact(LANES))
         {
-            let e: [f64; LANES] =
-                std::array::from_fn(|k| exp_small(x[k] * px + y[k] * py + z[k] * pz - lam));
+            let e: [f32; LANES] =
+                std::array::from_fn(|k| exp_small_f32(x[k] * px + y[k] * py + z[k] * pz - lam32));
             for k in 0..LANES {
                 acc[k] += wc[k] * e[k];
             }
         }
-        total += *weight * acc.iter().sum::<f64>();
+        total += *weight * f64::from(acc.iter().sum::<f32>());
     }
     total * s2
+}
+
+/// The kernel matrix of a unit-variance SE kernel, `exp(λ (x_i·x_j − 1))` (row-major), in lanes
+/// of the branch-free exponential (1e-9 relative, 0 below `e^−30`; the crate's generic
+/// `gram_matrix` calls libm, which was a tenth of a BQ-over-the-visibility pixel).
+fn unit_gram(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
+    const LANES: usize = 8;
+    let n = directions.len();
+    let lam = kernel.sharpness();
+    let padded = n.div_ceil(LANES) * LANES;
+    let lane = |f: &dyn Fn(DVec3) -> f64| -> Vec<f64> {
+        (0..padded)
+            .map(|i| directions.get(i).map_or(0.0, |d| f(*d)))
+            .collect()
+    };
+    let (xs, ys, zs) = (lane(&|d| d.x), lane(&|d| d.y), lane(&|d| d.z));
+    let mut gram = vec![0.0; n * n];
+    for i in 0..n {
+        let xi = directions[i];
+        // Row i below the diagonal in lanes of `exp(λ (x_i·x_j − 1))`.
+        for o in (0..i).step_by(LANES) {
+            let (x, y, z) = (&xs[o..o + LANES], &ys[o..o + LANES], &zs[o..o + LANES]);
+            let e: [f64; LANES] = std::array::from_fn(|k| {
+                exp_masked(lam * (xi.x * x[k] + xi.y * y[k] + xi.z * z[k] - 1.0))
+            });
+            let m = LANES.min(i - o);
+            gram[i * n + o..i * n + o + m].copy_from_slice(&e[..m]);
+        }
+        gram[i * n + i] = 1.0;
+        for j in 0..i {
+            gram[j * n + i] = gram[i * n + j];
+        }
+    }
+    gram
 }
 
 /// `σ_GP` per channel: `√(s2 (V0 − zᵀQ⁻¹z))` over the local points (clamped at 0).

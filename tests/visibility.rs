@@ -202,14 +202,16 @@ fn sky_cells(cols: usize) -> KnownRadiance {
 #[test]
 fn cell_radiance_fine_and_coarse_kernel_means_agree_with_the_closed_form() {
     // The cap of `converges_to_a_partially_occluded_integral`, with the sky as 64 × 32 cells:
-    // ℓ = 0.22 uses every cell for z, ℓ = 0.5 the merged 32 × 16 cells (COARSE_MIN_LENGTH), the
-    // recommended rule whichever it picks; all within the cell discretisation of 0.64.
+    // ℓ = 0.15 and 0.22 use every cell for z, ℓ = 0.5 the merged 32 × 16 cells (ℓ = 0.33:
+    // 40 × 20; CELL_WIDTH_PER_LENGTH), the recommended rule whichever it picks; all within the
+    // cell discretisation of 0.64 (measured: 3e-4 … 6.5e-3; 20 × 10 cells at ℓ = 0.5 were off
+    // by 0.027).
     let known = sky_cells(64);
     let m = SgMeasure::diffuse(1.0).unwrap();
     let x = dirs(300);
     let v = cap(&x);
-    const { assert!(adaptive_bmc::visibility::COARSE_MIN_LENGTH > 0.22) };
     for bq in [
+        VisibilityQuadrature::new(LengthScale::Fixed(0.15), 1e-4).unwrap(),
         VisibilityQuadrature::new(LengthScale::Fixed(0.22), 1e-4).unwrap(),
         VisibilityQuadrature::new(LengthScale::Fixed(0.5), 1e-4).unwrap(),
         VisibilityQuadrature::recommended(),

@@ -67,9 +67,14 @@ struct Args {
     /// Methods (default: all).
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
-    /// Samples per pixel of the MIS reference.
+    /// Samples per pixel of the MIS reference's first batch; it is doubled until its own
+    /// estimated error is at most 1/10 of the best method's (RMSE-equivalent), up to
+    /// --ref-max-spp.
     #[arg(long, default_value_t = 4096)]
     ref_spp: usize,
+    /// Cap of the reference's samples per pixel.
+    #[arg(long, default_value_t = 32768)]
+    ref_max_spp: usize,
     /// Small image, 16 and 40 rays, bundled map, direct and one bounce: a CI-sized run.
     #[arg(long)]
     quick: bool,
@@ -127,6 +132,7 @@ fn main() -> AnyResult<()> {
         args.width = args.width.min(48);
         args.rays = vec![16, 40];
         args.ref_spp = args.ref_spp.min(1024);
+        args.ref_max_spp = args.ref_max_spp.min(4096);
         args.all_maps = None;
     }
     let maps: Vec<String> = match &args.all_maps {
@@ -183,6 +189,7 @@ fn main() -> AnyResult<()> {
     );
     let mut rows: Vec<Row> = Vec::new();
     let mut coverage_rows: Vec<String> = Vec::new();
+    let mut ref_rows: Vec<String> = Vec::new();
     for map_path in &maps {
         let map = load_map(map_path)?;
         let name = Path::new(map_path)
@@ -212,15 +219,13 @@ fn main() -> AnyResult<()> {
                 light: &light,
                 config,
             };
-            let reference = load_or_render_reference(&args, &ig, &primary, &name, hash)?;
-            let ref_rel = reference_relmse(&reference.image.pixels, &reference.stderr, &mask);
             let case = format!("{}_{}_{}", scene.name, name, config.name());
             let dir = args.out.join(&case);
             std::fs::create_dir_all(&dir)?;
-            let exposure = exposure_for_mean(&reference.image, Some(&mask), 0.18);
-            write_exr(dir.join("reference.exr"), &reference.image)?;
-            write_png(dir.join("reference.png"), &reference.image, exposure)?;
-            let mut case_rows = Vec::new();
+            let mut reference = load_or_render_reference(&args, &ig, &primary, &name, hash)?;
+            // Every method's image first, then the reference grown until its own error meets
+            // the bound against the best of them, then the metrics.
+            let mut rendered: Vec<(usize, HashMap<Method, render::Rendered>)> = Vec::new();
             for &n in &args.rays {
                 let mut images: HashMap<Method, render::Rendered> = HashMap::new();
                 if methods.iter().any(|m| m.is_fixed()) {
@@ -248,6 +253,43 @@ fn main() -> AnyResult<()> {
                     let r = render::render(&ig, &primary, m, n, 0, Some(&label));
                     images.insert(m, r);
                 }
+                rendered.push((n, images));
+            }
+            let best_measured = |reference: &Reference| {
+                rendered
+                    .iter()
+                    .flat_map(|(_, images)| images.values())
+                    .map(|r| errors(&r.image.pixels, &reference.image.pixels, &mask).relmse)
+                    .fold(f64::INFINITY, f64::min)
+            };
+            // The reference's own relMSE adds to every method's measured one (independent
+            // errors), so the best method's own is the measured minus the reference's.
+            let ratio = |reference: &Reference| {
+                let own = reference_relmse(&reference.image.pixels, &reference.stderr, &mask);
+                let best = (best_measured(reference) - own).max(1e-300);
+                ((own / best).sqrt(), own, best)
+            };
+            let grown = reference.spp;
+            while ratio(&reference).0 > REFERENCE_RATIO && reference.spp * 2 <= args.ref_max_spp {
+                let t = Instant::now();
+                reference = render::extend_reference(&ig, &primary, &reference);
+                eprintln!(
+                    "  reference grown to {} spp ({:.1} s): its error {:.3}× the best method's",
+                    reference.spp,
+                    t.elapsed().as_secs_f64(),
+                    ratio(&reference).0
+                );
+            }
+            if reference.spp > grown {
+                save_reference(&args, &ig, &primary, &name, hash, &reference)?;
+            }
+            let (ref_ratio, ref_rel, best) = ratio(&reference);
+            let exposure = exposure_for_mean(&reference.image, Some(&mask), 0.18);
+            write_exr(dir.join("reference.exr"), &reference.image)?;
+            write_png(dir.join("reference.png"), &reference.image, exposure)?;
+            let mut case_rows = Vec::new();
+            for (n, images) in &rendered {
+                let n = *n;
                 for &m in &methods {
                     let r = &images[&m];
                     let e = errors(&r.image.pixels, &reference.image.pixels, &mask);
@@ -329,18 +371,29 @@ fn main() -> AnyResult<()> {
                 }
                 std::fs::write(args.out.join("coverage.csv"), text)?;
             }
-            let best = case_rows
-                .iter()
-                .map(|r| r.e.relmse)
-                .fold(f64::INFINITY, f64::min);
             eprintln!(
-                "  {case}: reference {} spp, its own relMSE {:.2e} = {:.3}× (RMSE-equivalent) the best method's {:.2e}{}",
+                "  {case}: reference {} spp, its own relMSE {:.2e} = {:.3}× (RMSE-equivalent) the best method's {:.2e} (net of the reference's){}",
                 reference.spp,
                 ref_rel,
-                (ref_rel / best).sqrt(),
+                ref_ratio,
                 best,
-                if (ref_rel / best).sqrt() <= 0.1 { "" } else { "  (above the 1/10 target)" }
+                if ref_ratio <= REFERENCE_RATIO { "" } else { "  (above the 1/10 target: --ref-max-spp reached)" }
             );
+            ref_rows.push(format!(
+                "{},{},{},{},{ref_rel:.6e},{best:.6e},{ref_ratio:.4}",
+                scene.name,
+                name,
+                config.name(),
+                reference.spp
+            ));
+            let mut text = String::from(
+                "scene,map,config,reference_spp,reference_relmse,best_relmse,ratio_rmse_equivalent\n",
+            );
+            for l in &ref_rows {
+                text.push_str(l);
+                text.push('\n');
+            }
+            std::fs::write(args.out.join("reference.csv"), text)?;
             print_table(&case_rows);
             plots(&args.out, &case, &case_rows)?;
             rows.extend(case_rows);
@@ -432,8 +485,26 @@ fn plots(out: &Path, case: &str, rows: &[Row]) -> std::io::Result<()> {
     Ok(())
 }
 
-/// The reference from `out/cache`, or rendered and cached (keyed by scene, map content, config,
-/// size and samples).
+/// The reference's own error bound: at most this fraction of the best method's error
+/// (RMSE-equivalent, `√(relMSE_ref / relMSE_best)`).
+const REFERENCE_RATIO: f64 = 0.1;
+
+/// The cache key of a case's reference without its sample count (scene, map content, config,
+/// size).
+fn reference_key(ig: &Integrand, primary: &Primary, map_name: &str, map_hash: u64) -> String {
+    format!(
+        "ref_v2_{}_{}_{:016x}_{}_{}x{}_",
+        ig.scene.name,
+        map_name,
+        map_hash,
+        ig.config.name(),
+        primary.width,
+        primary.height
+    )
+}
+
+/// The reference with the most samples in `out/cache` (it is grown from there), or a first
+/// batch of `--ref-spp` rendered and cached.
 fn load_or_render_reference(
     args: &Args,
     ig: &Integrand,
@@ -443,19 +514,19 @@ fn load_or_render_reference(
 ) -> AnyResult<Reference> {
     let cache = args.out.join("cache");
     std::fs::create_dir_all(&cache)?;
-    let key = format!(
-        "ref_v1_{}_{}_{:016x}_{}_{}x{}_{}",
-        ig.scene.name,
-        map_name,
-        map_hash,
-        ig.config.name(),
-        primary.width,
-        primary.height,
-        args.ref_spp
-    );
-    let img_path = cache.join(format!("{key}.exr"));
-    let err_path = cache.join(format!("{key}_stderr.exr"));
-    if img_path.exists() && err_path.exists() {
+    let key = reference_key(ig, primary, map_name, map_hash);
+    let cached = std::fs::read_dir(&cache)?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let spp = name.strip_prefix(&key)?.strip_suffix(".exr")?;
+            spp.parse::<usize>().ok()
+        })
+        .filter(|&spp| spp <= args.ref_max_spp.max(args.ref_spp))
+        .max();
+    if let Some(spp) = cached {
+        let img_path = cache.join(format!("{key}{spp}.exr"));
+        let err_path = cache.join(format!("{key}{spp}_stderr.exr"));
         if let (Ok(a), Ok(b)) = (EnvMap::load(&img_path), EnvMap::load(&err_path)) {
             if a.width == primary.width && a.height == primary.height {
                 let px = |m: &EnvMap, k: usize| m.texel(k / m.width, k % m.width);
@@ -466,27 +537,38 @@ fn load_or_render_reference(
                 );
                 let stderr = (0..b.width * b.height).map(|k| px(&b, k).x).collect();
                 eprintln!("  reference from cache {}", img_path.display());
-                return Ok(Reference {
-                    image,
-                    stderr,
-                    spp: args.ref_spp,
-                });
+                return Ok(Reference { image, stderr, spp });
             }
         }
     }
     let t = Instant::now();
-    let r = render::reference(ig, primary, args.ref_spp, 16);
+    let r = render::reference_batch(ig, primary, args.ref_spp, 1000);
     eprintln!(
         "  reference {} spp rendered in {:.1} s",
         r.spp,
         t.elapsed().as_secs_f64()
     );
-    write_exr(&img_path, &r.image)?;
+    save_reference(args, ig, primary, map_name, map_hash, &r)?;
+    Ok(r)
+}
+
+/// Writes `r` to the cache under its sample count.
+fn save_reference(
+    args: &Args,
+    ig: &Integrand,
+    primary: &Primary,
+    map_name: &str,
+    map_hash: u64,
+    r: &Reference,
+) -> AnyResult<()> {
+    let cache = args.out.join("cache");
+    let key = reference_key(ig, primary, map_name, map_hash);
+    write_exr(cache.join(format!("{key}{}.exr", r.spp)), &r.image)?;
     let e = HdrImage::from_pixels(
         primary.width,
         primary.height,
         r.stderr.iter().map(|&s| DVec3::splat(s)).collect(),
     );
-    write_exr(&err_path, &e)?;
-    Ok(r)
+    write_exr(cache.join(format!("{key}{}_stderr.exr", r.spp)), &e)?;
+    Ok(())
 }

@@ -147,9 +147,9 @@ fn assemble(ig: &Integrand, primary: &Primary, values: Vec<PixelValue>, seconds:
 
 /// Pilot pixels per material for the per-image `(ℓ, η)` of the BQ rows
 /// ([`VisibilityQuadrature::pooled`]): at most this many pixels with occlusion contrast, evenly
-/// strided over the image. Two hyperparameters from 64 pooled likelihoods; the pilot's cost is
-/// fixed per material (`64 × 7` factorisations), not per pixel.
-pub const PILOT_PIXELS: usize = 64;
+/// strided over the image. Two hyperparameters from the pooled likelihood of 32 pixels (about
+/// 1300 visibility samples); the pilot costs `32 × 7` factorisations per material, not per pixel.
+pub const PILOT_PIXELS: usize = 32;
 
 /// Renders a BQ-over-the-visibility row in two passes over the same samples: trace every
 /// pixel's samples, fix `(ℓ, η)` per material on a pilot subset ([`PILOT_PIXELS`],
@@ -207,7 +207,7 @@ fn pooled_rules(
     let base = estimators::visibility_rule();
     (0..ig.scene.materials.len())
         .map(|mat| {
-            let candidates: Vec<(Vec<_>, Vec<f64>)> = pixels
+            let candidates: Vec<&VisibilitySamples> = pixels
                 .iter()
                 .zip(samples)
                 .filter_map(|(p, s)| match (p, s) {
@@ -216,14 +216,15 @@ fn pooled_rules(
                     }
                     _ => None,
                 })
-                .collect::<Vec<_>>()
-                .iter()
-                .map(|s| s.gp_samples())
                 .collect();
             let stride = candidates.len().div_ceil(PILOT_PIXELS).max(1);
-            let pilots: Vec<(&[_], &[f64])> = candidates
+            let chosen: Vec<(Vec<_>, Vec<f64>)> = candidates
                 .iter()
                 .step_by(stride)
+                .map(|s| s.gp_samples())
+                .collect();
+            let pilots: Vec<(&[_], &[f64])> = chosen
+                .iter()
                 .map(|(d, v)| (d.as_slice(), v.as_slice()))
                 .collect();
             let rule = base.pooled(&pilots).unwrap_or_else(|_| base.clone());
@@ -349,15 +350,67 @@ pub struct Reference {
     pub spp: usize,
 }
 
-/// Renders the reference.
-pub fn reference(ig: &Integrand, primary: &Primary, spp: usize, replicates: usize) -> Reference {
+/// Replicates per reference batch (the standard error is estimated from their spread).
+pub const REFERENCE_REPLICATES: usize = 16;
+
+impl Reference {
+    /// The pooled reference of two independent ones: means weighted by their samples, standard
+    /// errors combined accordingly.
+    pub fn combine(&self, other: &Reference) -> Reference {
+        let (a, b) = (self.spp as f64, other.spp as f64);
+        let t = a + b;
+        let image = HdrImage::from_pixels(
+            self.image.width,
+            self.image.height,
+            self.image
+                .pixels
+                .iter()
+                .zip(&other.image.pixels)
+                .map(|(x, y)| (*x * a + *y * b) / t)
+                .collect(),
+        );
+        let stderr = self
+            .stderr
+            .iter()
+            .zip(&other.stderr)
+            .map(|(x, y)| ((a * x).powi(2) + (b * y).powi(2)).sqrt() / t)
+            .collect();
+        Reference {
+            image,
+            stderr,
+            spp: self.spp + other.spp,
+        }
+    }
+}
+
+/// Renders a reference of `spp` samples per pixel in [`REFERENCE_REPLICATES`] independent `mis`
+/// replicates; `first` is the first replicate id (batches that are combined must not share
+/// ids: [`extend_reference`]).
+pub fn reference_batch(ig: &Integrand, primary: &Primary, spp: usize, first: u64) -> Reference {
+    reference(ig, primary, spp, REFERENCE_REPLICATES, first)
+}
+
+/// `r` doubled: a new batch of `r.spp` samples (replicate ids after every id `r` used) combined
+/// with it.
+pub fn extend_reference(ig: &Integrand, primary: &Primary, r: &Reference) -> Reference {
+    r.combine(&reference_batch(ig, primary, r.spp, 1000 + r.spp as u64))
+}
+
+/// Renders the reference (replicate ids `first..first + replicates`).
+fn reference(
+    ig: &Integrand,
+    primary: &Primary,
+    spp: usize,
+    replicates: usize,
+    first: u64,
+) -> Reference {
     let (width, height) = (primary.width, primary.height);
     let per = (spp / replicates).max(2);
     let mut sum = vec![DVec3::ZERO; width * height];
     let mut sum2 = vec![0.0; width * height];
     let pb = progress_bar(replicates as u64, "reference");
     for r in 0..replicates {
-        let img = render(ig, primary, Method::Mis, per, 1000 + r as u64, None);
+        let img = render(ig, primary, Method::Mis, per, first + r as u64, None);
         for (k, c) in img.image.pixels.iter().enumerate() {
             sum[k] += *c;
             let y = crate::common::envmap::luminance(*c);
