@@ -104,6 +104,10 @@ const INV_BLOCK: usize = 8;
 #[derive(Clone, Debug, Default)]
 struct InverseBlocks {
     data: Vec<f64>,
+    /// The same blocks with the eight rows of a block one after the other (row `k` of block `b`
+    /// = `M[8b+k, ..8(b+1)]`), for `Mᵀ ẑ`: each column's eight products then come from
+    /// contiguous runs, two columns per vector.
+    rows: Vec<f64>,
 }
 
 impl InverseBlocks {
@@ -133,7 +137,16 @@ impl InverseBlocks {
                 }
             }
         }
-        Self { data }
+        let mut rows = Vec::with_capacity(data.len());
+        for b in 0..blocks {
+            for k in 0..INV_BLOCK {
+                let i = b * INV_BLOCK + k;
+                for j in 0..(b + 1) * INV_BLOCK {
+                    rows.push(if i < n && j <= i { m[i * n + j] } else { 0.0 });
+                }
+            }
+        }
+        Self { data, rows }
     }
 }
 
@@ -210,7 +223,7 @@ impl LowerFactor {
         residual: impl FnMut(usize) -> [f64; C],
     ) -> [f64; C] {
         debug_assert!(m <= self.n);
-        let inv = self.inverse.get_or_init(|| InverseBlocks::of(self));
+        let inv = self.inverse();
         RESIDUALS.with_borrow_mut(|rs| {
             if rs.len() < m * C {
                 rs.resize(m * C, 0.0);
@@ -226,6 +239,65 @@ thread_local! {
 }
 
 impl InverseBlocks {
+    /// The row blocks covering rows `..m` with their column counts: `(b, cols, block)`,
+    /// `block[j]` = the eight entries `M[8b..8b+8, j]`, `j < cols = min(8(b+1), m)`.
+    fn blocks(&self, m: usize) -> impl Iterator<Item = (usize, &[[f64; INV_BLOCK]])> {
+        let mut start = 0;
+        (0..m.div_ceil(INV_BLOCK)).map(move |b| {
+            let cols = ((b + 1) * INV_BLOCK).min(m);
+            let (block, _) = self.data[start..start + cols * INV_BLOCK].as_chunks::<INV_BLOCK>();
+            start += (b + 1) * INV_BLOCK * INV_BLOCK;
+            (b, block)
+        })
+    }
+
+    /// `out[i] = (M z)_i` for `start ≤ i < m = z.len()`.
+    fn mul_rows(&self, z: &[f64], out: &mut [f64], start: usize) {
+        let m = z.len();
+        for (b, block) in self.blocks(m) {
+            let rows = b * INV_BLOCK..((b + 1) * INV_BLOCK).min(m);
+            if rows.end <= start {
+                continue;
+            }
+            let mut acc = [0.0f64; INV_BLOCK];
+            for (col, &zj) in block.iter().zip(z) {
+                for k in 0..INV_BLOCK {
+                    acc[k] += col[k] * zj;
+                }
+            }
+            for i in rows.start.max(start)..rows.end {
+                out[i] = acc[i - rows.start];
+            }
+        }
+    }
+
+    /// `w = Mᵀ ẑ` over the leading `m = zhat.len()` rows and columns, block by block:
+    /// `w_j += Σ_k M[8b+k, j] ẑ_{8b+k}` with the block's rows contiguous in `j`.
+    fn mul_transposed(&self, zhat: &[f64], w: &mut Vec<f64>) {
+        let m = zhat.len();
+        w.clear();
+        w.resize(m, 0.0);
+        let mut start = 0;
+        for b in 0..m.div_ceil(INV_BLOCK) {
+            let width = (b + 1) * INV_BLOCK;
+            let block = &self.rows[start..start + INV_BLOCK * width];
+            start += INV_BLOCK * width;
+            let mut zb = [0.0f64; INV_BLOCK];
+            let rows = b * INV_BLOCK..width.min(m);
+            zb[..rows.len()].copy_from_slice(&zhat[rows]);
+            let cols = width.min(m);
+            let r: [&[f64]; INV_BLOCK] =
+                std::array::from_fn(|k| &block[k * width..k * width + cols]);
+            for (j, wj) in w[..cols].iter_mut().enumerate() {
+                let mut a = *wj;
+                for k in 0..INV_BLOCK {
+                    a += r[k][j] * zb[k];
+                }
+                *wj = a;
+            }
+        }
+    }
+
     /// The kernel of [`LowerFactor::inverse_norm2`], `rs` (length `C m`) as scratch.
     fn norm2<const C: usize>(
         &self,
@@ -238,11 +310,8 @@ impl InverseBlocks {
         }
         let rs = rs.as_chunks::<C>().0;
         let mut norm2 = [0.0; C];
-        let mut start = 0;
-        for b in 0..m.div_ceil(INV_BLOCK) {
-            let cols = ((b + 1) * INV_BLOCK).min(m);
-            let (block, _) = self.data[start..start + cols * INV_BLOCK].as_chunks::<INV_BLOCK>();
-            start += (b + 1) * INV_BLOCK * INV_BLOCK;
+        for (b, block) in self.blocks(m) {
+            let cols = block.len();
             let mut acc = [[0.0f64; INV_BLOCK]; C];
             for (col, rj) in block.iter().zip(&rs[..cols]) {
                 for c in 0..C {
@@ -261,6 +330,28 @@ impl InverseBlocks {
 }
 
 impl LowerFactor {
+    /// The inverse factor, computed on first use.
+    fn inverse(&self) -> &InverseBlocks {
+        self.inverse.get_or_init(|| InverseBlocks::of(self))
+    }
+
+    /// Rows `start..m` of the whitened `ẑ = L[..m, ..m]⁻¹ z`, `m = z.len()`, into
+    /// `zhat[start..m]` (rows `..start` are left as they are: the level-by-level reuse). A dense
+    /// mat-vec with the inverse factor, eight rows at a time with independent accumulators, so
+    /// that it vectorises (the forward substitution is a chain of dependent dot products).
+    pub(crate) fn whiten_from(&self, z: &[f64], zhat: &mut [f64], start: usize) {
+        debug_assert!(z.len() <= self.n && zhat.len() >= z.len() && start <= z.len());
+        self.inverse().mul_rows(z, zhat, start);
+    }
+
+    /// `w = L[..m, ..m]⁻ᵀ ẑ` with `m = zhat.len()`, into `w` (resized to `m`): with
+    /// [`whiten_from`](Self::whiten_from), `w = Q[..m, ..m]⁻¹ z`. A dense mat-vec with the
+    /// inverse factor (eight-entry column dot products).
+    pub(crate) fn unwhiten(&self, zhat: &[f64], w: &mut Vec<f64>) {
+        debug_assert!(zhat.len() <= self.n);
+        self.inverse().mul_transposed(zhat, w);
+    }
+
     /// Backward substitution `L[..m, ..m]ᵀ x = b` with `m = b.len()`, in place.
     pub(crate) fn backward(&self, b: &mut [f64]) {
         let m = b.len();

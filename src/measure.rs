@@ -43,6 +43,29 @@ pub trait KernelEmbedding<M: Measure + ?Sized>: Kernel {
     /// The initial variance `V0 = ∫_H ∫_H k(ω, ω') p(ω) p(ω') dω dω'` (emukit's `qKq`).
     #[doc(alias = "qKq")]
     fn kernel_variance(&self, measure: &M) -> f64;
+
+    /// The kernel means at every point of `xs`, appended to `out`: the batch form of
+    /// [`kernel_mean`](Self::kernel_mean), which an implementation may speed up by sharing the
+    /// per-measure work (the per-shading-point path of view-dependent plans uses it). Equal to
+    /// `kernel_mean` up to rounding.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use adaptive_bmc::measure::KernelEmbedding;
+    /// let k = SeKernel::new(0.4, 1.0)?;
+    /// let m = SgMeasure::glossy(SphericalGaussian::new(glam::DVec3::new(0.6, 0.0, 0.8), 50.0, 2.0)?);
+    /// let xs = [glam::DVec3::Z, glam::DVec3::X];
+    /// let mut z = Vec::new();
+    /// k.kernel_means(&m, &xs, &mut z);
+    /// for (zi, &x) in z.iter().zip(&xs) {
+    ///     assert!((zi - k.kernel_mean(&m, x)).abs() <= 1e-14 * zi.abs());
+    /// }
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    fn kernel_means(&self, measure: &M, xs: &[DVec3], out: &mut Vec<f64>) {
+        out.extend(xs.iter().map(|&x| self.kernel_mean(measure, x)));
+    }
 }
 
 /// One term `lobe(ω) · (n·ω)^c` of an [`SgMeasure`], `c = 1` when `cosine` is set.
@@ -253,19 +276,13 @@ impl SgMeasure {
     /// `∫_H g(ω) p(ω) dω` for a spherical Gaussian `g`, in closed form through the SG product.
     #[must_use]
     pub fn sg_integral(&self, g: &SphericalGaussian) -> f64 {
-        self.terms
-            .iter()
-            .map(|t| {
-                let m = g.product(&t.lobe);
-                let c = m.axis().z;
-                let h = if t.cosine {
-                    hemisphere_cosine_integral(m.sharpness(), c, self.route)
-                } else {
-                    hemisphere_integral(m.sharpness(), c, self.route)
-                };
-                m.amplitude() * h
-            })
-            .sum()
+        self.terms.iter().map(|t| self.term_integral(t, g)).sum()
+    }
+
+    /// `∫_H g · term` (one term of [`sg_integral`](Self::sg_integral)).
+    fn term_integral(&self, t: &MeasureTerm, g: &SphericalGaussian) -> f64 {
+        let m = g.product(&t.lobe);
+        m.amplitude() * hemisphere_term(t.cosine, m.sharpness(), m.axis().z, self.route)
     }
 
     /// The breakpoints in polar angle θ ∈ [0, π/2] and the sharpest lobe scale, used by the 2D rule.
@@ -285,6 +302,16 @@ impl SgMeasure {
         breaks.sort_by(f64::total_cmp);
         breaks.dedup_by(|a, b| (*a - *b).abs() < 1e-14);
         breaks
+    }
+}
+
+/// `Hcos(λ, c)` if `cosine`, else `H(λ, c)`.
+#[inline]
+fn hemisphere_term(cosine: bool, lambda: f64, c: f64, route: Route) -> f64 {
+    if cosine {
+        hemisphere_cosine_integral(lambda, c, route)
+    } else {
+        hemisphere_integral(lambda, c, route)
     }
 }
 
@@ -314,6 +341,49 @@ impl Measure for SgMeasure {
 impl KernelEmbedding<SgMeasure> for SeKernel {
     fn kernel_mean(&self, measure: &SgMeasure, x: DVec3) -> f64 {
         measure.sg_integral(&self.section(x))
+    }
+
+    /// The SG product of the kernel section `k(x, ·)` with each measure term, with the
+    /// per-term constants (`√(λk λ)`, `(λk − λ)²`, …) hoisted out of the loop over `x` and no
+    /// `hypot` (the sharpnesses are bounded, see below); then the hemisphere integral by the
+    /// measure's route. A term whose sharpness could overflow the squares (> 1e150) takes the
+    /// general [`SphericalGaussian::product`].
+    fn kernel_means(&self, measure: &SgMeasure, xs: &[DVec3], out: &mut Vec<f64>) {
+        let lk = self.sharpness();
+        let route = measure.route;
+        let start = out.len();
+        out.resize(start + xs.len(), 0.0);
+        let out = &mut out[start..];
+        for t in &measure.terms {
+            let (a, l) = (t.lobe.axis(), t.lobe.sharpness());
+            let mu = self.signal_variance() * t.lobe.amplitude();
+            if l > 1e150 {
+                for (o, &x) in out.iter_mut().zip(xs) {
+                    *o += measure.term_integral(t, &self.section(x));
+                }
+                continue;
+            }
+            // λm = |λk x + λ a| = √((λk − λ)² + λk λ |x + a|²), exponent −λk λ |x − a|²/(λm + λk + λ)
+            // (THEORY §1.2, the forms of `SphericalGaussian::product` without cancellation).
+            let (dl2, g2, sum) = ((lk - l) * (lk - l), lk * l, lk + l);
+            let (lka, la) = (lk, l * a.z);
+            for (o, &x) in out.iter_mut().zip(xs) {
+                let lm = (dl2 + g2 * (x + a).length_squared()).sqrt();
+                let denom = lm + sum;
+                if denom == 0.0 {
+                    // Both constant.
+                    *o += mu * hemisphere_term(t.cosine, 0.0, 1.0, route);
+                    continue;
+                }
+                let amp = mu * (-(g2 * (x - a).length_squared()) / denom).exp();
+                let h = if lm > 0.0 {
+                    hemisphere_term(t.cosine, lm, (lka * x.z + la) / lm, route)
+                } else {
+                    hemisphere_term(t.cosine, 0.0, 1.0, route)
+                };
+                *o += amp * h;
+            }
+        }
     }
 
     /// `V0 = ∫_H z(ω) p(ω) dω` with the closed-form `z`, by a product Gauss–Legendre rule in the

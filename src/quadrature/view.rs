@@ -150,9 +150,7 @@ where
     /// `w = L_{≤l}⁻ᵀ ẑ_{≤l}` into the state's scratch.
     fn solve_view_weights(&self, state: &mut ViewState<M>) -> usize {
         let n = self.level_end(state.level);
-        state.w.clear();
-        state.w.extend_from_slice(&state.zhat[..n]);
-        self.factor().backward(&mut state.w);
+        self.factor().unwhiten(&state.zhat[..n], &mut state.w);
         n
     }
 
@@ -179,12 +177,9 @@ where
             measure, z, zhat, ..
         } = state;
         let measure = measure.as_ref().expect("checked by view_measure");
-        for &x in &self.directions()[start..end] {
-            let zi = kernel.kernel_mean(measure, x);
-            z.push(zi);
-            zhat.push(zi);
-        }
-        self.factor().forward_from(&mut state.zhat, start);
+        kernel.kernel_means(measure, &self.directions()[start..end], z);
+        zhat.resize(end, 0.0);
+        self.factor().whiten_from(z, zhat, start);
         state.level += 1;
         Ok(())
     }
