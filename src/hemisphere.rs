@@ -51,7 +51,7 @@
 use std::f64::consts::{FRAC_PI_4, PI, TAU};
 use std::sync::OnceLock;
 
-use crate::special::{erf, i0e, i1e_over_x, integrate_panels, peak_breaks};
+use crate::special::{i0e, i1e_over_x, integrate_panels, peak_breaks};
 
 /// How the hemisphere integrals [`hemisphere_integral`] and [`hemisphere_cosine_integral`] are
 /// evaluated.
@@ -453,6 +453,35 @@ const ERF_SATURATED: f64 = 6.0;
 const L_CELLS: usize = ((TABLE_L_MAX - TABLE_L_MIN) as usize) * CELLS_PER_DECADE;
 const CELL_LEN: usize = NODES * NODES;
 
+/// A cheap smooth stand-in for `erf` in the fast route's base sigmoid: Abramowitz & Stegun
+/// 7.1.28, `1 − (1 + a₁x + … + a₆x⁶)^{−16}` for `x ≥ 0` (odd extension), within 3e-7 of `erf`.
+/// The base only has to be smooth on each table cell (cell edges include `v = 0`) and the same
+/// at build and lookup: the table holds the residual against it.
+#[inline]
+fn smooth_erf(x: f64) -> f64 {
+    const A: [f64; 6] = [
+        0.070_523_078_4,
+        0.042_282_012_3,
+        0.009_270_527_2,
+        0.000_152_014_3,
+        0.000_276_567_2,
+        0.000_043_063_8,
+    ];
+    let y = x.abs();
+    // q = p − 1 and 1 − p^{−16} = q (p + 1)(p² + 1)(p⁴ + 1)(p⁸ + 1)/p¹⁶: no cancellation near 0.
+    let q = y * (A[0] + y * (A[1] + y * (A[2] + y * (A[3] + y * (A[4] + y * A[5])))));
+    let p = 1.0 + q;
+    let p2 = p * p;
+    let p4 = p2 * p2;
+    let p8 = p4 * p4;
+    let e = if p8 < 1e150 {
+        q * (p + 1.0) * (p2 + 1.0) * ((p4 + 1.0) * (p8 + 1.0) / (p8 * p8))
+    } else {
+        1.0
+    };
+    e.copysign(x)
+}
+
 /// Tokuyoshi's scale `sT(λ) = λ √((λ/2 + A)/(λ² + Bλ + C))`, overflow-free.
 #[inline]
 fn tokuyoshi_scale(lambda: f64) -> f64 {
@@ -486,9 +515,14 @@ impl FastLambda {
             lambda,
             st,
             st2: st * st,
-            em1: (-lambda).exp_m1(),
+            // e^{−λ} − 1 rounds to −1 for λ > 38 (e^{−38} < 2^{−54}): the same value, no call.
+            em1: if lambda > 40.0 {
+                -1.0
+            } else {
+                (-lambda).exp_m1()
+            },
             inv: if st < ERF_SATURATED {
-                1.0 / erf(st)
+                1.0 / smooth_erf(st)
             } else {
                 1.0
             },
@@ -510,7 +544,7 @@ impl FastLambda {
     /// Tokuyoshi's sigmoid `t(c) = ½ + ½ erf(sT c)/erf(sT)`.
     #[inline]
     fn sigmoid(&self, c: f64) -> f64 {
-        0.5 + 0.5 * erf(self.st * c) * self.inv
+        0.5 + 0.5 * smooth_erf(self.st * c) * self.inv
     }
 
     /// `H(λ, 1) = 2π (1 − e^{−λ})/λ`.

@@ -3,7 +3,6 @@
 //! * [`i0e`], [`i1e_over_x`] — exponentially scaled modified Bessel functions, evaluated from the
 //!   Chebyshev expansions published with the Cephes library (S. L. Moshier), ported here. Relative
 //!   accuracy ≈ 1e-16 (checked against power series and the asymptotic expansion in the unit tests).
-//! * [`erf`] — the error function (from `libm`).
 //! * [`gauss_legendre`], [`gl16`], [`integrate_panels`], [`peak_breaks`] — composite
 //!   Gauss–Legendre quadrature on panels graded towards a peak (THEORY §1.4).
 
@@ -185,12 +184,6 @@ pub(crate) fn i1e_over_x(x: f64) -> f64 {
     } else {
         0.0
     }
-}
-
-/// The error function (from `libm`, ≈ 1 ulp).
-#[inline]
-pub(crate) fn erf(x: f64) -> f64 {
-    libm::erf(x)
 }
 
 /// A Gauss–Legendre rule on `[-1, 1]`: nodes in increasing order and their weights.
