@@ -475,7 +475,7 @@ fn smooth_erf(x: f64) -> f64 {
     let p4 = p2 * p2;
     let p8 = p4 * p4;
     let e = if p8 < 1e150 {
-        q * (p + 1.0) * (p2 + 1.0) * ((p4 + 1.0) * (p8 + 1.0) / (p8 * p8))
+        (q * (p + 1.0) * (p2 + 1.0) * ((p4 + 1.0) * (p8 + 1.0) / (p8 * p8))).min(1.0)
     } else {
         1.0
     };
@@ -780,4 +780,31 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
         (&tables.h, fl.h_pole(), fl.base_h(t))
     };
     pole * (base + table.lookup(l, v)).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::smooth_erf;
+
+    #[test]
+    fn smooth_erf_is_close_to_erf_odd_and_cancellation_free() {
+        let mut worst: f64 = 0.0;
+        let mut prev = -1.0;
+        for i in 0..=4000 {
+            let x = -8.0 + 16.0 * f64::from(i) / 4000.0;
+            let e = smooth_erf(x);
+            worst = worst.max((e - libm::erf(x)).abs());
+            assert_eq!(e, -smooth_erf(-x), "odd at {x}");
+            assert!(e >= prev - 1e-14, "monotone (to rounding) at {x}");
+            prev = e;
+        }
+        assert!(worst < 3e-7, "{worst:e}");
+        // Near 0 it is ≈ 16 a₁ x, with no cancellation (1 − p^{−16} computed as a product).
+        for x in [1e-300, 1e-100, 1e-12, 1e-6] {
+            let r = smooth_erf(x) / (16.0 * 0.070_523_078_4 * x);
+            assert!((r - 1.0).abs() < 1e-5 * (1.0 + x / 1e-6), "{x}: {r}");
+        }
+        assert_eq!(smooth_erf(1e6), 1.0);
+        assert_eq!(smooth_erf(f64::INFINITY), 1.0);
+    }
 }

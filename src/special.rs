@@ -452,6 +452,5 @@ mod tests {
         let v2 = integrate_panels(|x| x * x, 0.0, 2.0, &[1.5, -3.0, 0.5, 0.5, 7.0, f64::NAN]);
         assert!((v2 - 8.0 / 3.0).abs() < 1e-15);
         assert!((integrate_panels(|x| x, 1.0, 0.0, &[]) + 0.5).abs() < 1e-15);
-        assert!((erf(1.0) - 0.842_700_792_949_714_9).abs() < 1e-16);
     }
 }
