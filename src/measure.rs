@@ -88,11 +88,26 @@ pub struct MeasureTerm {
 /// assert!((p.mass() - 0.8).abs() < 1e-12); // ∫ ρ cos/π = ρ
 /// # Ok::<(), adaptive_bmc::Error>(())
 /// ```
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SgMeasure {
     terms: Vec<MeasureTerm>,
     route: Route,
+}
+
+impl Clone for SgMeasure {
+    fn clone(&self) -> Self {
+        Self {
+            terms: self.terms.clone(),
+            route: self.route,
+        }
+    }
+
+    /// Reuses the allocation of the terms.
+    fn clone_from(&mut self, source: &Self) {
+        self.terms.clone_from(&source.terms);
+        self.route = source.route;
+    }
 }
 
 impl SgMeasure {

@@ -440,3 +440,44 @@ fn plans_are_send_and_sync() {
     is::<Estimate<DVec3>>();
     is::<ViewState>();
 }
+
+/// `ViewState::clone_from` (which reuses the target's buffers, the per-shading-point pattern of
+/// copying a level-1 state before refining it) gives a state that estimates exactly like a
+/// fresh clone, also over a state begun with another measure and level.
+#[test]
+fn view_state_clone_from_matches_clone() {
+    let prior = GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), ConstantMean::grey(0.2));
+    let plan = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0).unwrap())
+        .levels(
+            Sobol::new(HemisphereMap::Uniform)
+                .levels(&[12, 20])
+                .unwrap(),
+        )
+        .with_variance(true)
+        .build()
+        .unwrap();
+    let mut base = ViewState::new(true);
+    plan.begin_view(&glossy(), &mut base).unwrap();
+    let mut other = ViewState::new(false);
+    plan.begin_view(
+        &SgMeasure::diffuse(0.5).unwrap().plus(&glossy()),
+        &mut other,
+    )
+    .unwrap();
+    plan.refine_view(&mut other).unwrap();
+    other.clone_from(&base);
+    let mut fresh = base.clone();
+    let ys: Vec<DVec3> = plan
+        .directions()
+        .iter()
+        .map(|d| DVec3::splat(1.0 + d.z))
+        .collect();
+    for st in [&mut other, &mut fresh] {
+        assert_eq!(st.level(), 1);
+        plan.refine_view(st).unwrap();
+    }
+    let a = plan.estimate_view(&mut other, &ys).unwrap();
+    let b = plan.estimate_view(&mut fresh, &ys).unwrap();
+    assert_eq!(a, b);
+    assert!(a.variance.x > 0.0);
+}

@@ -43,7 +43,7 @@ use crate::prior::PriorMean;
 /// assert!((e2.mean.x - mass).abs() < (e1.mean.x - mass).abs().max(1e-9 * mass));
 /// # Ok::<(), adaptive_bmc::Error>(())
 /// ```
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct ViewState<M = crate::measure::SgMeasure> {
     measure: Option<M>,
     z: Vec<f64>,
@@ -55,6 +55,30 @@ pub struct ViewState<M = crate::measure::SgMeasure> {
     prior_variance: Option<f64>,
     /// Checksum of the plan that began this state: a state is only valid with that plan.
     plan: u64,
+}
+
+impl<M: Clone> Clone for ViewState<M> {
+    fn clone(&self) -> Self {
+        let mut out = Self::new(self.with_variance);
+        out.clone_from(self);
+        out
+    }
+
+    /// Reuses this state's buffers (and its measure's, e.g. [`SgMeasure`]'s terms): copying a
+    /// level-1 state to refine it allocates nothing once the buffers have grown.
+    ///
+    /// [`SgMeasure`]: crate::measure::SgMeasure
+    fn clone_from(&mut self, source: &Self) {
+        self.measure.clone_from(&source.measure);
+        self.z.clone_from(&source.z);
+        self.zhat.clone_from(&source.zhat);
+        self.w.clone_from(&source.w);
+        self.level = source.level;
+        self.mean_integral = source.mean_integral;
+        self.with_variance = source.with_variance;
+        self.prior_variance = source.prior_variance;
+        self.plan = source.plan;
+    }
 }
 
 impl<M> Default for ViewState<M> {
