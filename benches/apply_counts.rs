@@ -4,10 +4,14 @@
 //!
 //! ```text
 //! cargo bench --bench apply_counts --no-run
-//! valgrind --tool=callgrind --toggle-collect='apply_counts::run_*' \
+//! valgrind --tool=callgrind --toggle-collect=apply_counts::run_qmc_mean \
+//!     --toggle-collect=apply_counts::run_bmc_diffuse_fused … \
 //!     target/release/deps/apply_counts-<hash> 40
-//! callgrind_annotate --inclusive=yes callgrind.out.<pid> | grep run_
+//! callgrind_annotate --inclusive=yes callgrind.out.<pid> | grep 'apply_counts::run_'
 //! ```
+//!
+//! Name each `run_*` function exactly: a wildcard also matches the closures inside them
+//! (`run_…::{{closure}}`) and switches collection off there.
 //!
 //! Each `run_*` inclusive count / 256 is the instructions per shading point, lookups included;
 //! ratios to `run_qmc_mean` are the machine-independent version of `benches/apply.rs`. Without

@@ -17,7 +17,9 @@
 //!   the peak. Accurate to ≈ 1e-15 relative (≤ 1e-13 even for values near underflow).
 //! * [`Route::Fast`] — a piecewise Chebyshev table (degree 11 × 11, f64) of the residual of
 //!   Tokuyoshi's (2022) closed-form approximation (THEORY §1.5), for render time. Error ≤ 1e-12
-//!   relative (measured worst 4.7e-13); ≈ 900 instructions per call instead of ≈ 66 000.
+//!   relative (measured worst 4.5e-13), with the closed full-sphere forms for lobes provably
+//!   clear of the horizon; ≈ 650 instructions per table call, ≈ 20 for the closed form, instead
+//!   of ≈ 66 000.
 //!
 //! Both routes accept any `λ ≥ 0` (including `0`, where the lobe is the constant 1, and `+∞`,
 //! where every integral is 0) and clamp `c` to `[−1, 1]`. Values never overflow; they underflow
@@ -84,19 +86,27 @@ pub enum Route {
     #[default]
     Exact,
     /// Render-time evaluation: a piecewise Chebyshev table of the residual of Tokuyoshi's
-    /// closed-form approximation (THEORY §1.5–1.6), accurate to 1e-12. One call costs one `erf`
-    /// (two for λ < 72), one `expm1`, one `log10`, two square roots and a 12 × 12 Chebyshev
-    /// sum, without allocation: ≈ 900 instructions (callgrind), ≈ 70× fewer than the exact route.
+    /// closed-form approximation (THEORY §1.5–1.6), accurate to 1e-12. A lobe provably clear of
+    /// the horizon (axis `c > 0` with `λc² ≥ 66`, and `c ≥ 1/16` for `Hcos`) takes the
+    /// full-sphere closed form `2π/λ` or `2πc(λ − 1)/λ²` instead (its share below the horizon
+    /// is < 4.7e-15 resp. < 7.6e-14 of the value; bound and test in `tests/sg_integrals.rs`).
+    /// A table call costs one `log10` (one `expm1` for λ ≤ 40), a rational sigmoid, square roots
+    /// and a 12 × 12 Chebyshev sum, without allocation: ≈ 650 instructions (callgrind, about
+    /// 100× fewer than the exact route).
     ///
     /// **Method.** Both integrals are normalised by their closed-form pole values,
     /// `R = H/H(λ,1)` and `Rc = Hcos/Hcos(λ,1)`, and split into a base plus a tabulated residual:
     ///
     /// ```text
-    /// t(c) = ½ + ½ erf(sT c)/erf(sT)                  (Tokuyoshi's sigmoid, sT(λ) as in THEORY §1.5)
+    /// t(c) = ½ + ½ E(sT c)/E(sT)                      (Tokuyoshi's sigmoid, sT(λ) as in THEORY §1.5)
     /// R  = e^{−λ} + (1 − e^{−λ}) t(c)          + D_H(log10 λ, v)
     /// Rc = c t(c) + Rc(λ,−1) (1 − t(c))        + D_C(log10 λ, v)
     /// Rc(λ,−1) = e^{−λ} (1 − e^{−λ} − λe^{−λ}) / (λ − 1 + e^{−λ})   (closed form)
     /// ```
+    ///
+    /// `E` is a smooth rational stand-in for `erf` (Abramowitz & Stegun 7.1.28, within 3e-7 of
+    /// `erf`, no transcendental call): only the residual against the base is tabulated, so the
+    /// base needs to be smooth, not exact.
     ///
     /// The table coordinate is the algebraic sigmoid `v = (z/√(6 + z²)) / (sT/√(6 + sT²))`,
     /// `z = sT c`, which concentrates resolution in the transition `|c| ≲ 1/√λ`. The residuals
@@ -108,13 +118,14 @@ pub enum Route {
     /// per cell; ≈ 1–3 ms in an optimised build), so a scene pays for the sharpness range it
     /// uses: one shading point touches a few cells (its λ are close). [`prepare_fast_route`]
     /// computes all 2 × 704 cells (1.6 MB, ≈ 1–2 s). Outside the table (`λ < 1e-3` or
-    /// `λ ≥ 1e8`) the fast route *is* the exact route.
+    /// `λ ≥ 1e8`) the fast route is the exact route (or the closed form above the horizon).
     ///
-    /// **Accuracy of the integrals**, measured against [`Route::Exact`] on 1201 log-spaced
-    /// `λ ∈ [1e-3, 1e8]` × 402 axis elevations (`tests/sg_integrals.rs` runs a 161 × 181 and a
-    /// 33 × 61 grid and a comparison with an independent 2D brute-force quadrature):
-    /// worst absolute error 4.7e-13 of `S(λ)` (`H`) and 1.5e-13 (`Hcos`); relative error for
-    /// `c ≥ 0` 4.7e-13 (`H`) and 3.4e-13 (`Hcos`). The tests assert 1e-12 for all four (2e-12
+    /// **Accuracy of the integrals**, measured against [`Route::Exact`] on 321 log-spaced
+    /// `λ ∈ [1e-4, 1e4]` × 361 axis elevations, plus 81 + 41 values of `λ` up to 1e8
+    /// (`fast_route_dense_measurement` in `tests/sg_integrals.rs`, which also runs a 161 × 181 and
+    /// a 33 × 61 grid and a comparison with an independent 2D brute-force quadrature):
+    /// worst absolute error 4.5e-13 of `S(λ)` (`H`) and 1.3e-13 (`Hcos`); relative error for
+    /// `c ≥ 0` 4.5e-13 (`H`) and 3.9e-13 (`Hcos`). The tests assert 1e-12 for all four (2e-12
     /// against the brute-force reference). Below the horizon the absolute bound holds; values
     /// that are tiny compared to `S(λ)` (a sharp lobe far below the horizon) are not relatively
     /// accurate. Every kernel embedding of a measure whose lobes lie above the horizon has
@@ -421,7 +432,7 @@ fn half_integral(
 // Both integrals are normalised by their pole value, `R = H/H(λ,1)`, `Rc = Hcos/Hcos(λ,1)`, and
 // written as a cheap base approximation plus a tabulated residual:
 //
-//   t(c)   = ½ + ½ erf(sT c)/erf(sT)                       (Tokuyoshi's sigmoid, exact at c = ±1)
+//   t(c)   = ½ + ½ E(sT c)/E(sT)                           (Tokuyoshi's sigmoid, exact at c = ±1)
 //   R      ≈ e^{−λ} + (1 − e^{−λ}) t          + D_H(log10 λ, v)
 //   Rc     ≈ c t + Rc(λ,−1) (1 − t)           + D_C(log10 λ, v)
 //
@@ -447,7 +458,7 @@ const V_CELLS: usize = 16;
 const NODES: usize = 12;
 /// Shape of the `v` coordinate, `v ∝ z / √(κ + z²)`, `z = sT c`.
 const KAPPA: f64 = 6.0;
-/// `sT` above which `erf(sT) = 1` in double precision.
+/// `sT` above which `E(sT) = 1` in double precision (`E` = [`smooth_erf`]).
 const ERF_SATURATED: f64 = 6.0;
 
 const L_CELLS: usize = ((TABLE_L_MAX - TABLE_L_MIN) as usize) * CELLS_PER_DECADE;
@@ -503,7 +514,7 @@ struct FastLambda {
     st2: f64,
     /// `e^{−λ} − 1`.
     em1: f64,
-    /// `1/erf(sT)`.
+    /// `1/E(sT)`.
     inv: f64,
 }
 
@@ -541,7 +552,7 @@ impl FastLambda {
         (v * (KAPPA / (KAPPA + self.st2 * (1.0 - v * v))).sqrt()).clamp(-1.0, 1.0)
     }
 
-    /// Tokuyoshi's sigmoid `t(c) = ½ + ½ erf(sT c)/erf(sT)`.
+    /// Tokuyoshi's sigmoid `t(c) = ½ + ½ E(sT c)/E(sT)`, `E` = [`smooth_erf`].
     #[inline]
     fn sigmoid(&self, c: f64) -> f64 {
         0.5 + 0.5 * smooth_erf(self.st * c) * self.inv

@@ -14,9 +14,9 @@
 //! # Two apply modes ([`GlossyMode`])
 //!
 //! * **On the fly**: per shading point, `N_l` closed-form embeddings with [`Route::Fast`] (by
-//!   default), the forward substitution of each new level against the shared factor (the
-//!   level-2 reuse of [`ViewState`]), and one backward substitution for the weights:
-//!   `O(N_l²)` per level.
+//!   default), the whitening of each new level's rows against the shared factor (the level-2
+//!   reuse of [`ViewState`]) and the weights, both as mat-vecs with the factor's precomputed
+//!   inverse: `O(N_l²)` per level.
 //! * **Tabulated**: the weights (f64 and f32), offsets and variance terms of every level are
 //!   stored on a grid over `θ ∈ [0, acos(GRAZING_COS)]` and interpolated (Catmull–Rom cubic by
 //!   default, quadratic end conditions; or linear), so a shading point costs `O(N)` — four
