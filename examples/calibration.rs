@@ -6,6 +6,12 @@
 //! * each shared map (`env = <map>`; exact per-texel references of the nearest-texel map) and
 //!   the same map with the compact lights split out (`env = <map>+split`: BMC on the remainder,
 //!   the lights integrated by the split's rule),
+//! * BQ over the visibility (`env = bq_visibility_<map>[+split]`, the occlusion renderer's
+//!   `bq_visibility`: `VisibilityQuadrature::integrate_with_std`) on the default configuration's
+//!   remainder as a 64 × 32 cell sky, with random analytic occluders (spherical caps and a wall)
+//!   per shading point, so that the occluded integral is an exact sum over the visible cells;
+//!   `default` = the renderer's rule (`(ℓ, η)` pooled over 64 pilot points), `per_call` = the
+//!   grid searched at every point,
 //!
 //! diffuse and glossy (the studies' lobe), n = 20 / 40 / 80, Sobol points (cosine map; for the
 //! glossy measure pushed through the lobe's vMF warp, the default renderer's lobe-adapted
@@ -40,6 +46,7 @@ use adaptive_bmc::hyper::fibonacci_sphere;
 use adaptive_bmc::lights::{LatLongMap, LightSplit, Reconstruction, SplitOptions};
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::refine::LUMINANCE;
+use adaptive_bmc::visibility::{KnownRadiance, PointLight, VisibilityQuadrature};
 use adaptive_bmc::warp::LobeWarp;
 use clap::Parser;
 use common::envmap::EnvMap;
@@ -252,6 +259,125 @@ fn methods(p: &Points, default: &Calibrator, eb: &Calibrator) -> Vec<(&'static s
     out
 }
 
+/// Analytic occluders of one shading point, in its local frame: spherical caps (an occluding
+/// sphere seen from the point: centre direction, cosine of its angular radius) and at most one
+/// wall (the half-space `ω · a > t` of a horizontal axis `a`, a wall on one side).
+struct Occluders {
+    caps: Vec<(DVec3, f64)>,
+    wall: Option<(DVec3, f64)>,
+}
+
+impl Occluders {
+    /// One to three caps of angular radius 0.15–0.6 rad centred anywhere above the horizon, and
+    /// a wall on half of the points: from no occlusion at all to most of the hemisphere.
+    fn random(seed: u64) -> Self {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(0x0CC1 ^ seed.wrapping_mul(0x9E37_79B9));
+        let caps = (0..rng.random_range(1..=3))
+            .map(|_| {
+                let z: f64 = rng.random_range(0.05..1.0);
+                let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let r = (1.0 - z * z).sqrt();
+                let radius: f64 = rng.random_range(0.15..0.6);
+                (DVec3::new(r * phi.cos(), r * phi.sin(), z), radius.cos())
+            })
+            .collect();
+        let wall = rng.random_bool(0.5).then(|| {
+            let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            (DVec3::new(phi.cos(), phi.sin(), 0.0), rng.random_range(0.0..0.6))
+        });
+        Self { caps, wall }
+    }
+
+    fn visible(&self, w: DVec3) -> bool {
+        self.caps.iter().all(|&(c, cos_r)| w.dot(c) <= cos_r)
+            && self.wall.is_none_or(|(a, t)| w.dot(a) <= t)
+    }
+}
+
+/// The known radiance of the occlusion renderer's `bq_visibility` for a map: `f` (the map or the
+/// split's remainder) as 64 × 32 cells of texels (solid-angle-weighted box filter), each a point
+/// light of the cell's power at the cell centre. The scene's sky *is* these point lights, so the
+/// occluded integral `Σ_p Φ_p ρ(ω_p) V(ω_p)` is exact.
+fn sky_cells(map: &EnvMap, f: &(dyn Fn(DVec3) -> DVec3 + Sync)) -> KnownRadiance {
+    let full = EnvMap::from_dir_fn(map.width, map.height, f);
+    let cells = full.downsample((map.width / 64).max(1));
+    let points = (0..cells.height)
+        .flat_map(|i| (0..cells.width).map(move |j| (i, j)))
+        .map(|(i, j)| PointLight {
+            direction: cells.pixel_center_dir(i, j),
+            power: cells.texel(i, j) * cells.pixel_solid_angle(i),
+        })
+        .filter(|p| p.power.max_element() > 0.0)
+        .collect();
+    KnownRadiance::new(None, points).expect("finite non-negative cells")
+}
+
+/// Coverage rows of BQ over the visibility (`VisibilityQuadrature::integrate_with_std`, the
+/// occlusion renderer's `bq_visibility`) on a cell sky with random analytic occluders per
+/// shading point: `default` is the renderer's rule (`recommended()` with `(ℓ, η)` pooled over
+/// 64 pilot points with contrast, per measure and n), `per_call` the same grid searched at
+/// every point.
+fn bq_visibility_rows(
+    env: &str,
+    sky: &KnownRadiance,
+    frames: &[Frame],
+    measures: &[(&'static str, &SgMeasure)],
+    rows: &mut Vec<Row>,
+) {
+    let occluders: Vec<Occluders> = (0..frames.len() as u64).map(Occluders::random).collect();
+    for (mname, m) in measures {
+        // Exact: the visible cells' share of the unoccluded integral.
+        let exact: Vec<DVec3> = frames
+            .par_iter()
+            .zip(&occluders)
+            .map(|(fr, occ)| {
+                let visible = sky
+                    .points()
+                    .iter()
+                    .filter(|p| occ.visible(fr.to_local(p.direction)))
+                    .copied()
+                    .collect();
+                KnownRadiance::new(None, visible).unwrap().integral(fr, m)
+            })
+            .collect();
+        for n in SIZES {
+            let pts = Sobol::new(HemisphereMap::Cosine).generate(n).unwrap();
+            let dirs = lobe_adapted(m, &pts).directions().to_vec();
+            let vis: Vec<Vec<f64>> = occluders
+                .iter()
+                .map(|o| dirs.iter().map(|&d| f64::from(u8::from(o.visible(d)))).collect())
+                .collect();
+            let contrast: Vec<(&[DVec3], &[f64])> = vis
+                .iter()
+                .filter(|v| v.iter().any(|&x| x == 0.0) && v.iter().any(|&x| x == 1.0))
+                .map(|v| (dirs.as_slice(), v.as_slice()))
+                .collect();
+            let stride = contrast.len().div_ceil(64).max(1);
+            let pilots: Vec<(&[DVec3], &[f64])> =
+                contrast.iter().step_by(stride).copied().collect();
+            let per_call = VisibilityQuadrature::recommended();
+            let pooled = per_call.pooled(&pilots).unwrap();
+            for (method, rule) in [("default", &pooled), ("per_call", &per_call)] {
+                let z: Vec<Z> = frames
+                    .par_iter()
+                    .zip(&vis)
+                    .zip(&exact)
+                    .flat_map_iter(|((fr, v), &exact)| {
+                        let e = rule.integrate_with_std(fr, m, sky, &dirs, v).unwrap();
+                        let s = e.std.expect("integrate_with_std gives a σ");
+                        (0..3).map(move |c| Z {
+                            err: e.mean[c] - exact[c],
+                            sigma: s[c],
+                            dof: None,
+                        })
+                    })
+                    .collect();
+                rows.push(summarize(env, mname, n, method, &z));
+            }
+        }
+    }
+}
+
 struct RefineRow {
     env: String,
     measure: &'static str,
@@ -324,6 +450,8 @@ fn main() {
         f: Box<dyn Fn(DVec3) -> DVec3 + Sync>,
         refs: [Vec<DVec3>; 2],
         split: Option<LightSplit>,
+        /// The default configuration's known radiance for the `bq_visibility` rows.
+        sky: Option<KnownRadiance>,
     }
     let mut envs: Vec<Env> = Vec::new();
     let scene_seeds: &[u64] = if a.quick { &[1] } else { &[1, 2, 3] };
@@ -340,6 +468,7 @@ fn main() {
             f: Box::new(move |d| scene.value(d)),
             refs,
             split: None,
+            sky: None,
         });
     }
     let mut files: Vec<PathBuf> = std::fs::read_dir(&a.maps)
@@ -362,6 +491,13 @@ fn main() {
         )
         .unwrap();
         let name = map.name.clone();
+        // BQ over the visibility measures the default configuration's remainder (the map itself
+        // when the split is empty), as the occlusion renderer does.
+        let sky = if split.is_empty() {
+            sky_cells(&map, &|d| map.lookup_nearest(d))
+        } else {
+            sky_cells(&map, &|d| split.remainder_radiance(d))
+        };
         let map = std::sync::Arc::new(map);
         let m2 = map.clone();
         envs.push(Env {
@@ -369,6 +505,7 @@ fn main() {
             f: Box::new(move |d| m2.lookup_nearest(d)),
             refs: refs.clone(),
             split: None,
+            sky: split.is_empty().then(|| sky.clone()),
         });
         if !split.is_empty() {
             envs.push(Env {
@@ -376,6 +513,7 @@ fn main() {
                 f: Box::new(|_| DVec3::ZERO), // replaced by the remainder below
                 refs,
                 split: Some(split),
+                sky: Some(sky),
             });
         }
     }
@@ -451,6 +589,21 @@ fn main() {
                     }
                 }
             }
+        }
+        if let Some(sky) = &env.sky {
+            let start = rows.len();
+            bq_visibility_rows(
+                &format!("bq_visibility_{}", env.name),
+                sky,
+                &frames,
+                &measures,
+                &mut rows,
+            );
+            eprintln!(
+                "  bq_visibility rows: {} ({:.0} s so far)",
+                rows.len() - start,
+                t_env.elapsed().as_secs_f64()
+            );
         }
         // ---- Part 2: refinement at equal total samples --------------------------------------
         let pts = Sobol::new(HemisphereMap::Cosine).generate(40).unwrap();
@@ -554,17 +707,19 @@ fn main() {
         }
     };
     println!("\n## Default rows in the target band\n");
-    for group in ["gp_draws", "sg_scene", "+split", "map"] {
+    for group in ["gp_draws", "sg_scene", "+split", "bq_visibility", "map"] {
         let sel: Vec<&Row> = rows
             .iter()
             .filter(|r| r.method == "default")
             .filter(|r| match group {
                 "gp_draws" => r.env == "gp_draws",
                 "sg_scene" => r.env.starts_with("sg_scene"),
-                "+split" => r.env.ends_with("+split"),
+                "bq_visibility" => r.env.starts_with("bq_visibility"),
+                "+split" => r.env.ends_with("+split") && !r.env.starts_with("bq_visibility"),
                 _ => {
                     r.env != "gp_draws"
                         && !r.env.starts_with("sg_scene")
+                        && !r.env.starts_with("bq_visibility")
                         && !r.env.ends_with("+split")
                 }
             })
