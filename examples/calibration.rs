@@ -80,7 +80,9 @@ struct Args {
     #[arg(long, default_value = "out/calibration")]
     out: PathBuf,
     /// Also write `points.csv`: every map and SG-scene shading point's raw statistics (estimate,
-    /// reference, quadratic form, plan variance, the default σ), for offline analysis.
+    /// reference, quadratic form, plan variance, the default σ), and `bq_points.csv` (the
+    /// `bq_visibility` rows' estimate, reference, σ and occluded sample count), for offline
+    /// analysis.
     #[arg(long)]
     dump: bool,
 }
@@ -283,7 +285,10 @@ impl Occluders {
             .collect();
         let wall = rng.random_bool(0.5).then(|| {
             let phi: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-            (DVec3::new(phi.cos(), phi.sin(), 0.0), rng.random_range(0.0..0.6))
+            (
+                DVec3::new(phi.cos(), phi.sin(), 0.0),
+                rng.random_range(0.0..0.6),
+            )
         });
         Self { caps, wall }
     }
@@ -323,7 +328,9 @@ fn bq_visibility_rows(
     frames: &[Frame],
     measures: &[(&'static str, &SgMeasure)],
     rows: &mut Vec<Row>,
+    dump: Option<&mut String>,
 ) {
+    let mut dump = dump;
     let occluders: Vec<Occluders> = (0..frames.len() as u64).map(Occluders::random).collect();
     for (mname, m) in measures {
         // Exact: the visible cells' share of the unoccluded integral.
@@ -345,11 +352,15 @@ fn bq_visibility_rows(
             let dirs = lobe_adapted(m, &pts).directions().to_vec();
             let vis: Vec<Vec<f64>> = occluders
                 .iter()
-                .map(|o| dirs.iter().map(|&d| f64::from(u8::from(o.visible(d)))).collect())
+                .map(|o| {
+                    dirs.iter()
+                        .map(|&d| f64::from(u8::from(o.visible(d))))
+                        .collect()
+                })
                 .collect();
             let contrast: Vec<(&[DVec3], &[f64])> = vis
                 .iter()
-                .filter(|v| v.iter().any(|&x| x == 0.0) && v.iter().any(|&x| x == 1.0))
+                .filter(|v| v.contains(&0.0) && v.contains(&1.0))
                 .map(|v| (dirs.as_slice(), v.as_slice()))
                 .collect();
             let stride = contrast.len().div_ceil(64).max(1);
@@ -358,20 +369,36 @@ fn bq_visibility_rows(
             let per_call = VisibilityQuadrature::recommended();
             let pooled = per_call.pooled(&pilots).unwrap();
             for (method, rule) in [("default", &pooled), ("per_call", &per_call)] {
-                let z: Vec<Z> = frames
+                let per: Vec<(DVec3, DVec3)> = frames
                     .par_iter()
                     .zip(&vis)
-                    .zip(&exact)
-                    .flat_map_iter(|((fr, v), &exact)| {
+                    .map(|(fr, v)| {
                         let e = rule.integrate_with_std(fr, m, sky, &dirs, v).unwrap();
-                        let s = e.std.expect("integrate_with_std gives a σ");
+                        (e.mean, e.std.expect("integrate_with_std gives a σ"))
+                    })
+                    .collect();
+                let z: Vec<Z> = per
+                    .iter()
+                    .zip(&exact)
+                    .flat_map(|(&(mean, s), &exact)| {
                         (0..3).map(move |c| Z {
-                            err: e.mean[c] - exact[c],
+                            err: mean[c] - exact[c],
                             sigma: s[c],
                             dof: None,
                         })
                     })
                     .collect();
+                if let Some(d) = dump.as_deref_mut() {
+                    for (i, ((&(mean, s), r), v)) in per.iter().zip(&exact).zip(&vis).enumerate() {
+                        let occluded = v.iter().filter(|&&x| x == 0.0).count();
+                        for c in 0..3 {
+                            d.push_str(&format!(
+                                "{env},{mname},{n},{method},{i},{c},{:e},{:e},{:e},{occluded}\n",
+                                mean[c], r[c], s[c]
+                            ));
+                        }
+                    }
+                }
                 rows.push(summarize(env, mname, n, method, &z));
             }
         }
@@ -519,6 +546,9 @@ fn main() {
     }
 
     let mut refine_rows: Vec<RefineRow> = Vec::new();
+    let mut bq_dump = String::from(
+        "env,measure,n,method,point,channel,estimate,reference,sigma,occluded_samples\n",
+    );
     let mut dump = String::from(
         "env,measure,n,point,channel,estimate,offset,reference,quad_form,variance,default_sigma\n",
     );
@@ -598,6 +628,7 @@ fn main() {
                 &frames,
                 &measures,
                 &mut rows,
+                a.dump.then_some(&mut bq_dump),
             );
             eprintln!(
                 "  bq_visibility rows: {} ({:.0} s so far)",
@@ -682,6 +713,7 @@ fn main() {
     // ---- Output ----------------------------------------------------------------------------------
     if a.dump {
         std::fs::write(a.out.join("points.csv"), &dump).expect("write points.csv");
+        std::fs::write(a.out.join("bq_points.csv"), &bq_dump).expect("write bq_points.csv");
     }
     let mut csv =
         String::from("env,measure,n,method,coverage_1sigma,coverage_2sigma,median_abs_z\n");

@@ -3,10 +3,12 @@
 //!
 //! - **σ per pixel**: the luminance σ of the remainder's BMC estimate
 //!   ([`Calibrator::calibrate_luminance`], one triangular solve per pixel) with the crate's
-//!   calibration rule ([`fit_environment_levels`]: empirical-Bayes scale prior + held-out inflation on
-//!   256 training normals), fitted once per level with the diffuse measure and shared by every
-//!   material, as the hyperparameters are. The lights of the split are integrated exactly, so
-//!   they add no σ.
+//!   calibration rule ([`fit_environment_levels`]: empirical-Bayes scale prior + held-out inflation
+//!   and pooling on 256 training normals), fitted per level and **per material**: the diffuse
+//!   materials on the diffuse plan and measure, each glossy material on its middle view bin's
+//!   plan with that bin's measure (the inflation and pooling of a sharp lobe differ from the
+//!   diffuse ones; shared, the glossy pixels over-covered at 1σ). The lights of the split are
+//!   integrated exactly, so they add no σ.
 //! - **Error map** ([`ErrorMap::write`]): `abmc_env_errormap.png`, the per-pixel σ next to the
 //!   true per-pixel error `|Y − Y_ref|`, both divided by `Y_ref` and drawn on one logarithmic
 //!   colour scale (the `_relerr` maps' scale), so equal colours mean "the error bar is as large
@@ -58,8 +60,10 @@ pub struct SigmaPlans {
     pub seconds: [f64; 2],
     /// Per material, per view bin, the two edge plans (glossy materials only).
     lobes: Vec<Option<Vec<[BmcQuadrature; 2]>>>,
-    /// Per level (1-based index − 1).
+    /// Per level (1-based index − 1), fitted on the diffuse plan.
     calibrators: Vec<Calibrator>,
+    /// Per material, per level, fitted on the middle view bin's plan (glossy materials only).
+    lobe_calibrators: Vec<Option<Vec<Calibrator>>>,
 }
 
 impl SigmaPlans {
@@ -91,32 +95,54 @@ impl SigmaPlans {
             })
             .collect::<adaptive_bmc::Result<Vec<_>>>()?;
         let rebuild = t.elapsed().as_secs_f64();
-        let measure = diffuse.measure().clone();
-        // The calibrators are fitted on the same diffuse plan (built once above).
-        let cv = MixtureControlVariate::new(
-            diffuse.clone(),
-            sc.mixture.clone(),
-            measure.clone().with_route(Route::Fast),
-        );
-        let levels: Vec<usize> = (1..=diffuse.num_levels()).collect();
-        let calibrators = fit_environment_levels(
-            &cv,
-            &levels,
-            &measure,
-            |d| sc.map.lookup(d),
-            &HeldOutOptions::default(),
-        )?;
+        // The calibrators are fitted on the plans built above: the diffuse one, and per glossy
+        // material its middle view bin's first edge plan.
+        let fit = |plan: &BmcQuadrature| {
+            let measure = plan.measure().clone();
+            let cv = MixtureControlVariate::new(
+                plan.clone(),
+                sc.mixture.clone(),
+                measure.clone().with_route(Route::Fast),
+            );
+            let levels: Vec<usize> = (1..=plan.num_levels()).collect();
+            fit_environment_levels(
+                &cv,
+                &levels,
+                &measure,
+                |d| sc.map.lookup(d),
+                &HeldOutOptions::default(),
+            )
+        };
+        let calibrators = fit(&diffuse)?;
+        let lobe_calibrators = lobes
+            .iter()
+            .map(|bins| {
+                bins.as_ref()
+                    .map(|bins| fit(&bins[bins.len() / 2][0]))
+                    .transpose()
+            })
+            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
         Ok(Self {
             seconds: [rebuild, t.elapsed().as_secs_f64() - rebuild],
             diffuse,
             lobes,
             calibrators,
+            lobe_calibrators,
         })
     }
 
-    /// The calibrator of `level` (1-based).
+    /// The diffuse materials' calibrator of `level` (1-based).
     pub fn calibrator(&self, level: usize) -> &Calibrator {
         &self.calibrators[level - 1]
+    }
+
+    /// The calibrator of `level` (1-based) for the pixels of glossy material `material`
+    /// (the diffuse one for a material without lobe plans).
+    pub fn lobe_calibrator(&self, material: usize, level: usize) -> &Calibrator {
+        self.lobe_calibrators
+            .get(material)
+            .and_then(Option::as_ref)
+            .map_or(self.calibrator(level), |c| &c[level - 1])
     }
 }
 
@@ -125,6 +151,11 @@ impl SigmaPlans {
 pub struct PixelSigma {
     /// `(Ŷ_remainder, σ_Y)` after level 1 and after both levels.
     pub levels: [(f64, f64); 2],
+    /// Whether the pixel's material is glossy (its own calibrator).
+    pub glossy: bool,
+    /// The σ after level 1 and both levels with the diffuse calibrator for every material (the
+    /// previous rule, for the comparison the run prints).
+    pub shared: [f64; 2],
 }
 
 /// The σ pass: for every surface pixel, the `abmc_env` estimator's samples of both levels, the
@@ -138,12 +169,13 @@ pub fn sigma_pass(sc: &Scenario, plans: &Plans, sp: &SigmaPlans) -> Vec<Option<P
         };
         let pf = pixel_frame(sc.scene, s, k, sc.seed);
         // The plans (two edge plans and the interpolation weight for a glossy pixel).
-        let (frame, edge_plans, t, measure) = match &pf {
+        let (frame, edge_plans, t, measure, material) = match &pf {
             PixelFrame::Diffuse(f, albedo) => (
                 *f,
                 [&sp.diffuse, &sp.diffuse],
                 0.0,
                 SgMeasure::diffuse(*albedo).expect("albedo"),
+                None,
             ),
             PixelFrame::Glossy(f, cos, mi) => {
                 let lobes = plans.lobes[*mi].as_ref().expect("lobe plans");
@@ -158,7 +190,7 @@ pub fn sigma_pass(sc: &Scenario, plans: &Plans, sp: &SigmaPlans) -> Vec<Option<P
                 let t = ((theta - bin.theta[0]) / (bin.theta[1] - bin.theta[0])).clamp(0.0, 1.0);
                 let (_, zero) = plans.glossy[*mi].as_ref().expect("glossy plan");
                 let m = zero.material().measure(*cos).expect("measure");
-                (*f, [&edges[0], &edges[1]], t, m)
+                (*f, [&edges[0], &edges[1]], t, m, Some(*mi))
             }
         };
         let dirs = edge_plans[0].directions();
@@ -174,19 +206,32 @@ pub fn sigma_pass(sc: &Scenario, plans: &Plans, sp: &SigmaPlans) -> Vec<Option<P
             .integral_in(&frame, &measure.with_route(Route::Fast))
             .dot(LUMINANCE);
         let mut levels = [(0.0, 0.0); 2];
-        for (l, out) in levels.iter_mut().enumerate() {
+        let mut shared = [0.0; 2];
+        for l in 0..2 {
             let end = edge_plans[0].level_end(l + 1);
-            let cal = sp.calibrator(l + 1);
-            let [a, b] = edge_plans.map(|p| {
-                cal.calibrate_luminance(p, &residual[..end])
-                    .expect("finite samples")
-            });
-            *out = (
-                mean + a.mean + (b.mean - a.mean) * t,
-                a.std_dev() + (b.std_dev() - a.std_dev()) * t,
-            );
+            let estimate = |cal: &Calibrator| {
+                let [a, b] = edge_plans.map(|p| {
+                    cal.calibrate_luminance(p, &residual[..end])
+                        .expect("finite samples")
+                });
+                (
+                    mean + a.mean + (b.mean - a.mean) * t,
+                    a.std_dev() + (b.std_dev() - a.std_dev()) * t,
+                )
+            };
+            let own = material.map_or(sp.calibrator(l + 1), |mi| sp.lobe_calibrator(mi, l + 1));
+            levels[l] = estimate(own);
+            shared[l] = if material.is_some() {
+                estimate(sp.calibrator(l + 1)).1
+            } else {
+                levels[l].1
+            };
         }
-        Some(PixelSigma { levels })
+        Some(PixelSigma {
+            levels,
+            glossy: material.is_some(),
+            shared,
+        })
     })
 }
 
@@ -245,12 +290,28 @@ impl<'a> ErrorMap<'a> {
     }
 
     /// Share of surface pixels whose true luminance error is within 1σ and 2σ (the reference's
-    /// own noise counts as error here), and the median |z|.
-    pub fn coverage(&self, reference: &HdrImage) -> (f64, f64, f64) {
-        let mut z: Vec<f64> = self
-            .final_sigma()
+    /// own noise counts as error here), and the median |z|; `glossy` selects the pixels of
+    /// glossy (`Some(true)`) or diffuse (`Some(false)`) materials only.
+    /// With `shared`, the σ of the previous rule (the diffuse calibrator for every material).
+    pub fn coverage(
+        &self,
+        reference: &HdrImage,
+        glossy: Option<bool>,
+        shared: bool,
+    ) -> (f64, f64, f64) {
+        let sigma: Vec<Option<f64>> = if shared {
+            self.sigma
+                .iter()
+                .zip(self.mask)
+                .map(|(p, &m)| p.map(|p| p.shared[usize::from(m)]))
+                .collect()
+        } else {
+            self.final_sigma()
+        };
+        let mut z: Vec<f64> = sigma
             .iter()
             .enumerate()
+            .filter(|(k, _)| glossy.is_none_or(|g| self.sigma[*k].is_some_and(|p| p.glossy == g)))
             .filter_map(|(k, s)| {
                 s.map(|s| {
                     let e = (self.image.pixels[k] - reference.pixels[k])
@@ -413,7 +474,22 @@ pub fn run(
     let fit_seconds = t.elapsed().as_secs_f64();
     let map = ErrorMap::new(sc, plans, &sp, mask, image);
     map.write(out, reference)?;
-    let (c1, c2, med) = map.coverage(reference);
+    let (c1, c2, med) = map.coverage(reference, None, false);
+    let (d1, d2, _) = map.coverage(reference, Some(false), false);
+    let (g1, g2, _) = map.coverage(reference, Some(true), false);
+    let (s1, s2, _) = map.coverage(reference, Some(true), true);
+    let (a1, a2, _) = map.coverage(reference, None, true);
+    eprintln!(
+        "{name}: abmc_env error bars by material, within 1 / 2 sigma: diffuse pixels {:.1} % / {:.1} %; glossy pixels {:.1} % / {:.1} % (with the diffuse calibrator: {:.1} % / {:.1} %); all pixels with the diffuse calibrator {:.1} % / {:.1} %",
+        100.0 * d1,
+        100.0 * d2,
+        100.0 * g1,
+        100.0 * g2,
+        100.0 * s1,
+        100.0 * s2,
+        100.0 * a1,
+        100.0 * a2
+    );
     eprintln!(
         "{name}: abmc_env error bars: |Y - Yref| <= sigma on {:.1} % of the surface pixels, <= 2 sigma on {:.1} % (median |z| {med:.2}; inflation {:.2}/{:.2} at level 1/2; sigma-pass estimate vs image {:.1e}; plans {:.1} s, calibration fit {:.1} s, sigma pass {:.1} s)",
         100.0 * c1,
