@@ -85,6 +85,11 @@ struct Args {
     /// the map's energy, at least 1, at most n/4) or `quarter` (n/4).
     #[arg(long, default_value = "energy")]
     light_budget: String,
+    /// Rotate the lobe rows' Lambertian direction sets per pixel about the normal (`false`:
+    /// every pixel of a bin casts the same local directions, as the first study's row did; a
+    /// diagnostic, docs/occlusion.md).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    lobe_rotate: bool,
     /// Seed of the fixed-direction rotations.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -231,7 +236,8 @@ fn main() -> AnyResult<()> {
                 if methods.iter().any(|m| m.is_fixed()) {
                     let t = Instant::now();
                     let plans = FixedPlans::new(&ig, n, args.seed)?;
-                    let lobe = LobePlans::new(&ig, n, &plans.prior, args.seed)?;
+                    let lobe =
+                        LobePlans::new(&ig, n, &plans.prior, args.seed)?.rotated(args.lobe_rotate);
                     eprintln!(
                         "  {case} n={n}: fixed plans (ℓ {:.3}, η {:.0e}) and lobe plans {:.1} s",
                         plans.hyper.0,
@@ -417,12 +423,12 @@ fn write_csv(path: &Path, rows: &[Row]) -> std::io::Result<()> {
 
 fn print_table(rows: &[Row]) {
     println!(
-        "{:<24} {:>5} {:>7} {:>11} {:>11} {:>10} {:>10} {:>8}",
-        "case", "n", "rays/px", "relMSE", "RMSE", "median", "p99", "s"
+        "{:<24} {:>5} {:>7} {:>11} {:>11} {:>10} {:>10} {:>8} {:>6} {:>6}",
+        "case", "n", "rays/px", "relMSE", "RMSE", "median", "p99", "s", "top1%", "mean"
     );
     for r in rows {
         println!(
-            "{:<24} {:>5} {:>7.1} {:>11.4e} {:>11.4e} {:>10.4} {:>10.4} {:>8.2}",
+            "{:<24} {:>5} {:>7.1} {:>11.4e} {:>11.4e} {:>10.4} {:>10.4} {:>8.2} {:>6.3} {:>6.3}",
             format!("{}/{}", r.config, r.method),
             r.samples,
             r.rays_per_pixel,
@@ -430,7 +436,9 @@ fn print_table(rows: &[Row]) {
             r.e.rmse,
             r.e.median_rel,
             r.e.p99_rel,
-            r.seconds
+            r.seconds,
+            r.e.top1_share,
+            r.e.mean_ratio
         );
     }
 }

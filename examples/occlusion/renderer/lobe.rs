@@ -179,6 +179,15 @@ impl LobePlans {
         Ok(LobePlans { materials, n, seed })
     }
 
+    /// The same plans with the per-pixel rotation of the isotropic (Lambertian) sets on or off
+    /// (off: every pixel casts the bin's local directions; a diagnostic of `docs/occlusion.md`).
+    pub fn rotated(mut self, rotate: bool) -> Self {
+        for m in &mut self.materials {
+            m.rotate &= rotate;
+        }
+        self
+    }
+
     /// `(aqmc_lobe, abmc_lobe)` at one pixel (same directions, same rays).
     fn pixel(&self, ig: &Integrand, sp: &ShadingPoint, k: usize) -> (PixelValue, PixelValue) {
         let mb = &self.materials[sp.material];

@@ -20,6 +20,11 @@ pub struct Errors {
     pub median_rel: f64,
     /// 99th-percentile relative error.
     pub p99_rel: f64,
+    /// The share of the relMSE sum held by the 1 % of pixels with the largest terms (near 1:
+    /// a few fireflies rule it).
+    pub top1_share: f64,
+    /// Mean luminance of the image over the reference's (the image-wide bias).
+    pub mean_ratio: f64,
 }
 
 /// `ε` of the relMSE for a reference over `mask`.
@@ -48,7 +53,9 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 pub fn errors(x: &[DVec3], r: &[DVec3], mask: &[bool]) -> Errors {
     let eps = epsilon(r, mask);
     let (mut se, mut rel, mut c) = (0.0, 0.0, 0usize);
+    let (mut sum_x, mut sum_r) = (0.0, 0.0);
     let mut rels = Vec::new();
+    let mut terms = Vec::new();
     for ((a, b), &m) in x.iter().zip(r).zip(mask) {
         if !m {
             continue;
@@ -56,13 +63,21 @@ pub fn errors(x: &[DVec3], r: &[DVec3], mask: &[bool]) -> Errors {
         c += 1;
         se += (*a - *b).length_squared() / 3.0;
         let (ya, yb) = (luminance(*a), luminance(*b));
-        rel += (ya - yb).powi(2) / (yb * yb + eps);
+        let t = (ya - yb).powi(2) / (yb * yb + eps);
+        rel += t;
+        terms.push(t);
+        sum_x += ya;
+        sum_r += yb;
         if yb > 0.0 {
             rels.push((ya - yb).abs() / yb);
         }
     }
     let n = c.max(1) as f64;
+    terms.sort_by(|a, b| b.total_cmp(a));
+    let top: f64 = terms[..terms.len().div_ceil(100)].iter().sum();
     Errors {
+        top1_share: if rel > 0.0 { top / rel } else { 0.0 },
+        mean_ratio: if sum_r > 0.0 { sum_x / sum_r } else { 1.0 },
         rmse: (se / n).sqrt(),
         relmse: rel / n,
         median_rel: quantile(&mut rels.clone(), 0.5),
