@@ -368,14 +368,11 @@ fn main() -> AnyResult<()> {
                         config.name()
                     ));
                 }
-                let mut text = String::from(
-                    "scene,map,config,method,samples_per_pixel,within_1sigma,within_2sigma\n",
-                );
-                for l in &coverage_rows {
-                    text.push_str(l);
-                    text.push('\n');
-                }
-                std::fs::write(args.out.join("coverage.csv"), text)?;
+                write_lines(
+                    &args.out.join("coverage.csv"),
+                    "scene,map,config,method,samples_per_pixel,within_1sigma,within_2sigma",
+                    &coverage_rows,
+                )?;
             }
             eprintln!(
                 "  {case}: reference {} spp, its own relMSE {:.2e} = {:.3}× (RMSE-equivalent) the best method's {:.2e} (net of the reference's){}",
@@ -392,14 +389,11 @@ fn main() -> AnyResult<()> {
                 config.name(),
                 reference.spp
             ));
-            let mut text = String::from(
-                "scene,map,config,reference_spp,reference_relmse,best_relmse,ratio_rmse_equivalent\n",
-            );
-            for l in &ref_rows {
-                text.push_str(l);
-                text.push('\n');
-            }
-            std::fs::write(args.out.join("reference.csv"), text)?;
+            write_lines(
+                &args.out.join("reference.csv"),
+                "scene,map,config,reference_spp,reference_relmse,best_relmse,ratio_rmse_equivalent",
+                &ref_rows,
+            )?;
             print_table(&case_rows);
             plots(&args.out, &case, &case_rows)?;
             rows.extend(case_rows);
@@ -412,10 +406,19 @@ fn main() -> AnyResult<()> {
 }
 
 fn write_csv(path: &Path, rows: &[Row]) -> std::io::Result<()> {
-    let mut s = String::from(HEADER);
+    let lines: Vec<String> = rows.iter().map(Row::csv).collect();
+    write_lines(path, HEADER, &lines)
+}
+
+/// Writes a CSV file from its header and already formatted lines (no quoting needed: the
+/// fields are names and numbers).
+fn write_lines(path: &Path, header: &str, lines: &[String]) -> std::io::Result<()> {
+    let mut s =
+        String::with_capacity(header.len() + 1 + lines.iter().map(|l| l.len() + 1).sum::<usize>());
+    s.push_str(header);
     s.push('\n');
-    for r in rows {
-        s.push_str(&r.csv());
+    for l in lines {
+        s.push_str(l);
         s.push('\n');
     }
     std::fs::write(path, s)
