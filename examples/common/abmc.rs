@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use super::envmap::EnvMap;
 use super::envsampling::EnvSampler;
 use super::hdrimage::HdrImage;
-use super::lobe::LobePlans;
+use super::lobe::{LobeBin, LobePlans};
 use super::mis;
 use super::reference::mis_estimate;
 use super::render::{par_pixels, par_pixels_with};
@@ -119,25 +119,7 @@ impl Gls {
     /// # Errors
     /// The library's errors.
     pub fn new(plans: &Plans, levels: usize) -> adaptive_bmc::Result<Gls> {
-        let lobes = plans
-            .lobes
-            .iter()
-            .map(|l| {
-                l.as_ref()
-                    .map(|l| {
-                        l.bins
-                            .iter()
-                            .map(|b| {
-                                Ok([
-                                    Gls::levels(&*b.bmc_const[0], levels)?,
-                                    Gls::levels(&*b.bmc_const[1], levels)?,
-                                ])
-                            })
-                            .collect::<adaptive_bmc::Result<Vec<_>>>()
-                    })
-                    .transpose()
-            })
-            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        let lobes = plans.map_lobe_edges(|b, e| Gls::levels(&*b.bmc_const[e], levels))?;
         Ok(Gls {
             paper: Gls::levels(&*plans.bmc_const, levels)?,
             lobes,
@@ -239,6 +221,31 @@ impl Method {
 }
 
 impl Plans {
+    /// `edge(bin, e)` for both edges `e ∈ {0, 1}` of every view bin of every glossy material
+    /// (bins in parallel), laid out like [`Plans::lobes`]: `None` for materials without lobe
+    /// plans.
+    ///
+    /// # Errors
+    /// The first error of `edge`.
+    pub fn map_lobe_edges<T: Send>(
+        &self,
+        edge: impl Fn(&LobeBin, usize) -> adaptive_bmc::Result<T> + Sync,
+    ) -> adaptive_bmc::Result<Vec<Option<Vec<[T; 2]>>>> {
+        self.lobes
+            .iter()
+            .map(|l| {
+                l.as_ref()
+                    .map(|l| {
+                        l.bins
+                            .par_iter()
+                            .map(|b| Ok([edge(b, 0)?, edge(b, 1)?]))
+                            .collect::<adaptive_bmc::Result<Vec<_>>>()
+                    })
+                    .transpose()
+            })
+            .collect()
+    }
+
     /// Builds every plan of one configuration from one prior pair per material (index as in
     /// `scene.materials`): constant mean (the paper's model) and zero mean (hyperparameters
     /// fitted to the residual of the SG mixture), the QMC baseline, one pair of tabulated glossy plans per glossy material

@@ -30,7 +30,6 @@ use adaptive_bmc::prelude::*;
 use adaptive_bmc::refine::LUMINANCE;
 use glam::DVec3;
 use image::{GenericImage, RgbImage};
-use rayon::prelude::*;
 
 use super::abmc::{light_integral, pixel_frame, render_with, Method, PixelFrame, Plans, Scenario};
 use super::hdrimage::HdrImage;
@@ -75,25 +74,7 @@ impl SigmaPlans {
     pub fn new(sc: &Scenario, plans: &Plans) -> adaptive_bmc::Result<Self> {
         let t = std::time::Instant::now();
         let diffuse = with_variances(&plans.bmc_zero)?;
-        let lobes = plans
-            .lobes
-            .iter()
-            .map(|l| {
-                l.as_ref()
-                    .map(|l| {
-                        l.bins
-                            .par_iter()
-                            .map(|b| {
-                                Ok([
-                                    with_variances(&b.bmc_zero[0])?,
-                                    with_variances(&b.bmc_zero[1])?,
-                                ])
-                            })
-                            .collect::<adaptive_bmc::Result<Vec<_>>>()
-                    })
-                    .transpose()
-            })
-            .collect::<adaptive_bmc::Result<Vec<_>>>()?;
+        let lobes = plans.map_lobe_edges(|b, e| with_variances(&b.bmc_zero[e]))?;
         let rebuild = t.elapsed().as_secs_f64();
         // The calibrators are fitted on the plans built above: the diffuse one, and per glossy
         // material its middle view bin's first edge plan.
