@@ -150,6 +150,51 @@ impl InverseBlocks {
     }
 }
 
+/// The Cholesky factor of the symmetric row-major `a` (`n × n`, only its lower triangle read), in
+/// place: on success `a` holds `L` (row-major, zeros above the diagonal, every entry finite) and
+/// the result is `true`; `false` if a pivot is not positive and finite. Row-oriented (`L_ij` is a
+/// dot product of the rows `i` and `j` already factored, in four independent accumulators so that
+/// it vectorises), without nalgebra's copies to and from a column-major matrix (the factor is
+/// the per-pixel solve of [`crate::visibility`]; `benches/visibility.rs` counts it).
+fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
+    debug_assert_eq!(a.len(), n * n);
+    for i in 0..n {
+        for j in 0..=i {
+            let s = dot(&a[i * n..i * n + j], &a[j * n..j * n + j]);
+            let v = a[i * n + j] - s;
+            if i == j {
+                if !(v > 0.0 && v.is_finite()) {
+                    return false;
+                }
+                a[i * n + i] = v.sqrt();
+            } else {
+                let l = v / a[j * n + j];
+                if !l.is_finite() {
+                    return false;
+                }
+                a[i * n + j] = l;
+            }
+        }
+        a[i * n + i + 1..(i + 1) * n].fill(0.0);
+    }
+    true
+}
+
+/// `Σ_k a_k b_k` in four independent accumulators (equal lengths).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, ra) = a.as_chunks::<4>();
+    let (cb, rb) = b.as_chunks::<4>();
+    for (x, y) in ca.iter().zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 impl LowerFactor {
     /// Factors `gram + diag·I` (row-major, symmetric), applying the jitter policy; returns the
     /// factor and the extra diagonal that was added (absolute).
@@ -162,22 +207,16 @@ impl LowerFactor {
     ) -> Result<(Self, f64)> {
         debug_assert_eq!(gram.len(), n * n);
         let mut extra = 0.0;
+        let mut data = Vec::with_capacity(n * n);
         loop {
-            let m = nalgebra::DMatrix::from_fn(n, n, |i, j| {
-                gram[i * n + j] + if i == j { diag + extra } else { 0.0 }
-            });
-            if let Some(ch) = m.cholesky() {
-                let l = ch.l();
-                let mut data = vec![0.0; n * n];
-                for i in 0..n {
-                    for j in 0..=i {
-                        data[i * n + j] = l[(i, j)];
-                    }
-                }
-                if data.iter().all(|v| v.is_finite()) {
-                    let inverse = std::sync::OnceLock::new();
-                    return Ok((Self { n, data, inverse }, extra));
-                }
+            data.clear();
+            data.extend_from_slice(gram);
+            for i in 0..n {
+                data[i * n + i] += diag + extra;
+            }
+            if cholesky_in_place(&mut data, n) {
+                let inverse = std::sync::OnceLock::new();
+                return Ok((Self { n, data, inverse }, extra));
             }
             let next = if extra == 0.0 {
                 policy.initial * scale
@@ -422,5 +461,49 @@ pub(crate) fn condition_number(gram: &[f64], n: usize) -> f64 {
         f64::INFINITY
     } else {
         hi / lo
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The in-place factor against nalgebra's on kernel matrices of several sizes (with the
+    /// diagonal added), entry by entry, and a failure on an indefinite matrix.
+    #[test]
+    fn in_place_cholesky_matches_nalgebra() {
+        for n in [1usize, 2, 3, 7, 40, 81] {
+            let x: Vec<DVec3> = (0..n)
+                .map(|i| {
+                    let t = i as f64 * 2.399_963;
+                    let z = 1.0 - (i as f64 + 0.5) / n as f64;
+                    let r = (1.0 - z * z).sqrt();
+                    DVec3::new(r * t.cos(), r * t.sin(), z)
+                })
+                .collect();
+            let mut a = vec![0.0; n * n];
+            for i in 0..n {
+                for j in 0..n {
+                    a[i * n + j] =
+                        (4.0 * (x[i].dot(x[j]) - 1.0)).exp() + if i == j { 0.01 } else { 0.0 };
+                }
+            }
+            let reference = nalgebra::DMatrix::from_row_slice(n, n, &a)
+                .cholesky()
+                .unwrap()
+                .l();
+            let mut l = a.clone();
+            assert!(cholesky_in_place(&mut l, n));
+            for i in 0..n {
+                for j in 0..n {
+                    let d = (l[i * n + j] - reference[(i, j)]).abs();
+                    assert!(d < 1e-12, "n = {n}, L[{i},{j}] off by {d}");
+                }
+            }
+        }
+        let mut indefinite = vec![1.0, 2.0, 2.0, 1.0];
+        assert!(!cholesky_in_place(&mut indefinite, 2));
+        let mut nan = vec![f64::NAN];
+        assert!(!cholesky_in_place(&mut nan, 1));
     }
 }
