@@ -174,13 +174,16 @@ fn run_factor(s: &Setup) -> DVec3 {
     t
 }
 
+/// One measured path.
+type Path = fn(&Setup) -> DVec3;
+
 fn main() {
     let n: usize = std::env::args()
         .skip(1)
         .find_map(|a| a.parse().ok())
         .unwrap_or(40);
     let s = setup(n);
-    let paths: [(&str, fn(&Setup) -> DVec3); 3] = [
+    let paths: [(&str, Path); 3] = [
         ("diffuse", run_diffuse),
         ("glossy", run_glossy),
         ("factor", run_factor),
