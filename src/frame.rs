@@ -145,6 +145,18 @@ impl Frame {
         Ok(Frame { x, y, z })
     }
 
+    /// A frame from an already orthonormal, right-handed basis (checked only in debug builds):
+    /// for callers that build the basis themselves (the canonical frame of a glossy view).
+    pub(crate) fn from_orthonormal_unchecked(x: DVec3, y: DVec3, z: DVec3) -> Frame {
+        debug_assert!(
+            (x.length() - 1.0).abs() < 1e-9
+                && (z.length() - 1.0).abs() < 1e-9
+                && (x.cross(y) - z).length() < 1e-9,
+            "not an orthonormal right-handed basis: {x} {y} {z}"
+        );
+        Frame { x, y, z }
+    }
+
     /// World → local: the coordinates `(w·tangent, w·bitangent, w·normal)`.
     #[must_use]
     #[inline]
@@ -182,7 +194,7 @@ impl Frame {
 }
 
 /// Checks that `v` is finite and of unit length within [`Frame::UNIT_TOLERANCE`], and renormalises.
-fn validate_unit(v: DVec3, index: usize) -> Result<DVec3> {
+pub(crate) fn validate_unit(v: DVec3, index: usize) -> Result<DVec3> {
     if !v.is_finite() {
         return Err(Error::NonFiniteDirection {
             index,

@@ -18,11 +18,12 @@
 //!   reuse of [`ViewState`]) and the weights, both as mat-vecs with the factor's precomputed
 //!   inverse: `O(N_l²)` per level.
 //! * **Tabulated**: the weights (f64 and f32), offsets and variance terms of every level are
-//!   stored on a grid over `θ ∈ [0, acos(GRAZING_COS)]` and interpolated (Catmull–Rom cubic by
-//!   default, quadratic end conditions; or linear), so a shading point costs `O(N)` — four
-//!   multiply-adds per weight plus the dot product. The grid is uniform in `s` with
-//!   `θ = θmax ((1+α)s − αs²)`, α = 0.8 (9× finer at grazing than at normal incidence, where
-//!   sharp lobes clipped by the horizon change fastest). Grid nodes (*bins*) are computed on first
+//!   stored on a grid over the view coordinate `x = √((1 − cos θ)/(1 − GRAZING_COS)) ∈ [0, 1]`
+//!   (`∝ sin(θ/2)`: one square root per shading point, no `acos`) and interpolated
+//!   (Catmull–Rom cubic by default, quadratic end conditions; or linear), so a shading point
+//!   costs `O(N)` — four multiply-adds per weight plus the dot product. The grid is uniform in
+//!   `s` with `x = (1+α)s − αs²`, α = 0.9 (19× finer in `x` at grazing than at normal incidence,
+//!   ≈ 14× in `θ`, where sharp lobes clipped by the horizon change fastest). Grid nodes (*bins*) are computed on first
 //!   use (one [`OnceLock`] per node, exact route, f64), so a scene builds only the bins its views
 //!   touch. The resolution is chosen automatically when the table is first needed: starting at 8
 //!   intervals, the interpolated weights at 12 probe midpoints (denser towards grazing, including
@@ -35,12 +36,12 @@
 //!
 //! **Measured** (`tests/glossy.rs`, `tabulated_matches_on_the_fly`; Phong m = 10, 100, 1000,
 //! 40+40 Sobol points, ℓ = 0.35, 100 random views × 3 SG-mixture environments × 2 levels): the
-//! automatic grid chose 128 intervals for all three (probe bound 1.9e-6, 3.8e-5, 7.8e-5); the
+//! automatic grid chose 128 intervals for all three (probe bound 1.6e-6, 3.1e-5, 6.5e-5); the
 //! worst relative difference of the tabulated estimate from the exact-route on-the-fly estimate
-//! was **4.2e-6**. The default on-the-fly path ([`Route::Fast`]) differs from the exact route
+//! was **5.1e-6** (4.2e-6 on the earlier grid uniform in `θ`). The default on-the-fly path ([`Route::Fast`]) differs from the exact route
 //! by at most 1.2e-8 relative (`tests/fast_route_estimates.rs`, ℓ up to 2.46 with cond Q ≈ 7e7,
 //! m = 10…1000, views to grazing, both levels). The f32 render path ([`GlossyPlan::render_f32`], both modes) differs from
-//! the f64 path by at most **2.0e-6** relative (`f32_path_matches_f64`).
+//! the f64 path by at most **1.0e-6** relative (`f32_path_matches_f64`).
 //!
 //! # Decorrelation ([`Decorrelation`])
 //!
@@ -84,18 +85,28 @@ const START_INTERVALS: usize = 8;
 const PROBES: [f64; 12] = [
     0.01, 0.13, 0.27, 0.41, 0.55, 0.69, 0.8, 0.88, 0.94, 0.97, 0.99, 0.999,
 ];
-/// Grid warp: `θ(s) = θmax ((1+α)s − αs²)`, nodes uniform in `s`, so the spacing near grazing is
-/// `(1−α)/(1+α)` = 1/9 of that at normal incidence (sharp lobes change fastest near the horizon).
-const WARP: f64 = 0.8;
-/// The table's angle range end, `acos(GRAZING_COS)`.
-fn theta_max() -> f64 {
-    GRAZING_COS.acos()
+/// Grid warp: the table coordinate is `x(s) = (1+α)s − αs²` with nodes uniform in `s`, so the
+/// spacing near grazing is `(1−α)/(1+α)` = 1/19 of that at normal incidence in `x` (sharp lobes
+/// change fastest near the horizon).
+const WARP: f64 = 0.9;
+
+/// The table coordinate of a view, `x = √((1 − cos θ)/(1 − GRAZING_COS)) ∈ [0, 1]`: `√2 sin(θ/2)`
+/// up to the constant, so the weights are analytic in it (they are in `θ`, and `θ` is an odd
+/// analytic function of `x`), and it costs one square root instead of an `acos`.
+fn x_of_cos(cos_theta: f64) -> f64 {
+    ((1.0 - clamp_cos(cos_theta)) * (1.0 / (1.0 - GRAZING_COS))).sqrt()
 }
-fn theta_at(s: f64) -> f64 {
-    theta_max() * ((1.0 + WARP) * s - WARP * s * s)
+/// `cos θ` at the table coordinate `x` (inverse of [`x_of_cos`]).
+fn cos_of_x(x: f64) -> f64 {
+    1.0 - (1.0 - GRAZING_COS) * x * x
 }
-fn s_of(theta: f64) -> f64 {
-    let x = (theta / theta_max()).clamp(0.0, 1.0);
+/// The table coordinate at the grid parameter `s`.
+fn x_at(s: f64) -> f64 {
+    (1.0 + WARP) * s - WARP * s * s
+}
+/// The grid parameter of the table coordinate `x` (inverse of [`x_at`]).
+fn s_of(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
     let b = 1.0 + WARP;
     // Stable root of α s² − b s + x = 0 in [0, 1].
     2.0 * x / (b + (b * b - 4.0 * WARP * x).max(0.0).sqrt())
@@ -225,7 +236,7 @@ impl ViewMeasure for PhongLobe {
 /// # Ok::<(), adaptive_bmc::Error>(())
 /// ```
 pub fn canonical_frame(normal: DVec3, view: DVec3) -> Result<(Frame, f64)> {
-    let base = Frame::from_normal(normal)?;
+    let n = crate::frame::validate_unit(normal, 0)?;
     if !view.is_finite() {
         return Err(Error::NonFiniteDirection {
             index: 1,
@@ -241,19 +252,23 @@ pub fn canonical_frame(normal: DVec3, view: DVec3) -> Result<(Frame, f64)> {
         });
     }
     let wo = view / len;
-    let n = base.normal();
     let c = wo.dot(n);
     if c.is_nan() || c <= 0.0 {
         return Err(Error::BelowHorizon { index: 0, z: c });
     }
+    // The tangent `c n − wo`, once more orthogonalised against the rounding of `c`; the basis is
+    // built here directly (one normalisation, no second validation of `n`).
     let t = c * n - wo;
-    if t.length() <= 1e-9 {
-        return Ok((base, c.min(1.0)));
-    }
-    Ok((
-        Frame::from_normal_and_tangent(n, t).unwrap_or(base),
-        c.min(1.0),
-    ))
+    let t = t - t.dot(n) * n;
+    let len_t = t.length();
+    let frame = if len_t > 1e-9 {
+        let x = t / len_t;
+        Frame::from_orthonormal_unchecked(x, n.cross(x), n)
+    } else {
+        let (x, y) = n.any_orthonormal_pair();
+        Frame::from_orthonormal_unchecked(x, y, n)
+    };
+    Ok((frame, c.min(1.0)))
 }
 
 /// The frame rotated about its normal by `angle` (tangent `cos a · t + sin a · b`).
@@ -333,7 +348,7 @@ pub enum Decorrelation {
 /// Counters of a glossy plan's table.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TableStats {
-    /// Grid intervals over `θ ∈ [0, acos(GRAZING_COS)]` (nodes = intervals + 1).
+    /// Grid intervals over the view coordinate `x ∈ [0, 1]` (module docs; nodes = intervals + 1).
     pub intervals: usize,
     /// Nodes (bins) computed so far.
     pub bins_filled: usize,
@@ -400,11 +415,13 @@ impl Table {
         out
     }
 
-    /// Node indices and coefficients for `theta` (unused slots have coefficient 0).
-    fn coefs(&self, theta: f64, interp: Interpolation) -> [(usize, f64); 4] {
+    /// Node indices and coefficients for the table coordinate `x` (unused slots have
+    /// coefficient 0).
+    fn coefs(&self, x: f64, interp: Interpolation) -> [(usize, f64); 4] {
         let r = self.intervals;
-        let t = (s_of(theta) / self.step).clamp(0.0, r as f64);
-        let j = (t.floor() as usize).min(r - 1);
+        let t = (s_of(x) / self.step).clamp(0.0, r as f64);
+        // `t ≥ 0`, so the truncating cast is the floor (without a call to `floor`).
+        let j = (t as usize).min(r - 1);
         let u = t - j as f64;
         match interp {
             Interpolation::Linear => [(j, 1.0 - u), (j + 1, u), (j, 0.0), (j, 0.0)],
@@ -660,7 +677,8 @@ struct Shade<'a> {
     rot: Option<(DVec3, f64, f64)>,
     /// Tabulated mode: nodes and coefficients.
     nodes: [(Option<&'a Node>, f64); 4],
-    theta: f64,
+    /// The table coordinate of the view ([`x_of_cos`]).
+    x: f64,
 }
 
 impl Shade<'_> {
@@ -692,10 +710,6 @@ impl Shade<'_> {
 
 fn clamp_cos(cos_theta: f64) -> f64 {
     cos_theta.clamp(GRAZING_COS, 1.0)
-}
-
-fn theta_of(cos_theta: f64) -> f64 {
-    clamp_cos(cos_theta).acos()
 }
 
 impl GlossyPlan {
@@ -797,7 +811,7 @@ impl GlossyPlan {
 
     fn node<'a>(&self, table: &'a Table, j: usize) -> Result<&'a Node> {
         table.nodes[j]
-            .get_or_init(|| self.exact_node(theta_at(j as f64 * table.step).cos()))
+            .get_or_init(|| self.exact_node(cos_of_x(x_at(j as f64 * table.step))))
             .as_ref()
             .map_err(Clone::clone)
     }
@@ -831,9 +845,9 @@ impl GlossyPlan {
         let mut w = Vec::new();
         for f in PROBES {
             let j = ((f * r as f64) as usize).min(r - 1);
-            let theta = theta_at((j as f64 + 0.5) * table.step);
-            let exact = self.exact_node(theta.cos())?;
-            let nodes = self.resolve(table, theta)?;
+            let x = x_at((j as f64 + 0.5) * table.step);
+            let exact = self.exact_node(cos_of_x(x))?;
+            let nodes = self.resolve(table, x)?;
             for (l, ex) in exact.levels.iter().enumerate() {
                 interp_weights(&nodes, l, &mut w);
                 let dw: f64 = w.iter().zip(&ex.w).map(|(a, b)| (a - b).abs()).sum();
@@ -849,8 +863,8 @@ impl GlossyPlan {
         Ok(worst)
     }
 
-    fn resolve<'a>(&self, table: &'a Table, theta: f64) -> Result<[(Option<&'a Node>, f64); 4]> {
-        let coefs = table.coefs(theta, self.interpolation);
+    fn resolve<'a>(&self, table: &'a Table, x: f64) -> Result<[(Option<&'a Node>, f64); 4]> {
+        let coefs = table.coefs(x, self.interpolation);
         let mut out = [(None, 0.0); 4];
         for (o, &(j, c)) in out.iter_mut().zip(&coefs) {
             if c != 0.0 {
@@ -860,7 +874,7 @@ impl GlossyPlan {
         Ok(out)
     }
 
-    /// The interpolated `V_l` at `theta` (computes the nodes' `V0` on first use), not clamped:
+    /// The interpolated `V_l` at the nodes (computes the nodes' `V0` on first use), not clamped:
     /// negative values (round-off) are clamped and flagged by the callers.
     fn interp_variance(
         &self,
@@ -882,7 +896,7 @@ impl GlossyPlan {
     fn shade(&self, normal: DVec3, view: DVec3) -> Result<(Shade<'_>, f64)> {
         let (frame, cos) = canonical_frame(normal, view)?;
         let cos = clamp_cos(cos);
-        let theta = theta_of(cos);
+        let x = x_of_cos(cos);
         let point_key = || {
             let mut h = super::KeyHasher::new(0x73_6861_6465);
             h.write_dvec3(normal);
@@ -901,7 +915,7 @@ impl GlossyPlan {
             }
         };
         let nodes = if self.mode == GlossyMode::Tabulated {
-            self.resolve(self.table()?, theta)?
+            self.resolve(self.table()?, x)?
         } else {
             [(None, 0.0); 4]
         };
@@ -911,7 +925,7 @@ impl GlossyPlan {
                 flip,
                 rot,
                 nodes,
-                theta,
+                x,
             },
             cos,
         ))
@@ -954,7 +968,7 @@ impl GlossyPlan {
         q.level_ends().check(level)?;
         match mode {
             GlossyMode::Tabulated => {
-                let nodes = self.resolve(self.table()?, theta_of(cos_theta))?;
+                let nodes = self.resolve(self.table()?, x_of_cos(cos_theta))?;
                 let mut w = Vec::new();
                 interp_weights(&nodes, level - 1, &mut w);
                 Ok(w)
@@ -991,7 +1005,7 @@ impl GlossyPlan {
         let acc = match mode {
             GlossyMode::Tabulated => {
                 // Linear in the node quantities: Σ_k c_k (offset_k + w_kᵀ Y), no allocation.
-                let nodes = self.resolve(self.table()?, theta_of(cos_theta))?;
+                let nodes = self.resolve(self.table()?, x_of_cos(cos_theta))?;
                 let mut acc = DVec3::ZERO;
                 for (n, c) in &nodes {
                     if let Some(n) = n {
@@ -1076,7 +1090,7 @@ impl GlossyPlan {
                 }
                 let variance = if self.with_variance {
                     let zhat2 = state.zhat[..end].iter().map(|x| x * x).sum();
-                    let nodes = self.resolve(self.table()?, shade.theta)?;
+                    let nodes = self.resolve(self.table()?, shade.x)?;
                     self.interp_variance(&nodes, level - 1, Some(zhat2))
                 } else {
                     0.0
@@ -1113,11 +1127,9 @@ impl GlossyPlan {
         }
     }
 
-    /// Looks up the samples `range` of the f32 path (directions through the shade's frame),
-    /// appends them to `values32` and returns `Σ wᵢ yᵢ` over them (f64 or f32 by the weights).
-    /// A small function of its own, not generic over the weights, so that `radiance` has a single
-    /// caller and is inlined into the loop.
-    #[inline(never)]
+    /// Looks up the samples `range` of the f32 path (directions through the shade's frame) into
+    /// `values32[range]` (`values32` holds at least `range.end` values) and returns `Σ wᵢ yᵢ` over them (f64 or f32 by the
+    /// weights).
     fn sample_f32(
         &self,
         shade: &Shade<'_>,
@@ -1127,7 +1139,6 @@ impl GlossyPlan {
         rotated: &mut Vec<Vec3>,
         weights: LevelWeights32<'_>,
     ) -> (DVec3, Vec3) {
-        let [t, b, nn] = shade.frame32();
         let dirs: &[Vec3] = if shade.rot.is_none() {
             &self.directions32[range.clone()]
         } else {
@@ -1140,20 +1151,17 @@ impl GlossyPlan {
             );
             rotated
         };
-        values32.resize(range.end, Vec3::ZERO);
         let weights = match weights {
-            LevelWeights32::F64(w) => LevelWeights32::F64(&w[..range.end]),
-            LevelWeights32::F32(w) => LevelWeights32::F32(&w[..range.end]),
+            LevelWeights32::F64(w) => LevelWeights32::F64(&w[range.clone()]),
+            LevelWeights32::F32(w) => LevelWeights32::F32(&w[range.clone()]),
         };
-        let (mut acc64, mut acc32) = (DVec3::ZERO, Vec3::ZERO);
-        for ((y, d), i) in values32[range.clone()].iter_mut().zip(dirs).zip(range) {
-            *y = radiance(t * d.x + b * d.y + nn * d.z);
-            match weights {
-                LevelWeights32::F64(w) => acc64 += w[i] * y.as_dvec3(),
-                LevelWeights32::F32(w) => acc32 += w[i] * *y,
-            }
-        }
-        (acc64, acc32)
+        sample_loop_f32(
+            shade.frame32(),
+            dirs,
+            radiance,
+            &mut values32[range],
+            weights,
+        )
     }
 
     fn refine(
@@ -1178,7 +1186,7 @@ impl GlossyPlan {
 
     /// The f32 render path: as [`render`](Self::render) with `Vec3` directions and radiance;
     /// tabulated mode interpolates the f32 weights and accumulates RGB in one pass (f32).
-    /// Measured difference from the f64 path: ≤ 2.0e-6 relative (module docs).
+    /// Measured difference from the f64 path: ≤ 1.0e-6 relative (module docs).
     ///
     /// # Errors
     /// As [`render`](Self::render).
@@ -1219,13 +1227,17 @@ impl GlossyPlan {
             state,
             ..
         } = scratch;
-        values32.clear();
+        // Sized once for all levels (no per-point fill); only `values32[..end]` is read.
+        let total = q.directions().len();
+        if values32.len() < total {
+            values32.resize(total, Vec3::ZERO);
+        }
         let on_the_fly = self.mode == GlossyMode::OnTheFly;
         let levels = q.num_levels();
         let mut level = 1;
         loop {
             let end = q.level_end(level);
-            let start = values32.len();
+            let start = q.level_end(level - 1);
             let l = level - 1;
             // The level's weights first (they do not depend on the samples): f64 on the fly, f32
             // interpolated from the table.
@@ -1246,6 +1258,9 @@ impl GlossyPlan {
                     .sum();
                 (w, mean_integral - f, Vec3::ZERO)
             } else {
+                if weights32.len() < end {
+                    weights32.resize(end, 0.0);
+                }
                 let offset = interp_weights_f32(&shade.nodes, l, weights32);
                 (&[], DVec3::ZERO, offset)
             };
@@ -1279,7 +1294,7 @@ impl GlossyPlan {
             let (mean, variance) = if on_the_fly {
                 let variance = if self.with_variance {
                     let zhat2 = state.zhat[..end].iter().map(|x| x * x).sum();
-                    let nodes = self.resolve(self.table()?, shade.theta)?;
+                    let nodes = self.resolve(self.table()?, shade.x)?;
                     self.interp_variance(&nodes, l, Some(zhat2))
                 } else {
                     0.0
@@ -1297,12 +1312,12 @@ impl GlossyPlan {
                 Estimate::new(mean, Vec3::splat(variance.max(0.0))).with_clamped(variance < 0.0);
             if !mean.is_finite() {
                 return Err(crate::estimate::find_non_finite(
-                    values32.iter().map(|v| v.as_dvec3()),
+                    values32[..end].iter().map(|v| v.as_dvec3()),
                 ));
             }
             let done = level == levels || {
                 values.clear();
-                values.extend(values32.iter().map(|v| v.as_dvec3()));
+                values.extend(values32[..end].iter().map(|v| v.as_dvec3()));
                 let e64 =
                     Estimate::new(mean.as_dvec3(), DVec3::splat(f64::from(variance.max(0.0))))
                         .with_clamped(variance < 0.0);
@@ -1339,6 +1354,41 @@ fn interp_weights(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut Vec<f64
     }
 }
 
+/// The sampling loop of the f32 render path: `out[i] = radiance(frame · dirs[i])` and
+/// `Σ wᵢ out[i]` (f64 or f32 by the weights; `dirs`, `out` and the weights have one length).
+///
+/// A small function of its own, not generic over the weights, so that `radiance` has a single
+/// call site and is inlined into the loop (the loop-invariant match on the weights is unswitched
+/// by the compiler). `out` is its own `&mut` slice argument, so that the compiler knows the
+/// stores into it leave everything `radiance` reads (e.g. a texture's size) unchanged and keeps
+/// those loads out of the loop.
+#[inline(never)]
+fn sample_loop_f32(
+    [t, b, nn]: [Vec3; 3],
+    dirs: &[Vec3],
+    radiance: &mut impl FnMut(Vec3) -> Vec3,
+    out: &mut [Vec3],
+    weights: LevelWeights32<'_>,
+) -> (DVec3, Vec3) {
+    let n = out.len();
+    let dirs = &dirs[..n];
+    let weights = match weights {
+        LevelWeights32::F64(w) => LevelWeights32::F64(&w[..n]),
+        LevelWeights32::F32(w) => LevelWeights32::F32(&w[..n]),
+    };
+    let (mut acc64, mut acc32) = (DVec3::ZERO, Vec3::ZERO);
+    for i in 0..n {
+        let d = dirs[i];
+        let y = radiance(t * d.x + b * d.y + nn * d.z);
+        out[i] = y;
+        match weights {
+            LevelWeights32::F64(w) => acc64 += w[i] * y.as_dvec3(),
+            LevelWeights32::F32(w) => acc32 += w[i] * y,
+        }
+    }
+    (acc64, acc32)
+}
+
 /// The weights of a level on the f32 render path.
 #[derive(Clone, Copy)]
 enum LevelWeights32<'a> {
@@ -1348,32 +1398,37 @@ enum LevelWeights32<'a> {
     F32(&'a [f32]),
 }
 
-/// `out = Σ_k c_k w32_k` for level `l` in f32 (always four terms, absent nodes with `c = 0`, so
-/// that the loop vectorises); returns the interpolated offset.
-fn interp_weights_f32(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut Vec<f32>) -> Vec3 {
-    let first = nodes.iter().find_map(|(n, _)| *n).map(|n| &n.levels[l]);
-    let Some(first) = first else {
-        out.clear();
+/// `out[..N_l] = Σ_k c_k w32_k` for level `l` in f32 (`out` holds at least `N_l` values; always
+/// four terms, absent nodes with `c = 0`, so that the loop vectorises); returns the interpolated
+/// offset.
+fn interp_weights_f32(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut [f32]) -> Vec3 {
+    let Some(first) = nodes.iter().find_map(|(n, _)| *n) else {
         return Vec3::ZERO;
     };
-    let mut w = [&first.w32[..]; 4];
+    let mut w = [&first.levels[l].w32[..]; 4];
     let mut c = [0.0f32; 4];
     let mut offset = Vec3::ZERO;
-    for (k, (n, cf)) in nodes.iter().enumerate() {
+    for ((wk, ck), (n, cf)) in w.iter_mut().zip(&mut c).zip(nodes) {
         if let Some(n) = n {
             let nl = &n.levels[l];
-            w[k] = &nl.w32;
-            c[k] = *cf as f32;
-            offset += nl.offset32 * *cf as f32;
+            *wk = &nl.w32;
+            *ck = *cf as f32;
+            offset += nl.offset32 * *ck;
         }
     }
-    let n = first.w32.len();
-    let [a, b, d, e] = w.map(|w| &w[..n]);
-    out.resize(n, 0.0);
-    for (i, o) in out.iter_mut().enumerate() {
-        *o = c[0] * a[i] + c[1] * b[i] + c[2] * d[i] + c[3] * e[i];
-    }
+    let n = w[0].len();
+    combine4(&mut out[..n], w, c);
     offset
+}
+
+/// `out = Σ_k c_k w_k` over four slices at least as long as `out` (its own `&mut` argument, so
+/// the loop vectorises without run-time alias checks).
+fn combine4(out: &mut [f32], w: [&[f32]; 4], [c0, c1, c2, c3]: [f32; 4]) {
+    let n = out.len();
+    let [a, b, d, e] = w.map(|w| &w[..n]);
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = c0 * a[i] + c1 * b[i] + c2 * d[i] + c3 * e[i];
+    }
 }
 
 #[allow(dead_code)]
