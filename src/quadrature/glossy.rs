@@ -1128,14 +1128,13 @@ impl GlossyPlan {
     }
 
     /// Looks up the samples `range` of the f32 path (directions through the shade's frame) into
-    /// `values32[range]` (`values32` holds at least `range.end` values) and returns `Σ wᵢ yᵢ` over them (f64 or f32 by the
-    /// weights).
+    /// `values32[range]` and returns `Σ wᵢ yᵢ` over them (f64 or f32 by the weights).
     fn sample_f32(
         &self,
         shade: &Shade<'_>,
         range: std::ops::Range<usize>,
         radiance: &mut impl FnMut(Vec3) -> Vec3,
-        values32: &mut Vec<Vec3>,
+        values32: &mut [Vec3],
         rotated: &mut Vec<Vec3>,
         weights: LevelWeights32<'_>,
     ) -> (DVec3, Vec3) {
