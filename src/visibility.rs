@@ -642,7 +642,52 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<VisibilityEstimate> {
-        self.run(frame, measure, known, directions, visibility, false)
+        self.run(frame, measure, &[known], directions, visibility, false)
+            .map(|mut v| v.remove(0))
+    }
+
+    /// [`integrate`](Self::integrate) for several known radiances on the same samples: one
+    /// choice of `(ℓ, η)` and one factorisation of `Q` (by the visibility alone, as always), then
+    /// `z_cᵀ Q⁻¹ (V − 1)` per known radiance. One estimate per entry of `knowns`, in order. A
+    /// renderer uses it for a second measure on the same visibility, e.g. a uniform sky (the
+    /// occluded share of `∫ ρ`) beside the map.
+    ///
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use adaptive_bmc::visibility::{KnownRadiance, LengthScale, PointLight, VisibilityQuadrature};
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let sky = KnownRadiance::new(Some(adaptive_bmc::envprior::constant_mixture(DVec3::ONE)?), Vec::new())?;
+    /// let lamp = KnownRadiance::new(None, vec![PointLight { direction: DVec3::new(0.6, 0.0, 0.8), power: DVec3::splat(2.0) }])?;
+    /// let bq = VisibilityQuadrature::new(LengthScale::Fixed(0.4), 1e-2)?;
+    /// let measure = SgMeasure::diffuse(0.8)?;
+    /// let dirs = Fibonacci.generate(32)?.directions().to_vec();
+    /// let vis: Vec<f64> = dirs.iter().map(|d| if d.x > 0.3 { 0.0 } else { 1.0 }).collect();
+    /// let both = bq.integrate_many(&Frame::default(), &measure, &[&sky, &lamp], &dirs, &vis)?;
+    /// for (e, known) in both.iter().zip([&sky, &lamp]) {
+    ///     let one = bq.integrate(&Frame::default(), &measure, known, &dirs, &vis)?;
+    ///     assert!((e.mean - one.mean).abs().max_element() < 1e-12);
+    /// }
+    /// # Ok(())
+    /// # }
+    /// ```
+    ///
+    /// # Errors
+    /// As [`integrate`](Self::integrate); [`Error::Empty`] for no known radiance.
+    pub fn integrate_many(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        knowns: &[&KnownRadiance],
+        directions: &[DVec3],
+        visibility: &[f64],
+    ) -> Result<Vec<VisibilityEstimate>> {
+        if knowns.is_empty() {
+            return Err(Error::Empty {
+                what: "known radiances",
+            });
+        }
+        self.run(frame, measure, knowns, directions, visibility, false)
     }
 
     /// [`integrate`](Self::integrate) with a calibrated posterior standard deviation
@@ -670,18 +715,19 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<VisibilityEstimate> {
-        self.run(frame, measure, known, directions, visibility, true)
+        self.run(frame, measure, &[known], directions, visibility, true)
+            .map(|mut v| v.remove(0))
     }
 
     fn run(
         &self,
         frame: &Frame,
         measure: &SgMeasure,
-        known: &KnownRadiance,
+        knowns: &[&KnownRadiance],
         directions: &[DVec3],
         visibility: &[f64],
         want_std: bool,
-    ) -> Result<VisibilityEstimate> {
+    ) -> Result<Vec<VisibilityEstimate>> {
         check_samples(directions, visibility)?;
         let n = directions.len();
         let residual: Vec<f64> = visibility.iter().map(|v| v - 1.0).collect();
@@ -703,14 +749,19 @@ impl VisibilityQuadrature {
             sigma_gp.max(floor).min(unoccluded * 0.5)
         };
         if residual.iter().all(|&r| r == 0.0) {
-            let unoccluded = known.integral(frame, measure);
-            return Ok(VisibilityEstimate {
-                mean: unoccluded,
-                unoccluded,
-                length_scale: grid[0],
-                noise_ratio: self.noise_ratios[0],
-                std: want_std.then(|| bounds(unoccluded, DVec3::ZERO)),
-            });
+            return Ok(knowns
+                .iter()
+                .map(|known| {
+                    let unoccluded = known.integral(frame, measure);
+                    VisibilityEstimate {
+                        mean: unoccluded,
+                        unoccluded,
+                        length_scale: grid[0],
+                        noise_ratio: self.noise_ratios[0],
+                        std: want_std.then(|| bounds(unoccluded, DVec3::ZERO)),
+                    }
+                })
+                .collect());
         }
         let single = grid.len() == 1 && self.noise_ratios.len() == 1;
         let score = |factor: &LowerFactor| {
@@ -764,35 +815,38 @@ impl VisibilityQuadrature {
         let mut w = residual.clone();
         factor.forward_from(&mut w, 0);
         factor.backward(&mut w);
-        let (unoccluded, points) = known.integral_and_kernel_points(l, frame, measure);
-        let lobes = local_lobes(known, frame);
-        // Σ_i w_i z_i: the mixture lobes per sample, the points by `points_correction`.
-        let mut correction = points_correction(&kernel, directions, &w, &points);
-        if !lobes.is_empty() {
-            for (x, wi) in directions.iter().zip(&w) {
-                if *wi != 0.0 {
-                    correction += embedding_at(&kernel, measure, &lobes, &[], *x) * *wi;
+        let one = |known: &KnownRadiance| {
+            let (unoccluded, points) = known.integral_and_kernel_points(l, frame, measure);
+            let lobes = local_lobes(known, frame);
+            // Σ_i w_i z_i: the mixture lobes per sample, the points by `points_correction`.
+            let mut correction = points_correction(&kernel, directions, &w, &points);
+            if !lobes.is_empty() {
+                for (x, wi) in directions.iter().zip(&w) {
+                    if *wi != 0.0 {
+                        correction += embedding_at(&kernel, measure, &lobes, &[], *x) * *wi;
+                    }
                 }
             }
-        }
-        // 0 ≤ V ≤ 1 puts the true value in [0, ∫μ] per channel (μ ≥ 0): projecting onto that
-        // box never increases the error.
-        let mean = (unoccluded + correction).clamp(DVec3::ZERO, unoccluded.max(DVec3::ZERO));
-        let std = want_std.then(|| {
-            let quad: f64 = residual.iter().zip(&w).map(|(r, wi)| r * wi).sum();
-            let s2 = (quad / n as f64).max(0.0);
-            bounds(
+            // 0 ≤ V ≤ 1 puts the true value in [0, ∫μ] per channel (μ ≥ 0): projecting onto that
+            // box never increases the error.
+            let mean = (unoccluded + correction).clamp(DVec3::ZERO, unoccluded.max(DVec3::ZERO));
+            let std = want_std.then(|| {
+                let quad: f64 = residual.iter().zip(&w).map(|(r, wi)| r * wi).sum();
+                let s2 = (quad / n as f64).max(0.0);
+                bounds(
+                    unoccluded,
+                    gp_std(&kernel, &factor, directions, &points, s2),
+                )
+            });
+            VisibilityEstimate {
+                mean,
                 unoccluded,
-                gp_std(&kernel, &factor, directions, &points, s2),
-            )
-        });
-        Ok(VisibilityEstimate {
-            mean,
-            unoccluded,
-            length_scale: l,
-            noise_ratio: eta,
-            std,
-        })
+                length_scale: l,
+                noise_ratio: eta,
+                std,
+            }
+        };
+        Ok(knowns.iter().map(|k| one(k)).collect())
     }
 }
 
