@@ -19,7 +19,7 @@ use renderer::lighting::Lighting;
 use renderer::lobe::LobePlans;
 use renderer::mesh::{shapes, Mesh, MeshError};
 use renderer::render::{self, Method};
-use renderer::scene::{roofed_plane, Material, Pixel, Scene, SceneError};
+use renderer::scene::{roofed_plane, Material, Pixel, Scene, SceneError, ShadingPoint};
 
 const HALF: f64 = 1.0;
 const HEIGHT: f64 = 0.5;
@@ -246,5 +246,223 @@ fn a_map_with_bad_texels_renders_finite_pixels() {
     ] {
         let r = render::render(&ig, &primary, m, 8, 0, None);
         assert!(r.image.pixels.iter().all(|p| p.is_finite()), "{}", m.name());
+    }
+}
+
+/// The bounce's one shadow ray (one-sample MIS over the map's compensated density and the BRDF,
+/// `Integrand::bounce_direction`) is unbiased: `E[L(ω) w(ω)] = ∫ L ρ` at an unoccluded hit
+/// point, for a Lambertian and a GGX material (courtyard materials 0 and 2) under a map with a
+/// bright patch (so both strategies carry weight). The reference is a fine midpoint sum over the
+/// map's texels (nearest-texel map: piecewise constant), 16 sub-directions per texel.
+#[test]
+fn the_bounce_estimate_is_unbiased() {
+    let mut map = EnvMap::constant(64, 32, DVec3::splat(0.5));
+    for i in 4..7 {
+        for j in 10..13 {
+            map.texels[i * 64 + j] = [200.0, 150.0, 100.0];
+        }
+    }
+    let light = Lighting::new("patch", map.clone()).unwrap();
+    let scene = Scene::bundled("courtyard", 8, 6).unwrap();
+    let ig = Integrand {
+        scene: &scene,
+        light: &light,
+        config: Config::OneBounce,
+    };
+    for (material, view) in [
+        (0, DVec3::new(0.3, 0.2, -1.0)),
+        (2, DVec3::new(0.6, 0.0, -0.8)),
+    ] {
+        let hp =
+            ShadingPoint::from_hit(DVec3::ZERO, DVec3::Z, DVec3::Z, view.normalize(), material);
+        let brdf = &scene.materials[material].brdf;
+        let mut exact = 0.0;
+        let sub = 4;
+        for i in 0..map.height * sub {
+            for j in 0..map.width * sub {
+                let (u, v) = (
+                    (j as f64 + 0.5) / (map.width * sub) as f64,
+                    (i as f64 + 0.5) / (map.height * sub) as f64,
+                );
+                let d = common::envmap::uv_to_dir(u, v);
+                let omega = map.pixel_solid_angle(i / sub) / (sub * sub) as f64;
+                let rho = brdf.eval_cos(hp.wo, hp.frame.to_local(d));
+                exact += luminance(light.radiance(d)) * rho * omega;
+            }
+        }
+        let n = 1 << 16;
+        let mut sum = 0.0;
+        for k in 0..n {
+            let u = [
+                f64::from(sobol_burley::sample(k, 0, 7)),
+                f64::from(sobol_burley::sample(k, 1, 7)),
+            ];
+            if let Some((w, weight)) = ig.bounce_direction(&hp, u) {
+                assert!(weight.is_finite() && weight >= 0.0);
+                sum += luminance(light.radiance(w)) * weight;
+            }
+        }
+        let mc = sum / f64::from(n);
+        assert!(
+            (mc / exact - 1.0).abs() < 0.01,
+            "material {material}: one-sample MIS {mc} vs exact {exact}"
+        );
+    }
+}
+
+/// A one-bounce radiance estimate at `sp` independent of every renderer estimator: a path
+/// tracer without next-event estimation (BRDF sampling at the shading point and at the hit,
+/// one shadow ray there), `n` paths on a 4-d Owen-scrambled Sobol sequence. Mean and standard
+/// error (`n / 2^16` independent scrambles of 2^16 paths each, the sequence's maximum length) of
+/// the luminance of the bounce part
+/// alone (the radiance reflected by the surfaces the first rays hit).
+fn path_traced_bounce(scene: &Scene, light: &Lighting, sp: &ShadingPoint, n: u32) -> (f64, f64) {
+    use renderer::bsdf;
+    let eps = scene.epsilon();
+    let brdf = &scene.materials[sp.material].brdf;
+    let per = 1 << 16;
+    let groups = (n / per).max(2);
+    let mut means = Vec::new();
+    for g in 0..groups {
+        let seed = 0x9e37 + g;
+        let mut sum = 0.0;
+        for k in 0..per {
+            let u = |d: u32| f64::from(sobol_burley::sample(k, d, seed));
+            let wi = bsdf::sample(brdf, sp.wo, [u(0), u(1)]);
+            let (pdf, rho) = (bsdf::pdf(brdf, sp.wo, wi), brdf.eval_cos(sp.wo, wi));
+            if !(pdf > 0.0 && rho > 0.0) {
+                continue;
+            }
+            let dir = sp.frame.to_world(wi);
+            let Some(h) = scene.accel.closest(sp.point + sp.ng * eps, dir, 0.0) else {
+                continue;
+            };
+            let hp = ShadingPoint::from_hit(h.point, h.ng, h.ns, dir, h.material);
+            let b = &scene.materials[h.material].brdf;
+            let w2 = bsdf::sample(b, hp.wo, [u(2), u(3)]);
+            let (pdf2, rho2) = (bsdf::pdf(b, hp.wo, w2), b.eval_cos(hp.wo, w2));
+            let d2 = hp.frame.to_world(w2);
+            if pdf2 > 0.0 && rho2 > 0.0 && !scene.accel.occluded(hp.point + hp.ng * eps, d2, 0.0) {
+                sum += luminance(light.radiance(d2)) * rho2 / pdf2 * rho / pdf;
+            }
+        }
+        means.push(sum / f64::from(per));
+    }
+    mean_and_error(&means)
+}
+
+/// Mean and standard error of independent replicates.
+fn mean_and_error(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+/// The one-bounce term of the renderer's pixel estimates against an independent path tracer.
+/// The courtyard under a map with a compact bright patch (split off as a light); a partly
+/// occluded ground pixel (Lambert) and a sphere pixel (GGX). Per replicate (2048 independent
+/// Sobol scrambles) the `mis`, `bq_visibility` and `abmc_env` estimates at 40 samples are
+/// computed in the one-bounce and the direct configuration on the same stream (the same
+/// directions and visibilities), and their difference is the estimate of the bounce term;
+/// its mean is compared with [`path_traced_bounce`] (2^21 paths). `mis` is unbiased: within
+/// 4 combined standard errors. `bq_visibility` and `abmc_env` are consistent, not unbiased
+/// (the bounce term's ratio `Ĵ = Σ w J / Σ w` has an O(1/n) bias): within 4 combined standard
+/// errors plus 5 % of the bounce term (measured: −12 % and −16 % of the ground pixel's small
+/// bounce term, 3.5 % of its radiance, 3.0σ and 4.1σ; +0.6 % and +0.2 % on the sphere, where the
+/// bounce is half the radiance; `docs/occlusion.md`). The bounce term is a few per cent of these pixels'
+/// radiance and noisy (standard errors below 5 % of it), so this test catches gross errors of
+/// the bounce term (a lost factor, a missing share: a bounce weight off by ½ fails it); the
+/// one-sample MIS itself is checked to 1 % by [`the_bounce_estimate_is_unbiased`] (a pdf 10 %
+/// off in its BRDF strategy fails that test).
+#[test]
+fn one_bounce_term_matches_a_path_tracer() {
+    use renderer::estimators::{self, Stream, VisibilitySamples};
+    let mut map = EnvMap::constant(64, 32, DVec3::splat(0.5));
+    for i in 5..7 {
+        for j in 10..12 {
+            map.texels[i * 64 + j] = [400.0, 300.0, 200.0];
+        }
+    }
+    let light = Lighting::new("patch", map).unwrap();
+    assert!(light.has_lights(), "the patch is split off as a light");
+    let scene = Scene::bundled("courtyard", 32, 24).unwrap();
+    let primary = scene.primary().unwrap();
+    let [ob, direct] = [Config::OneBounce, Config::Direct].map(|config| Integrand {
+        scene: &scene,
+        light: &light,
+        config,
+    });
+    let occluded_share = |sp: &ShadingPoint| {
+        let hits = (0..256)
+            .filter(|&k| {
+                let u = [
+                    f64::from(sobol_burley::sample(k, 0, 3)),
+                    f64::from(sobol_burley::sample(k, 1, 3)),
+                ];
+                let wi = renderer::bsdf::sample(&scene.materials[0].brdf, DVec3::Z, u);
+                scene
+                    .accel
+                    .occluded(ob.origin(sp), sp.frame.to_world(wi), 0.0)
+            })
+            .count();
+        hits as f64 / 256.0
+    };
+    let bq = estimators::visibility_rule();
+    for material in [0, 2] {
+        // The pixel of this material whose occluded share is closest to 0.5.
+        let (k, sp) = primary
+            .pixels
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| match p {
+                Pixel::Surface(sp) if sp.material == material => Some((k, *sp)),
+                _ => None,
+            })
+            .min_by(|a, b| {
+                let d = |sp: &ShadingPoint| (occluded_share(sp) - 0.5).abs();
+                d(&a.1).total_cmp(&d(&b.1))
+            })
+            .unwrap();
+        let share = occluded_share(&sp);
+        assert!((0.2..0.8).contains(&share), "material {material}: {share}");
+        let (reference, ref_err) = path_traced_bounce(&scene, &light, &sp, 1 << 21);
+        let n = 40;
+        let replicates = 2048;
+        let estimate = |ig: &Integrand, row: usize, r: u64| {
+            let mut s = Stream::sobol(k, 0x0b0c + row as u64, r);
+            luminance(match row {
+                0 => estimators::mis(ig, &sp, n, &mut s).value,
+                1 => {
+                    VisibilitySamples::full(ig, &sp, n, &mut s)
+                        .estimate(ig, &sp, &bq, false)
+                        .0
+                        .value
+                }
+                _ => {
+                    VisibilitySamples::split(ig, &sp, n, &mut s)
+                        .estimate(ig, &sp, &bq, false)
+                        .0
+                        .value
+                }
+            })
+        };
+        for (row, name) in ["mis", "bq_visibility", "abmc_env"].iter().enumerate() {
+            let bounce: Vec<f64> = (0..replicates)
+                .map(|r| estimate(&ob, row, r) - estimate(&direct, row, r))
+                .collect();
+            let (mean, err) = mean_and_error(&bounce);
+            let tol = 4.0 * (err * err + ref_err * ref_err).sqrt()
+                + if row == 0 { 0.0 } else { 0.05 * reference };
+            eprintln!(
+                "material {material} pixel {k} (occluded {share:.2}): {name} bounce {mean:.5} ± \
+                 {err:.5}, path tracer {reference:.5} ± {ref_err:.5}, tolerance {tol:.5}"
+            );
+            assert!(err < 0.05 * reference && ref_err < 0.05 * reference);
+            assert!(
+                (mean - reference).abs() < tol,
+                "material {material}: {name} bounce {mean} vs path tracer {reference} (tolerance {tol})"
+            );
+        }
     }
 }

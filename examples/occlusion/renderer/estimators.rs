@@ -20,7 +20,7 @@
 
 use adaptive_bmc::brdf::Brdf;
 use adaptive_bmc::measure::Measure;
-use adaptive_bmc::visibility::VisibilityQuadrature;
+use adaptive_bmc::visibility::{VisibilityEstimate, VisibilityQuadrature};
 use glam::DVec3;
 
 use crate::common::envmap::luminance;
@@ -253,12 +253,12 @@ fn split_samples(
         };
         nee.push((local, vis));
     }
-    let m = n - n_light;
+    let (ne, nb) = split_counts(n, n_light);
     let (s, r) = mis_samples(
         ig,
         sp,
-        m / 2,
-        m - m / 2,
+        ne,
+        nb,
         EnvStrategy::Texel(&ig.light.mis_remainder),
         stream,
     );
@@ -267,6 +267,17 @@ fn split_samples(
 
 fn remainder_f(ig: &Integrand, s: &MisSample) -> DVec3 {
     ig.light.remainder(s.world) * s.ray.vis + s.ray.indirect
+}
+
+/// The remainder's MIS draws (environment, BRDF) of a split pixel with `n` samples, `n_light`
+/// of them NEE: the BRDF strategy keeps `mis`'s share `n − ⌊n/2⌋`, and the NEE rays come out
+/// of the environment's `⌊n/2⌋` (the lights are part of the environment). The BRDF samples are
+/// what estimates everything the map does not predict (the one-bounce radiance of occluded
+/// directions); taking the NEE rays from both halves left 25 % fewer of them on lamp maps and
+/// lost to `mis` in one bounce (`docs/occlusion.md`).
+pub fn split_counts(n: usize, n_light: usize) -> (usize, usize) {
+    let ne = (n / 2).saturating_sub(n_light);
+    (ne, n - n_light - ne)
 }
 
 /// `mis_split` with `n` samples (`n/4` on the lights when the split found any).
@@ -358,12 +369,11 @@ impl VisibilitySamples {
     /// `abmc_env`'s samples: the split sampling of `mis_split` (same stream).
     pub fn split(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) -> Self {
         let (nee, nee_dirs, mis, rays) = split_samples(ig, sp, n, stream);
-        let m = n - ig.light.light_rays(n);
         Self {
             nee,
             nee_dirs,
             mis,
-            counts: (m / 2, m - m / 2),
+            counts: split_counts(n, ig.light.light_rays(n)),
             split: true,
             rays,
         }
@@ -438,36 +448,124 @@ impl VisibilitySamples {
             return plain();
         };
         let (dirs, vis) = self.gp_samples();
+        // One bounce: the occluded share of ∫ ρ (a uniform sky in the measure) on the same
+        // factorisation ([`VisibilityQuadrature::integrate_many`]).
+        let bounce = self.mis.iter().any(|s| s.ray.indirect != DVec3::ZERO);
+        let (known, uniform) = (&ig.light.known, &ig.light.uniform);
         let est = if dirs.is_empty() {
-            let u = ig.light.known.integral(&sp.frame, &m);
-            Ok((u, u * 0.5))
+            let u = known.integral(&sp.frame, &m);
+            Ok((u, u * 0.5, None))
         } else if want_std {
-            bq.integrate_with_std(&sp.frame, &m, &ig.light.known, &dirs, &vis)
-                .map(|e| (e.mean, e.std.unwrap_or(DVec3::ZERO)))
+            bq.integrate_with_std(&sp.frame, &m, known, &dirs, &vis)
+                .and_then(|e| {
+                    let share = if bounce {
+                        Some(bq.integrate(&sp.frame, &m, uniform, &dirs, &vis)?)
+                    } else {
+                        None
+                    };
+                    Ok((e.mean, e.std.unwrap_or(DVec3::ZERO), share))
+                })
+        } else if bounce {
+            bq.integrate_many(&sp.frame, &m, &[known, uniform], &dirs, &vis)
+                .map(|e| (e[0].mean, DVec3::ZERO, Some(e[1])))
         } else {
-            bq.integrate(&sp.frame, &m, &ig.light.known, &dirs, &vis)
-                .map(|e| (e.mean, DVec3::ZERO))
+            bq.integrate(&sp.frame, &m, known, &dirs, &vis)
+                .map(|e| (e.mean, DVec3::ZERO, None))
         };
-        let Ok((mean, bq_std)) = est else {
+        let Ok((mean, bq_std, share)) = est else {
             return plain();
         };
+        // The direct part's residual: what the known radiance misses where the sample is
+        // unoccluded.
         let resid_f = |s: &MisSample| {
-            self.f(ig, s) * s.rho - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis)
+            self.direct_f(ig, s) * s.rho
+                - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis)
         };
         let resid: DVec3 = self.mis.iter().map(|s| resid_f(s) * s.c).sum();
+        let (indirect, indirect_std) = self.indirect(ig, sp, &m, share.as_ref());
         let sigma = if want_std {
             let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb);
-            (luminance(bq_std).powi(2) + var).sqrt()
+            (luminance(bq_std).powi(2) + var + indirect_std.powi(2)).sqrt()
         } else {
             0.0
         };
         (
             PixelValue {
-                value: self.nee + mean + resid,
+                value: self.nee + mean + resid + indirect,
                 rays,
             },
             sigma,
         )
+    }
+
+    /// The radiance the MIS samples estimate at `s` without the bounce: `R·V` (split) or `L·V`.
+    fn direct_f(&self, ig: &Integrand, s: &MisSample) -> DVec3 {
+        if self.split {
+            ig.light.remainder(s.world) * s.ray.vis
+        } else {
+            ig.light.radiance(s.world) * s.ray.vis
+        }
+    }
+
+    /// The one-bounce term `∫ (1 − V) J ρ` (`J` the radiance reflected by the hit surface) as
+    /// `Ĵ · Â`: `Â` the occluded part of `∫ ρ` by BQ over the same visibility samples (a uniform
+    /// sky in the measure) plus the MIS estimate of what the SG form of ρ misses there, and `Ĵ`
+    /// the ratio `MIS[(1 − V) J ρ] / MIS[(1 − V) ρ]` (the mean bounce radiance over the occluded
+    /// samples), with its standard deviation (luminance, delta method; the BQ share's own error
+    /// is not included). Without occluded MIS samples, or if the BQ fails, the plain MIS
+    /// estimate and its sample σ; zero in the direct configuration.
+    fn indirect(
+        &self,
+        ig: &Integrand,
+        sp: &ShadingPoint,
+        m: &adaptive_bmc::measure::SgMeasure,
+        share: Option<&VisibilityEstimate>,
+    ) -> (DVec3, f64) {
+        let env = if self.split {
+            &ig.light.mis_remainder
+        } else {
+            &ig.light.mis_env
+        };
+        let brdf = ig.brdf(sp);
+        let (ne, nb) = (self.counts.0 as f64, self.counts.1 as f64);
+        // MIS[(1 − V) J ρ] (the plain estimate, power heuristic) and the ratio's numerator and
+        // denominator with the balance heuristic's weights `ρ / (n_e q_e + n_b q_b)` (a
+        // self-normalised mean needs no unbiased weights; these are the most even).
+        let (mut plain, mut num, mut den, mut misfit) = (DVec3::ZERO, DVec3::ZERO, 0.0, 0.0);
+        let mut weighted = Vec::new();
+        for s in self.mis.iter().filter(|s| s.ray.vis < 1.0) {
+            let occluded = 1.0 - s.ray.vis;
+            plain += s.ray.indirect * (s.c * occluded * s.rho);
+            misfit += s.c * occluded * (s.rho - m.density(s.local));
+            let q = ne * env.pdf(s.world) + nb * bsdf::pdf(brdf, sp.wo, s.local);
+            let w = if q > 0.0 { occluded * s.rho / q } else { 0.0 };
+            num += s.ray.indirect * w;
+            den += w;
+            weighted.push((w, luminance(s.ray.indirect)));
+        }
+        let fallback = || {
+            let var = mis_variance(
+                &self.mis,
+                |x| luminance(x.ray.indirect) * (1.0 - x.ray.vis) * x.rho,
+                self.counts.0,
+                self.counts.1,
+            );
+            (plain, var.sqrt())
+        };
+        if den <= 0.0 || num == DVec3::ZERO {
+            return fallback();
+        }
+        let Some(e) = share else {
+            return fallback();
+        };
+        let share = ((e.unoccluded - e.mean).x + misfit).max(0.0);
+        // σ of the ratio (delta method): Â · √(Σ w² (J − Ĵ)²) / Σ w, luminance.
+        let mean_j = luminance(num) / den;
+        let spread: f64 = weighted
+            .iter()
+            .map(|(w, j)| (w * (j - mean_j)).powi(2))
+            .sum();
+        (num * (share / den), share * spread.sqrt() / den)
     }
 }
 

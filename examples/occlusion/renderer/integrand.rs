@@ -2,8 +2,9 @@
 //!
 //! * direct: one shadow ray → visibility `V`;
 //! * one bounce: one closest-hit ray; on a miss `V = 1`, on a hit `V = 0` and the radiance
-//!   reflected by the hit surface is estimated with one further BRDF-sampled shadow ray there
-//!   (so the indirect value is noisy).
+//!   reflected by the hit surface is estimated with one further shadow ray there, drawn by
+//!   one-sample MIS from the map's compensated density and the hit's BRDF (so the indirect value
+//!   is noisy, but not heavy-tailed: [`Integrand::trace`]).
 //!
 //! The full radiance is `f(ω) = L(ω)·V + indirect`; estimators combine `V` and `indirect` with
 //! whatever part of `L` they integrate.
@@ -66,7 +67,33 @@ impl Integrand<'_> {
         sp.point + sp.ng * self.scene.epsilon()
     }
 
-    /// Traces direction `dir` (world, unit) from `sp`; `u` drives the bounce's BRDF sample.
+    /// The direction of the bounce's one shadow ray at the hit `hp`, by one-sample MIS over
+    /// the full map's compensated density ([`Lighting::mis_env`]) and the hit material's BRDF
+    /// sampling, each picked with probability ½ (`u[0]` chooses and is reused, rescaled, as the
+    /// strategy's first coordinate), with its weight `ρ / (½ q_env + ½ q_brdf)` (the balance
+    /// heuristic of one-sample MIS: the mixture density). `None` where `ρ = 0` (no ray).
+    ///
+    /// BRDF sampling alone gives the bounce the heavy tail a path tracer without next-event
+    /// estimation has: a compact bright texel caught by a hit point's BRDF sample is worth
+    /// `L ρ / q_brdf`, hundreds of times the pixel's value (`docs/occlusion.md`). With the
+    /// environment in the mixture, `L ρ / q ≤ 2 L ρ / q_env`, bounded where the map is bright.
+    pub fn bounce_direction(&self, hp: &ShadingPoint, u: [f64; 2]) -> Option<(DVec3, f64)> {
+        let brdf = &self.scene.materials[hp.material].brdf;
+        let env = &self.light.mis_env;
+        let (wi, wi_world) = if u[0] < 0.5 {
+            let (w, _) = env.sample([2.0 * u[0], u[1]]);
+            (hp.frame.to_local(w), w)
+        } else {
+            let l = bsdf::sample(brdf, hp.wo, [(2.0 * u[0] - 1.0).min(1.0 - 1e-12), u[1]]);
+            (l, hp.frame.to_world(l))
+        };
+        let rho = brdf.eval_cos(hp.wo, wi);
+        let q = 0.5 * env.pdf(wi_world) + 0.5 * bsdf::pdf(brdf, hp.wo, wi);
+        (rho > 0.0 && q > 0.0).then(|| (wi_world, rho / q))
+    }
+
+    /// Traces direction `dir` (world, unit) from `sp`; `u` drives the bounce's shadow ray
+    /// ([`Integrand::bounce_direction`]).
     pub fn trace(&self, sp: &ShadingPoint, dir: DVec3, u: [f64; 2]) -> RaySample {
         let o = self.origin(sp);
         match self.config {
@@ -87,22 +114,17 @@ impl Integrand<'_> {
                 },
                 Some(h) => {
                     let hp = ShadingPoint::from_hit(h.point, h.ng, h.ns, dir, h.material);
-                    let brdf = &self.scene.materials[h.material].brdf;
-                    let wi = bsdf::sample(brdf, hp.wo, u);
-                    let pdf = bsdf::pdf(brdf, hp.wo, wi);
-                    let rho = brdf.eval_cos(hp.wo, wi);
-                    if !(rho > 0.0 && pdf > 0.0) {
+                    let o2 = hp.point + hp.ng * self.scene.epsilon();
+                    let Some((wi_world, weight)) = self.bounce_direction(&hp, u) else {
                         return RaySample {
                             vis: 0.0,
                             indirect: DVec3::ZERO,
                             rays: 1,
                         };
-                    }
-                    let wi_world = hp.frame.to_world(wi);
-                    let o2 = hp.point + hp.ng * self.scene.epsilon();
+                    };
                     let lit = !self.scene.accel.occluded(o2, wi_world, 0.0);
                     let indirect = if lit {
-                        self.light.radiance(wi_world) * (rho / pdf)
+                        self.light.radiance(wi_world) * weight
                     } else {
                         DVec3::ZERO
                     };

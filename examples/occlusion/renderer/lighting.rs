@@ -185,6 +185,9 @@ pub struct Lighting {
     pub mixture: SgMixture,
     /// The remainder as [`KNOWN_CELLS`] cells (the BQ measure).
     pub known: KnownRadiance,
+    /// A uniform sky of radiance 1 as [`KNOWN_CELLS`] cells (the measure `ρ` alone: the BQ of
+    /// the occluded share of `∫ ρ` that carries the one-bounce term).
+    pub uniform: KnownRadiance,
     /// Compensated density of the full map.
     pub mis_env: TexelDistribution,
     /// Compensated density of the remainder.
@@ -260,6 +263,13 @@ impl Lighting {
             split,
             mixture: fit.mixture,
             known,
+            uniform: KnownRadiance::new(
+                None,
+                map_cells(
+                    &EnvMap::constant(KNOWN_CELLS, KNOWN_CELLS / 2, DVec3::ONE),
+                    KNOWN_CELLS,
+                ),
+            )?,
             mean_luminance,
             fit_relative_l2: fit.relative_l2,
         })
