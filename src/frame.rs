@@ -194,6 +194,7 @@ impl Frame {
 }
 
 /// Checks that `v` is finite and of unit length within [`Frame::UNIT_TOLERANCE`], and renormalises.
+#[inline]
 pub(crate) fn validate_unit(v: DVec3, index: usize) -> Result<DVec3> {
     if !v.is_finite() {
         return Err(Error::NonFiniteDirection {

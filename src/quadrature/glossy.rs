@@ -93,6 +93,7 @@ const WARP: f64 = 0.9;
 /// The table coordinate of a view, `x = √((1 − cos θ)/(1 − GRAZING_COS)) ∈ [0, 1]`: `√2 sin(θ/2)`
 /// up to the constant, so the weights are analytic in it (they are in `θ`, and `θ` is an odd
 /// analytic function of `x`), and it costs one square root instead of an `acos`.
+#[inline]
 fn x_of_cos(cos_theta: f64) -> f64 {
     ((1.0 - clamp_cos(cos_theta)) * (1.0 / (1.0 - GRAZING_COS))).sqrt()
 }
@@ -105,6 +106,7 @@ fn x_at(s: f64) -> f64 {
     (1.0 + WARP) * s - WARP * s * s
 }
 /// The grid parameter of the table coordinate `x` (inverse of [`x_at`]).
+#[inline]
 fn s_of(x: f64) -> f64 {
     let x = x.clamp(0.0, 1.0);
     let b = 1.0 + WARP;
@@ -236,6 +238,13 @@ impl ViewMeasure for PhongLobe {
 /// # Ok::<(), adaptive_bmc::Error>(())
 /// ```
 pub fn canonical_frame(normal: DVec3, view: DVec3) -> Result<(Frame, f64)> {
+    canonical_frame_inline(normal, view)
+}
+
+/// [`canonical_frame`], always inlined: the render paths call it once per shading point, and
+/// inlined the frame is built in place (no call, no copy of the result).
+#[inline(always)]
+fn canonical_frame_inline(normal: DVec3, view: DVec3) -> Result<(Frame, f64)> {
     let n = crate::frame::validate_unit(normal, 0)?;
     if !view.is_finite() {
         return Err(Error::NonFiniteDirection {
@@ -417,6 +426,7 @@ impl Table {
 
     /// Node indices and coefficients for the table coordinate `x` (unused slots have
     /// coefficient 0).
+    #[inline]
     fn coefs(&self, x: f64, interp: Interpolation) -> [(usize, f64); 4] {
         let r = self.intervals;
         let t = (s_of(x) / self.step).clamp(0.0, r as f64);
@@ -697,6 +707,7 @@ impl Shade<'_> {
     }
 
     /// The f32 frame `[tangent, bitangent, normal]` with the flip folded in.
+    #[inline]
     fn frame32(&self) -> [Vec3; 3] {
         let t = self.frame.tangent().as_vec3();
         let b = self.frame.bitangent().as_vec3();
@@ -708,6 +719,7 @@ impl Shade<'_> {
     }
 }
 
+#[inline]
 fn clamp_cos(cos_theta: f64) -> f64 {
     cos_theta.clamp(GRAZING_COS, 1.0)
 }
@@ -809,6 +821,7 @@ impl GlossyPlan {
         })
     }
 
+    #[inline]
     fn node<'a>(&self, table: &'a Table, j: usize) -> Result<&'a Node> {
         table.nodes[j]
             .get_or_init(|| self.exact_node(cos_of_x(x_at(j as f64 * table.step))))
@@ -817,6 +830,7 @@ impl GlossyPlan {
     }
 
     /// The table, calibrated on first call (thread-safe; built once).
+    #[inline]
     fn table(&self) -> Result<&Table> {
         self.table
             .get_or_init(|| self.make_table())
@@ -863,6 +877,7 @@ impl GlossyPlan {
         Ok(worst)
     }
 
+    #[inline]
     fn resolve<'a>(&self, table: &'a Table, x: f64) -> Result<[(Option<&'a Node>, f64); 4]> {
         let coefs = table.coefs(x, self.interpolation);
         let mut out = [(None, 0.0); 4];
@@ -893,8 +908,11 @@ impl GlossyPlan {
         v
     }
 
+    /// Always inlined (into the render paths): the shade is built in place, not returned through
+    /// a copy of its ≈ 200 bytes (issue 13 §2, ≈ 70 instructions per shading point).
+    #[inline(always)]
     fn shade(&self, normal: DVec3, view: DVec3) -> Result<(Shade<'_>, f64)> {
-        let (frame, cos) = canonical_frame(normal, view)?;
+        let (frame, cos) = canonical_frame_inline(normal, view)?;
         let cos = clamp_cos(cos);
         let x = x_of_cos(cos);
         let point_key = || {
@@ -1425,8 +1443,10 @@ fn interp_weights_f32(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut [f3
 fn combine4(out: &mut [f32], w: [&[f32]; 4], [c0, c1, c2, c3]: [f32; 4]) {
     let n = out.len();
     let [a, b, d, e] = w.map(|w| &w[..n]);
-    for (i, o) in out.iter_mut().enumerate() {
-        *o = c0 * a[i] + c1 * b[i] + c2 * d[i] + c3 * e[i];
+    // Zipped iterators (no indexing): no panic path, so the vector loop needs no scalar
+    // remainder when `n` is a multiple of the vector width.
+    for ((((o, &a), &b), &d), &e) in out.iter_mut().zip(a).zip(b).zip(d).zip(e) {
+        *o = c0 * a + c1 * b + c2 * d + c3 * e;
     }
 }
 
