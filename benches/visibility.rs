@@ -13,9 +13,10 @@
 //! callgrind_annotate --inclusive=yes callgrind.out.<pid> | grep 'visibility::run_'
 //! ```
 //!
-//! Each `run_*` inclusive count / 256 is the instructions per pixel (`run_factor`: one
-//! `(ℓ, η)` fixed rule over a single-value grid, i.e. the factorisation, kernel matrix and
-//! solves without the known radiance, measured through a radiance of one point light). The
+//! Each `run_*` inclusive count / 512 is the instructions per pixel (the warm-up and the timed
+//! pass both run inside it; `run_factor`: one `(ℓ, η)` fixed rule over a single-value grid,
+//! i.e. the factorisation, kernel matrix and solves without the known radiance, measured
+//! through a radiance of one point light). The
 //! argument is the sample count (default 40). Without valgrind it runs once and prints the
 //! wall-clock time per pixel of each path (a smoke test; use callgrind counts for decisions).
 

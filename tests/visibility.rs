@@ -1,4 +1,4 @@
-//! BQ over the visibility (`src/visibility.rs`) against closed forms and brute-force integrals.
+//! BQ over the visibility (`src/visibility/`) against closed forms and brute-force integrals.
 
 use adaptive_bmc::envprior::constant_mixture;
 use adaptive_bmc::prelude::*;
@@ -357,4 +357,156 @@ fn pooled_rule_with_one_pilot_is_the_per_call_choice() {
         rule.pooled(&[(&x[..0], &v[..0])]),
         Err(adaptive_bmc::Error::Empty { .. })
     ));
+}
+
+/// A fixed random SG-mixture map (12 lobes, sharpness 2…60) as `cols × cols/2` cells: power by
+/// 4 × 4 sub-samples, at the luminance-weighted centroid (as the renderer's `map_cells`).
+fn mixture_cells(cols: usize) -> Vec<PointLight> {
+    let env = SgMixture::random(42, 12, (2.0, 60.0));
+    let (rows, sub) = (cols / 2, 4);
+    let mut out = Vec::new();
+    for i in 0..rows {
+        for j in 0..cols {
+            let (mut power, mut dir) = (DVec3::ZERO, DVec3::ZERO);
+            for a in 0..sub {
+                let t0 = (i * sub + a) as f64 / (rows * sub) as f64 * std::f64::consts::PI;
+                let t1 = (i * sub + a + 1) as f64 / (rows * sub) as f64 * std::f64::consts::PI;
+                let om = (t0.cos() - t1.cos()) * std::f64::consts::TAU / (cols * sub) as f64;
+                let t = 0.5 * (t0 + t1);
+                for b in 0..sub {
+                    let p =
+                        ((j * sub + b) as f64 + 0.5) / (cols * sub) as f64 * std::f64::consts::TAU;
+                    let d = DVec3::new(t.sin() * p.cos(), t.sin() * p.sin(), t.cos());
+                    let l = env.value(d);
+                    power += l * om;
+                    dir += d * (l.element_sum() * om);
+                }
+            }
+            out.push(PointLight {
+                direction: dir.normalize(),
+                power,
+            });
+        }
+    }
+    out
+}
+
+/// `Q⁻¹ b` for the small SPD `q` (row-major) by a textbook Cholesky (the test's own solver).
+fn spd_solve(q: &[f64], n: usize, b: &[f64]) -> Vec<f64> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let s: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
+            l[i * n + j] = if i == j {
+                (q[i * n + i] - s).sqrt()
+            } else {
+                (q[i * n + j] - s) / l[j * n + j]
+            };
+        }
+    }
+    let mut y = b.to_vec();
+    for i in 0..n {
+        let s: f64 = (0..i).map(|k| l[i * n + k] * y[k]).sum();
+        y[i] = (y[i] - s) / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let s: f64 = (i + 1..n).map(|k| l[k * n + i] * y[k]).sum();
+        y[i] = (y[i] - s) / l[i * n + i];
+    }
+    y
+}
+
+#[test]
+fn cell_kernel_means_match_the_exact_point_sum() {
+    // The estimate with the kernel means of the coarse cells (a vMF per cell, grid by
+    // CELL_WIDTH_PER_LENGTH) against the same estimate from the exact point sum
+    // `z_i = Σ_p k(x_i, ω_p) Φ_p ρ(ω_p)` (libm exponentials, `ρ` by `Measure::density`) and this
+    // test's own solve of `Q w = V − 1`: a non-uniform map of 64 × 32 cells (the renderer's
+    // `KNOWN_CELLS`), diffuse and GGX measures, four frames (one facing down), 40 samples
+    // occluded behind a wall, every ℓ of the recommended grid (0.15 uses every point: the
+    // comparison then checks the f32 lanes only).
+    let cells = mixture_cells(64);
+    let known = KnownRadiance::new(None, cells.clone()).unwrap();
+    let n = 40;
+    let x: Vec<DVec3> = (0..n)
+        .map(|i| {
+            let z = (1.0 - (i as f64 + 0.5) / n as f64).sqrt();
+            let r = (1.0 - z * z).sqrt();
+            let p = i as f64 * 2.399_963_229_728_653;
+            DVec3::new(r * p.cos(), r * p.sin(), z)
+        })
+        .collect();
+    let ggx = Brdf::microfacet(Distribution::Ggx, 0.25, 0.8).unwrap();
+    let wall = DVec3::new(0.6, 0.2, 0.77).normalize();
+    let (mut worst_scale, mut worst_total) = (0.0f64, 0.0f64);
+    for normal in [
+        DVec3::Z,
+        DVec3::new(0.6, 0.0, 0.8),
+        DVec3::new(-0.3, 0.9, 0.3).normalize(),
+        DVec3::new(0.2, -0.4, -0.9).normalize(),
+    ] {
+        let frame = Frame::from_normal(normal).unwrap();
+        let v: Vec<f64> = x
+            .iter()
+            .map(|d| f64::from(frame.to_world(*d).dot(wall) > 0.1))
+            .collect();
+        let wo = DVec3::new(0.5, 0.1, 0.86).normalize();
+        for m in [
+            SgMeasure::diffuse(0.5).unwrap(),
+            ggx.to_measure(wo).unwrap(),
+        ] {
+            // μ_p = Φ_p ρ(ω_p) in the local frame.
+            let mu: Vec<(DVec3, DVec3)> = cells
+                .iter()
+                .map(|c| {
+                    let d = frame.to_local(c.direction);
+                    (d, c.power * m.density(d))
+                })
+                .collect();
+            let unoccluded: DVec3 = mu.iter().map(|p| p.1).sum();
+            for l in [0.15, 0.22, 0.33, 0.5] {
+                let eta = 0.03;
+                let bq = VisibilityQuadrature::new(LengthScale::Fixed(l), eta).unwrap();
+                let e = bq.integrate(&frame, &m, &known, &x, &v).unwrap();
+                let lam = 1.0 / (l * l);
+                let k = |a: DVec3, b: DVec3| (lam * (a.dot(b) - 1.0)).exp();
+                let q: Vec<f64> = (0..n * n)
+                    .map(|idx| {
+                        let (i, j) = (idx / n, idx % n);
+                        k(x[i], x[j]) + if i == j { eta } else { 0.0 }
+                    })
+                    .collect();
+                let r: Vec<f64> = v.iter().map(|v| v - 1.0).collect();
+                let w = spd_solve(&q, n, &r);
+                let corr: DVec3 = (0..n)
+                    .map(|i| mu.iter().map(|(d, m)| *m * k(x[i], *d)).sum::<DVec3>() * w[i])
+                    .sum();
+                let exact = (unoccluded + corr).clamp(DVec3::ZERO, unoccluded);
+                assert!(
+                    (e.unoccluded - unoccluded).abs().max_element()
+                        < 1e-6 * unoccluded.max_element()
+                );
+                let d = (e.mean - exact).abs().max_element();
+                // The larger of the two terms the cells enter: the estimate (small where nearly
+                // everything is occluded) and the correction (small where little is).
+                let scale = exact.max_element().max(corr.abs().max_element());
+                worst_scale = worst_scale.max(d / scale);
+                worst_total = worst_total.max(d / unoccluded.max_element());
+                eprintln!(
+                    "n {normal:.2?} ℓ {l}: |Δ| / estimate {:.2e}, / correction {:.2e}, / ∫μ {:.2e}",
+                    d / exact.max_element(),
+                    d / corr.abs().max_element(),
+                    d / unoccluded.max_element()
+                );
+            }
+        }
+    }
+    // Measured at CELL_WIDTH_PER_LENGTH = 0.8: worst 8.1e-3 of max(estimate, |correction|)
+    // and 6.6e-3 of ∫μ (both at n = z, GGX, ℓ = 0.5: 16 × 8 cells); ℓ = 0.15 (every point)
+    // within 1.3e-6 of the estimate.
+    eprintln!("worst: {worst_scale:.2e} of max(estimate, |correction|), {worst_total:.2e} of ∫μ");
+    assert!(
+        worst_scale < 1.5e-2 && worst_total < 1e-2,
+        "{worst_scale} {worst_total}"
+    );
 }

@@ -14,8 +14,12 @@
 //! map) plus point lights (compact sources split off the map, each given by its power `∫ S dω`
 //! over a small cell and its centroid). With ρ an [`SgMeasure`], every mixture term of `z` is a
 //! closed-form SG integral (`O(n·J)` hemisphere integrals for `J` lobes), and each point light
-//! adds `k(x_i, ω_p) Φ_p ρ(ω_p)` (first order in the cell size). Where nothing is occluded
-//! (`V(X) = 1`) the estimate is `∫ μ` exactly, whatever the sample positions.
+//! adds `k(x_i, ω_p) Φ_p ρ(ω_p)` (first order in the cell size). For a broad kernel the point
+//! lights enter `z` through coarser cells, each a von Mises–Fisher distribution with the cell's
+//! share of the per-pixel measure and its mean direction (a closed-form kernel mean, derived in
+//! `src/visibility/cells.rs`; grid by [`CELL_WIDTH_PER_LENGTH`]); `∫ μ` stays the exact point
+//! sum. Where nothing is occluded (`V(X) = 1`) the estimate is `∫ μ` exactly, whatever the
+//! sample positions.
 //!
 //! The part of the true radiance the mixture misses, and a noisy indirect term, are not the
 //! GP's business: a renderer estimates them by Monte Carlo on the same samples (the occlusion
@@ -59,6 +63,11 @@ use crate::measure::SgMeasure;
 use crate::prior::SgMixture;
 use crate::sg::SphericalGaussian;
 
+mod cells;
+
+use cells::{cells_correction, Cell, Grid, Points};
+pub use cells::{CELL_WIDTH_PER_LENGTH, COARSE_COLUMNS};
+
 /// A compact light in the known radiance: its power `Φ = ∫_cell S dω` (RGB) at a unit centroid
 /// direction (world frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -75,138 +84,10 @@ pub struct KnownRadiance {
     mixture: Option<SgMixture>,
     points: Vec<PointLight>,
     /// The points in structure-of-arrays form.
-    fine: Cells,
-    /// The points merged into `cols × cols/2` lat-long cells (power sums at power-weighted
-    /// centroids) for each `cols` of [`COARSE_COLUMNS`] that gives fewer cells than points, for
-    /// the kernel means of broad kernels.
-    coarse: Vec<(usize, Cells)>,
-}
-
-/// Point lights as structure of arrays (world directions by component, powers), so that the
-/// density pass over them vectorises.
-#[derive(Clone, Debug)]
-struct Cells {
-    x: Vec<f64>,
-    y: Vec<f64>,
-    z: Vec<f64>,
-    power: Vec<DVec3>,
-}
-
-impl Cells {
-    fn new(points: &[PointLight]) -> Self {
-        Self {
-            x: points.iter().map(|p| p.direction.x).collect(),
-            y: points.iter().map(|p| p.direction.y).collect(),
-            z: points.iter().map(|p| p.direction.z).collect(),
-            power: points.iter().map(|p| p.power).collect(),
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.power.len()
-    }
-
-    /// `ρ(ω_p)` of every point in the shading frame (0 at and below the horizon): each term
-    /// `a e^{λ(ω·axis − 1)} [max(0, n·ω)]` evaluated in the world frame (axes taken there once),
-    /// in lanes of a branch-free exponential (terms below `e^−30` are 0).
-    fn density(&self, frame: &Frame, measure: &SgMeasure) -> Vec<f64> {
-        let n = frame.normal();
-        let terms: Vec<(DVec3, f64, f64, bool)> = measure
-            .terms()
-            .iter()
-            .map(|t| {
-                let a = frame.to_world(t.lobe.axis());
-                (a, t.lobe.sharpness(), t.lobe.amplitude(), t.cosine)
-            })
-            .collect();
-        let m = self.len();
-        let cos: Vec<f64> = self
-            .x
-            .iter()
-            .zip(&self.y)
-            .zip(&self.z)
-            .map(|((x, y), z)| x * n.x + y * n.y + z * n.z)
-            .collect();
-        let mut rho = vec![0.0; m];
-        for &(a, lam, amp, cosine) in &terms {
-            if lam == 0.0 {
-                // A constant term (Lambert): no exponential.
-                for (r, c) in rho.iter_mut().zip(&cos) {
-                    *r += if cosine { amp * c } else { amp };
-                }
-                continue;
-            }
-            let xyz = self.x.iter().zip(&self.y).zip(&self.z);
-            for ((r, c), ((x, y), z)) in rho.iter_mut().zip(&cos).zip(xyz) {
-                let e = lam * (x * a.x + y * a.y + z * a.z - 1.0);
-                let g = amp * exp_masked(e);
-                *r += if cosine { g * c } else { g };
-            }
-        }
-        for (r, c) in rho.iter_mut().zip(&cos) {
-            if *c <= 0.0 {
-                *r = 0.0;
-            }
-        }
-        rho
-    }
-
-    /// `Σ_p Φ_p ρ(ω_p)`.
-    fn integral(&self, frame: &Frame, measure: &SgMeasure) -> DVec3 {
-        let rho = self.density(frame, measure);
-        let mut sum = [0.0; 3];
-        for (p, r) in self.power.iter().zip(&rho) {
-            sum[0] += p.x * r;
-            sum[1] += p.y * r;
-            sum[2] += p.z * r;
-        }
-        DVec3::from_array(sum)
-    }
-
-    /// The points with a positive density: (local direction, `Φ_p ρ(ω_p)`).
-    fn local(&self, frame: &Frame, measure: &SgMeasure) -> Vec<(DVec3, DVec3)> {
-        let rho = self.density(frame, measure);
-        (0..self.len())
-            .filter(|&i| rho[i] > 0.0)
-            .map(|i| {
-                let d = DVec3::new(self.x[i], self.y[i], self.z[i]);
-                (frame.to_local(d), self.power[i] * rho[i])
-            })
-            .collect()
-    }
-}
-
-/// The column counts of the coarse cell grids of [`KnownRadiance`] (rows: half).
-pub const COARSE_COLUMNS: [usize; 7] = [48, 40, 32, 24, 20, 16, 12];
-
-/// The kernel means `z` of length scale `ℓ` use the coarsest cells of width `2π/cols ≤
-/// CELL_WIDTH_PER_LENGTH · ℓ` ([`COARSE_COLUMNS`]), or every point if none is fine enough (the
-/// unoccluded integral always uses every point). At 0.5 the coarse and fine kernel means agree
-/// to the cells' discretisation (`tests/visibility.rs`; at 0.65, 20 × 10 cells for `ℓ = 0.5`
-/// were off by 4 % of a partially occluded integral).
-pub const CELL_WIDTH_PER_LENGTH: f64 = 0.5;
-
-/// The points merged into `cols × cols/2` lat-long cells of the world sphere (z up).
-fn merge_points(points: &[PointLight], cols: usize) -> Vec<PointLight> {
-    let rows = cols / 2;
-    let mut power = vec![DVec3::ZERO; cols * rows];
-    let mut dir = vec![DVec3::ZERO; cols * rows];
-    for p in points {
-        let d = p.direction;
-        let theta = d.z.clamp(-1.0, 1.0).acos();
-        let phi = d.y.atan2(d.x).rem_euclid(std::f64::consts::TAU);
-        let i = ((theta / std::f64::consts::PI * rows as f64) as usize).min(rows - 1);
-        let j = ((phi / std::f64::consts::TAU * cols as f64) as usize).min(cols - 1);
-        power[i * cols + j] += p.power;
-        dir[i * cols + j] += d * (p.power.x + p.power.y + p.power.z).max(1e-300);
-    }
-    (0..cols * rows)
-        .filter(|&c| power[c].max_element() > 0.0 && dir[c].length_squared() > 0.0)
-        .map(|c| PointLight {
-            direction: dir[c].normalize(),
-            power: power[c],
-        })
-        .collect()
+    fine: Points,
+    /// The cell grids of the kernel means, finest first: every point its own cell, then each
+    /// grid of [`COARSE_COLUMNS`] with fewer occupied cells than points (for broad kernels).
+    grids: Vec<Grid>,
 }
 
 const UNIT_TOLERANCE: f64 = 1e-6;
@@ -247,18 +128,17 @@ impl KnownRadiance {
                 });
             }
         }
-        let coarse = COARSE_COLUMNS
+        let mut grids: Vec<Grid> = COARSE_COLUMNS
             .iter()
-            .map(|&cols| merge_points(&points, cols))
-            .zip(COARSE_COLUMNS)
-            .filter(|(cells, _)| cells.len() < points.len())
-            .map(|(cells, cols)| (cols, Cells::new(&cells)))
+            .map(|&cols| Grid::lat_long(&points, cols))
+            .filter(|g| g.occupied() < points.len())
             .collect();
+        grids.insert(0, Grid::points(&points));
         Ok(Self {
             mixture,
-            fine: Cells::new(&points),
+            fine: Points::new(&points),
             points,
-            coarse,
+            grids,
         })
     }
 
@@ -293,26 +173,26 @@ impl KnownRadiance {
         self.fine.local(frame, measure)
     }
 
-    /// `∫ μ` and the local points for the kernel means of length scale `l`: the coarsest cells
-    /// fine enough for it ([`CELL_WIDTH_PER_LENGTH`]), else every point.
-    fn integral_and_kernel_points(
+    /// `∫ μ` (the exact point sum) and the cells of the per-pixel measure for the kernel means
+    /// of length scale `l`: the coarsest grid fine enough for it ([`CELL_WIDTH_PER_LENGTH`]),
+    /// else every point its own cell.
+    fn integral_and_kernel_cells(
         &self,
         l: f64,
         frame: &Frame,
         measure: &SgMeasure,
-    ) -> (DVec3, Vec<(DVec3, DVec3)>) {
-        let fits = |cols: usize| std::f64::consts::TAU / cols as f64 <= CELL_WIDTH_PER_LENGTH * l;
-        let mixture = self.mixture_integral(frame, measure);
-        match self.coarse.iter().rev().find(|(cols, _)| fits(*cols)) {
-            Some((_, cells)) => (
-                mixture + self.fine.integral(frame, measure),
-                cells.local(frame, measure),
-            ),
-            None => {
-                let fine = self.fine.local(frame, measure);
-                (mixture + fine.iter().map(|p| p.1).sum::<DVec3>(), fine)
-            }
-        }
+    ) -> (DVec3, Vec<Cell>) {
+        let fits = |g: &Grid| {
+            g.cols == 0 || std::f64::consts::TAU / g.cols as f64 <= CELL_WIDTH_PER_LENGTH * l
+        };
+        let grid = self
+            .grids
+            .iter()
+            .rev()
+            .find(|g| fits(g))
+            .expect("the point grid always fits");
+        let (points, cells) = grid.local_cells(frame, measure);
+        (self.mixture_integral(frame, measure) + points, cells)
     }
 }
 
@@ -694,7 +574,8 @@ impl VisibilityQuadrature {
     /// ([`VisibilityEstimate::std`]). The unknown is bounded, `0 ≤ V ≤ 1`, and the rule uses it:
     ///
     /// * the GP's `σ_GP² = σ̂f² (V0 − zᵀQ⁻¹z)` (`σ̂f²` the profiled signal variance of `V − 1`,
-    ///   `V0 = Σ_p Σ_q μ_p μ_q k(ω_p, ω_q)` over the point lights, `z` on the same points),
+    ///   `V0 = Σ_p Σ_q μ_p μ_q k(ω_p, ω_q)` over the cells of the kernel means (each as a point
+    ///   at its axis; every point light for the finest `ℓ`), `z` on the same points),
     /// * is capped at `∫μ / 2`, the largest standard deviation of any value in `[0, ∫μ]`, and
     /// * where every sample has the same visibility (`k = 0` or `k = n` occluded; then
     ///   `σ̂f²` says nothing, e.g. it is 0 when all are unoccluded, yet the truth may be occluded
@@ -702,7 +583,7 @@ impl VisibilityQuadrature {
     ///   `∫μ √(s (1 − s) / (n + 1))` with `s = (k + ½)/(n + 1)` (Jeffreys).
     ///
     /// The GP part covers the point lights; a mixture's share gets the cap and floor only. Costs
-    /// `O(P²)` kernel evaluations for `P` points above the horizon (the error-bar pass of a
+    /// `O(P²)` kernel evaluations for `P` cells above the horizon (the error-bar pass of a
     /// renderer, not its estimate). Coverage is measured in `docs/occlusion.md`.
     ///
     /// # Errors
@@ -816,10 +697,10 @@ impl VisibilityQuadrature {
         factor.forward_from(&mut w, 0);
         factor.backward(&mut w);
         let one = |known: &KnownRadiance| {
-            let (unoccluded, points) = known.integral_and_kernel_points(l, frame, measure);
+            let (unoccluded, cells) = known.integral_and_kernel_cells(l, frame, measure);
             let lobes = local_lobes(known, frame);
-            // Σ_i w_i z_i: the mixture lobes per sample, the points by `points_correction`.
-            let mut correction = points_correction(&kernel, directions, &w, &points);
+            // Σ_i w_i z_i: the mixture lobes per sample, the point lights by their cells.
+            let mut correction = cells_correction(&kernel, directions, &w, &cells);
             if !lobes.is_empty() {
                 for (x, wi) in directions.iter().zip(&w) {
                     if *wi != 0.0 {
@@ -833,10 +714,7 @@ impl VisibilityQuadrature {
             let std = want_std.then(|| {
                 let quad: f64 = residual.iter().zip(&w).map(|(r, wi)| r * wi).sum();
                 let s2 = (quad / n as f64).max(0.0);
-                bounds(
-                    unoccluded,
-                    gp_std(&kernel, &factor, directions, &points, s2),
-                )
+                bounds(unoccluded, gp_std(&kernel, &factor, directions, &cells, s2))
             });
             VisibilityEstimate {
                 mean,
@@ -943,58 +821,6 @@ fn exp_masked(x: f64) -> f64 {
     }
 }
 
-/// `Σ_i w_i Σ_p k(x_i, ω_p) μ_p` over the local points: for each point, the kernel against every
-/// sample (structure of arrays in `f32` lanes, a branch-free exponential; terms below `e^−30`
-/// relative are 0). The kernel values are exact to ~1e-6 relative, far below the Monte Carlo
-/// error of any renderer input; the point sums are `f64`.
-fn points_correction(
-    kernel: &SeKernel,
-    directions: &[DVec3],
-    w: &[f64],
-    points: &[(DVec3, DVec3)],
-) -> DVec3 {
-    let (s2, lam) = (kernel.signal_variance(), kernel.sharpness());
-    // Eight independent lanes (one running sum is a dependent chain the compiler must keep
-    // scalar), the samples padded with zero weights.
-    const LANES: usize = 8;
-    let padded = directions.len().div_ceil(LANES) * LANES;
-    let lane = |f: &dyn Fn(usize) -> f64| -> Vec<f32> {
-        (0..padded)
-            .map(|i| {
-                if i < directions.len() {
-                    f(i) as f32
-                } else {
-                    0.0
-                }
-            })
-            .collect()
-    };
-    let xs = lane(&|i| directions[i].x);
-    let ys = lane(&|i| directions[i].y);
-    let zs = lane(&|i| directions[i].z);
-    let ws = lane(&|i| w[i]);
-    let lam32 = lam as f32;
-    let mut total = DVec3::ZERO;
-    for (p, weight) in points {
-        let (px, py, pz) = ((p.x * lam) as f32, (p.y * lam) as f32, (p.z * lam) as f32);
-        let mut acc = [0.0f32; LANES];
-        for (((x, y), z), wc) in xs
-            .chunks_exact(LANES)
-            .zip(ys.chunks_exact(LANES))
-            .zip(zs.chunks_exact(LANES))
-            .zip(ws.chunks_exact(LANES))
-        {
-            let e: [f32; LANES] =
-                std::array::from_fn(|k| exp_small_f32(x[k] * px + y[k] * py + z[k] * pz - lam32));
-            for k in 0..LANES {
-                acc[k] += wc[k] * e[k];
-            }
-        }
-        total += *weight * f64::from(acc.iter().sum::<f32>());
-    }
-    total * s2
-}
-
 /// The kernel matrix of a unit-variance SE kernel, `exp(λ (x_i·x_j − 1))` (row-major), in lanes
 /// of the branch-free exponential (1e-9 relative, 0 below `e^−30`; the crate's generic
 /// `gram_matrix` calls libm, which was a tenth of a BQ-over-the-visibility pixel).
@@ -1029,14 +855,17 @@ fn unit_gram(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
     gram
 }
 
-/// `σ_GP` per channel: `√(s2 (V0 − zᵀQ⁻¹z))` over the local points (clamped at 0).
+/// `σ_GP` per channel: `√(s2 (V0 − zᵀQ⁻¹z))` over the cells (clamped at 0).
 fn gp_std(
     kernel: &SeKernel,
     factor: &LowerFactor,
     directions: &[DVec3],
-    points: &[(DVec3, DVec3)],
+    cells: &[Cell],
     s2: f64,
 ) -> DVec3 {
+    // The cells as points at their axes (the error bar's double sum, first order in the cell
+    // size).
+    let points: Vec<(DVec3, DVec3)> = cells.iter().map(|c| (c.axis, c.weight)).collect();
     let lam = kernel.sharpness();
     let k = |a: DVec3, b: DVec3| exp_small(lam * (a.dot(b) - 1.0));
     let mut v0 = DVec3::ZERO;
