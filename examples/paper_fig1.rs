@@ -119,6 +119,24 @@ struct Args {
     /// `union` (both levels only, the previous rule).
     #[arg(long, value_enum, default_value_t = FitLevelsArg::Every)]
     fit_levels: FitLevelsArg,
+    /// `--fit-score` of the SG-mixture-mean fits (the rows `abmc_sgprior`, `abmc_env`,
+    /// `abmc_env_hybrid`); default `relative`, the crate's `hyper::Rule::default()`: on the six
+    /// shared maps it gave `abmc_env` a lower relMSE than `balanced` on 4 of 6 at 40 + 40
+    /// (docs/reproduction.md).
+    #[arg(long, value_enum, default_value_t = FitScoreArg::Relative)]
+    mixture_fit_score: FitScoreArg,
+    /// `--fit-levels` of the SG-mixture-mean fits; default `union`, the crate's
+    /// `FitOptions::default()`.
+    #[arg(long, value_enum, default_value_t = FitLevelsArg::Union)]
+    mixture_fit_levels: FitLevelsArg,
+    /// Lobes of the SG-mixture prior mean fitted to the map and to the split's remainder
+    /// (`envprior::EnvFitOptions::lobes`; the fit drops lobes it gives no weight).
+    #[arg(long, default_value_t = 48)]
+    prior_lobes: usize,
+    /// How many of them are narrow lobes placed at the residual's peaks
+    /// (`envprior::EnvFitOptions::narrow_lobes`).
+    #[arg(long, default_value_t = 24)]
+    prior_narrow_lobes: usize,
     /// Only these point sets (comma-separated: sobol, fibonacci, optimized); default all.
     #[arg(long, value_delimiter = ',')]
     point_sets: Option<Vec<String>>,
@@ -172,6 +190,15 @@ enum LobeFitArg {
 }
 
 impl Args {
+    /// The options of the SG-mixture prior fits (`--prior-lobes`, `--prior-narrow-lobes`).
+    fn prior_fit(&self) -> EnvFitOptions {
+        EnvFitOptions {
+            lobes: self.prior_lobes,
+            narrow_lobes: self.prior_narrow_lobes,
+            ..EnvFitOptions::default()
+        }
+    }
+
     /// The rendered width, `scale × width`.
     fn render_width(&self) -> AnyResult<usize> {
         let w = (self.width as f64 * self.scale).round();
@@ -229,6 +256,7 @@ struct SplitContext {
     remainder: EnvMap,
     sampler: EnvSampler,
     light: EnvSampler,
+    residual_light: EnvSampler,
     env_fit: EnvFit,
 }
 
@@ -370,7 +398,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         // The split rows: the lights' exact integral (no samples: no visibility here) plus an
         // estimator of the remainder at the same samples per pixel.
         let ss = ctx.split_scenario(args.seed);
-        for method in [Method::AbmcEnv, Method::AbmcLobe] {
+        for method in [Method::AbmcEnv, Method::AbmcEnvHybrid, Method::AbmcLobe] {
             let t = Instant::now();
             let (img, _) = render_with(&ss, split_plans, method, Some(&mask));
             let name = match method {
@@ -503,7 +531,7 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         reference.rms_stderr(Some(&surface)),
     );
     let t = Instant::now();
-    let env_fit = fit_sg_mixture(|d| map.lookup(d), &EnvFitOptions::default())?;
+    let env_fit = fit_sg_mixture(|d| map.lookup(d), &args.prior_fit())?;
     eprintln!(
         "{name}: SG-mixture prior mean fitted ({} lobes, relative L2 {:.3}, sphere-integral error {:.1e}, {:.1} s)",
         env_fit.mixture.lobes().len(),
@@ -512,7 +540,7 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         t.elapsed().as_secs_f64()
     );
     let average = env_fit.average;
-    let split = split_map(&name, &map, &scene)?;
+    let split = split_map(args, &name, &map, &scene)?;
     report_light_error(&name, &split.split, &scene, &frame, &reference.radiance);
     Ok(MapContext {
         split,
@@ -531,7 +559,7 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
 
 /// Splits the map's compact lights off by the crate's default rule (the same rule the occlusion
 /// renderer uses) and fits the SG-mixture prior on the remainder.
-fn split_map(name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<SplitContext> {
+fn split_map(args: &Args, name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<SplitContext> {
     let t = Instant::now();
     let ll = LatLongMap::new(map.width, map.height, map.texels.clone())?;
     let split = LightSplit::new(&ll, &SplitOptions::default())?;
@@ -541,7 +569,7 @@ fn split_map(name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<SplitContext>
         height: map.height,
         texels: split.remainder().texels().to_vec(),
     };
-    let env_fit = fit_sg_mixture(|d| remainder.lookup(d), &EnvFitOptions::default())?;
+    let env_fit = fit_sg_mixture(|d| remainder.lookup(d), &args.prior_fit())?;
     eprintln!(
         "{name}: light split: {} lights, {:.3} % of the sphere, {:.1} % of the energy (clamp {:.3e}); remainder SG mixture {} lobes, relative L2 {:.3} ({:.1} s)",
         split.lights().len(),
@@ -553,6 +581,7 @@ fn split_map(name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<SplitContext>
         t.elapsed().as_secs_f64()
     );
     Ok(SplitContext {
+        residual_light: EnvSampler::residual(&remainder, |d| env_fit.mixture.value(d)),
         sampler: EnvSampler::new(&remainder),
         light: EnvSampler::compensated(&remainder),
         remainder,
@@ -638,6 +667,7 @@ impl MapContext {
             scene: &self.scene,
             pixels: &self.frame,
             mixture: &self.env_fit.mixture,
+            residual_light: None,
             seed,
             lights: None,
         }
@@ -652,16 +682,18 @@ impl MapContext {
             scene: &self.scene,
             pixels: &self.frame,
             mixture: &self.split.env_fit.mixture,
+            residual_light: Some(&self.split.residual_light),
             seed,
             lights: Some(&self.split.split),
         }
     }
 }
 
-/// Fits the hyperparameters by the crate's default rule (held-out integrals on Fibonacci
-/// training normals, `docs/hyperparameters.md`; `--fit-score`) for a mean model, on the union
-/// of the levels, scoring the estimate at every level of `levels` (`--fit-levels every`) or at
-/// the union only.
+/// Fits the hyperparameters by the held-out rule (held-out integrals on Fibonacci training
+/// normals, `docs/hyperparameters.md`) for a mean model, on the union of the levels: the GLS and
+/// constant means by `--fit-score` and `--fit-levels` (scoring the estimate at every level of
+/// `levels`, or at the union only), the SG-mixture mean by `--mixture-fit-score` and
+/// `--mixture-fit-levels`.
 fn fit(
     args: &Args,
     levels: &[usize],
@@ -669,16 +701,20 @@ fn fit(
     measure: &SgMeasure,
     mean: MeanModel,
 ) -> adaptive_bmc::Result<FittedHyper> {
+    let (score, scored) = match mean {
+        MeanModel::Mixture(_) => (args.mixture_fit_score, args.mixture_fit_levels),
+        _ => (args.fit_score, args.fit_levels),
+    };
     hyper::fit(
         training,
         &FitOptions {
-            rule: match args.fit_score {
+            rule: match score {
                 FitScoreArg::Balanced => hyper::Rule::HeldOutBalanced,
                 FitScoreArg::Relative => hyper::Rule::HeldOutRelative,
             },
             mean,
             measure: measure.clone(),
-            levels: match args.fit_levels {
+            levels: match scored {
                 FitLevelsArg::Every => levels.to_vec(),
                 FitLevelsArg::Union => Vec::new(),
             },
@@ -950,7 +986,14 @@ fn report_per_material(
             }
         }
         by_level += &format!(" [{}]", m.label());
-        for name in ["abmc_lobe", "aqmc_lobe"] {
+        for name in [
+            "abmc_lobe",
+            "aqmc_lobe",
+            "abmc_env",
+            "abmc_env_hybrid",
+            "mis",
+            "mis_split",
+        ] {
             if let Some((_, img)) = images.iter().find(|(n, _)| *n == name) {
                 let part = |want: bool| -> Vec<bool> {
                     mask.iter()
@@ -969,6 +1012,73 @@ fn report_per_material(
     }
     eprintln!("{line}");
     eprintln!("{by_level}");
+    report_contributions(ctx, cfg, images, refined);
+}
+
+/// Which pixels carry the all-pixel relMSE: per sphere, level (1 only / refined) and tercile
+/// of the reference luminance (over that sphere), each cell's share of the all-surface relMSE
+/// (ε of the all-surface mean), for `abmc_env` and `mis`.
+fn report_contributions(
+    ctx: &MapContext,
+    cfg: &Config,
+    images: &[(&str, HdrImage)],
+    refined: &[bool],
+) {
+    use common::scene::Pixel;
+    let lum = |c: DVec3| luminance(c);
+    let surf: Vec<usize> = (0..ctx.surface.len()).filter(|&k| ctx.surface[k]).collect();
+    let mean_r = surf
+        .iter()
+        .map(|&k| lum(ctx.reference.pixels[k]))
+        .sum::<f64>()
+        / surf.len() as f64;
+    let eps = common::metrics::RELMSE_EPS_FACTOR * mean_r * mean_r;
+    let mut line = format!(
+        "{}: {} {}+{} relMSE contributions (sphere, L1|refined, dim/mid/bright terciles of the sphere's reference):",
+        ctx.name, cfg.point_set, cfg.n1, cfg.n2
+    );
+    for name in ["abmc_env", "mis", "mis_split"] {
+        let Some((_, img)) = images.iter().find(|(n, _)| *n == name) else {
+            continue;
+        };
+        line += &format!(" {name}");
+        for (mi, m) in ctx.scene.materials.iter().enumerate() {
+            let ks: Vec<usize> = surf
+                .iter()
+                .copied()
+                .filter(|&k| matches!(&ctx.frame.pixels[k], Pixel::Surface(s) if s.material_index == mi))
+                .collect();
+            let mut ys: Vec<f64> = ks.iter().map(|&k| lum(ctx.reference.pixels[k])).collect();
+            ys.sort_by(f64::total_cmp);
+            let t1 = ys[ys.len() / 3];
+            let t2 = ys[2 * ys.len() / 3];
+            let mut cells = [0.0f64; 6];
+            for &k in &ks {
+                let r = lum(ctx.reference.pixels[k]);
+                let x = lum(img.pixels[k]);
+                let e = (x - r) * (x - r) / (r * r + eps) / surf.len() as f64;
+                let t = if r < t1 {
+                    0
+                } else if r < t2 {
+                    1
+                } else {
+                    2
+                };
+                cells[t + if refined[k] { 3 } else { 0 }] += e;
+            }
+            line += &format!(
+                " [{}] {:.1e}/{:.1e}/{:.1e}|{:.1e}/{:.1e}/{:.1e}",
+                m.label(),
+                cells[0],
+                cells[1],
+                cells[2],
+                cells[3],
+                cells[4],
+                cells[5]
+            );
+        }
+    }
+    eprintln!("{line}");
 }
 
 impl MapContext {

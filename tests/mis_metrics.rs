@@ -198,3 +198,114 @@ fn heat_map_uses_one_log_scale() {
     assert_eq!(img.get_pixel(1, 1).0, s.color(1.0));
     assert_ne!(s.color(1e-3), s.color(1.0));
 }
+
+/// The BMC + MIS-residual hybrid (`examples/common/hybrid.rs`, THEORY §11.4) is unbiased given
+/// level 1: over independent MIS streams its mean matches the closed-form integral within four
+/// standard errors, although the level-1 posterior mean it corrects is off by many of them; and
+/// its `∫ m p` is the plan's own level-1 estimate (the posterior mean's integral is the
+/// integral of the function the MIS samples subtract).
+#[test]
+fn bmc_mis_hybrid_is_unbiased_given_level_one() {
+    use common::hybrid::{self, PosteriorMean};
+    let mix = SgMixture::random(13, 6, (2.0, 40.0));
+    let map = EnvMap::from_dir_fn(512, 256, |d| mix.value(d));
+    let light = EnvSampler::compensated(&map);
+    let n = DVec3::new(-0.2, 0.4, 0.8).normalize();
+    let frame = Frame::from_normal(n).unwrap();
+    let local_mix = mix.transformed(|d| frame.to_local(d));
+    let view = frame.to_world(DVec3::new(0.6, 0.0, 0.64f64.sqrt()));
+    let r = common::scene::reflect(view, n);
+    let cases = [
+        (
+            MaterialKind::Diffuse { albedo: 0.8 },
+            SgMeasure::diffuse(0.8).unwrap(),
+        ),
+        (
+            MaterialKind::Glossy {
+                sharpness: 20.0,
+                albedo: 0.8,
+            },
+            SgMeasure::glossy(
+                SphericalGaussian::new(
+                    frame.to_local(r),
+                    20.0,
+                    0.8 * common::scene::vmf_normalization(20.0),
+                )
+                .unwrap(),
+            ),
+        ),
+    ];
+    let n1 = 10;
+    let level1 = Sobol::new(HemisphereMap::Cosine).levels(&[n1]).unwrap();
+    let local: Vec<DVec3> = level1[0].directions().to_vec();
+    let world: Vec<DVec3> = local.iter().map(|&d| frame.to_world(d)).collect();
+    let values: Vec<DVec3> = world.iter().map(|&d| mix.value(d)).collect();
+    for (material, measure) in cases {
+        let exact = local_mix.integral(&measure);
+        let prior = GpPrior::new(SeKernel::new(0.5, 1.0).unwrap(), ConstantMean::ZERO);
+        let plan = BmcQuadrature::builder(prior, measure.clone())
+            .levels(level1.iter().cloned())
+            .with_variance(false)
+            .build()
+            .unwrap();
+        let posterior = PosteriorMean::new(&plan, n1).unwrap();
+        let mut alpha = Vec::new();
+        posterior.coefficients(&values, &mut alpha);
+        let bmc = plan.estimate_rgb(&values).unwrap().mean;
+        let integral = posterior.integral(&local, &alpha, &measure);
+        assert!(
+            (integral - bmc).length() <= 1e-9 * bmc.length(),
+            "{}: ∫ m p = {integral} but the plan's level-1 estimate is {bmc}",
+            material.label()
+        );
+        let lobe = MaterialLobe::new(&material, n, r);
+        let streams = 400;
+        let estimates: Vec<DVec3> = (0..streams)
+            .map(|k| {
+                let stream = SobolStream::for_pixel(17, k);
+                let samples = mis::plan(&light, &lobe, &stream, 16);
+                hybrid::estimate(
+                    &posterior,
+                    &measure,
+                    DVec3::ZERO,
+                    &local,
+                    &world,
+                    &values,
+                    &samples,
+                    |d| mix.value(d),
+                    |_| DVec3::ZERO,
+                    &mut alpha,
+                )
+            })
+            .collect();
+        let s = streams as f64;
+        let mean = estimates.iter().sum::<DVec3>() / s;
+        let var = estimates
+            .iter()
+            .map(|e| (*e - mean) * (*e - mean))
+            .sum::<DVec3>()
+            / (s - 1.0);
+        let stderr = (var / s).powf(0.5);
+        let (bias, level1_error) = ((mean - exact).abs(), (bmc - exact).abs());
+        println!(
+            "{}: exact {exact}, hybrid mean {mean} ± {stderr}, level-1 BMC {bmc}",
+            material.label()
+        );
+        for c in 0..3 {
+            assert!(
+                bias[c] <= 4.0 * stderr[c],
+                "{} channel {c}: hybrid mean off by {:.3e} = {:.1} standard errors",
+                material.label(),
+                bias[c],
+                bias[c] / stderr[c]
+            );
+        }
+        // The check has power: without the correction (or with a correction that missed the
+        // posterior mean's GP part) the estimate would be off by many standard errors.
+        assert!(
+            (0..3).all(|c| level1_error[c] > 10.0 * stderr[c]),
+            "{}: level-1 error {level1_error} is within 10 standard errors {stderr}",
+            material.label()
+        );
+    }
+}

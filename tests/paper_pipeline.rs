@@ -74,6 +74,7 @@ fn abmc_and_aqmc_land_near_the_exact_radiance() {
         scene: &scene,
         pixels: &pixels,
         mixture: &mix,
+        residual_light: None,
         seed: 3,
         lights: None,
     };
@@ -223,6 +224,7 @@ fn split_rows_agree_with_the_whole_map() {
         scene: &scene,
         pixels: &pixels,
         mixture: &mix,
+        residual_light: None,
         seed: 9,
         lights: None,
     };
@@ -276,6 +278,7 @@ fn gls_rows_integrate_constants_exactly() {
         scene: &scene,
         pixels: &pixels,
         mixture: &mix,
+        residual_light: None,
         seed: 5,
         lights: None,
     };

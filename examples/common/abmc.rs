@@ -17,8 +17,10 @@ use rayon::prelude::*;
 use super::envmap::EnvMap;
 use super::envsampling::EnvSampler;
 use super::hdrimage::HdrImage;
+use super::hybrid::{self, PosteriorMean};
 use super::lobe::{LobeBin, LobePlans};
 use super::mis;
+use super::mixture::MixtureLobes;
 use super::reference::mis_estimate;
 use super::render::{par_pixels, par_pixels_with};
 use super::rng::pixel_rng;
@@ -39,6 +41,11 @@ pub struct Scenario<'a> {
     pub pixels: &'a Pixels,
     /// The SG mixture fitted to the map (world frame).
     pub mixture: &'a SgMixture,
+    /// The light strategy of `abmc_env_hybrid`'s MIS correction of the residual
+    /// ([`super::hybrid`]):
+    /// the compensated sampler of `|map − mixture|`, the residual's own magnitude
+    /// ([`EnvSampler::residual`]); `None`: [`Scenario::light`].
+    pub residual_light: Option<&'a EnvSampler>,
     /// Seed of the per-pixel rotation of the diffuse sample set.
     pub seed: u64,
     /// The compact lights split out of the environment, if this scenario renders a split: then
@@ -146,6 +153,9 @@ struct Scratch {
     world: Vec<DVec3>,
     values: Vec<DVec3>,
     residual: Vec<DVec3>,
+    alpha: Vec<DVec3>,
+    /// The mixture lobes that reach the pixel's hemisphere.
+    active: Vec<usize>,
 }
 
 /// The (constant-mean, zero-mean) priors of one material.
@@ -160,6 +170,9 @@ pub struct Plans {
     pub bmc_const: Arc<BmcQuadrature>,
     /// Zero-mean BMC with the hyperparameters of the SG-mixture prior (residual of the mixture).
     pub bmc_zero: Arc<BmcQuadrature>,
+    /// The level-1 posterior mean of `bmc_zero` (`abmc_env_hybrid`'s MIS correction of the
+    /// residual).
+    pub posterior: PosteriorMean,
     /// The QMC baseline for the diffuse measure.
     pub qmc: QmcQuadrature,
     /// Per material index: (constant-mean, zero-mean) glossy plans.
@@ -195,9 +208,16 @@ pub enum Method {
     /// AQMC on the same lobe-adapted directions, `(1/N) Σ f p / pdf` with the warp's exact pdf.
     AqmcLobe,
     /// The recommended configuration (`abmc_env`): BMC with the SG-mixture prior mean on the
-    /// lobe-adapted directions; rendered on a split scenario, so it models the remainder and the
-    /// lights are added exactly.
+    /// lobe-adapted directions, both levels; rendered on a split scenario, so it models the
+    /// remainder and the lights are added exactly.
     AbmcEnv,
+    /// The hybrid of THEORY §11.4 (`abmc_env_hybrid`, [`super::hybrid`]), an extra row, not
+    /// the recommended one: level 1 as [`Method::AbmcEnv`]; a refined pixel spends its level-2
+    /// budget on MIS samples of the residual against the level-1 posterior mean instead of the
+    /// fixed level-2 directions, which makes it unbiased given level 1. Measured above
+    /// `abmc_env`'s relMSE on 3 of 3 maps at 40 + 40 (docs/reproduction.md, "The BMC + MIS
+    /// hybrid"): MIS on the residual converges as n₂^(−1/2), BMC on the smooth remainder faster.
+    AbmcEnvHybrid,
 }
 
 impl Method {
@@ -210,13 +230,17 @@ impl Method {
             Method::AqmcSgCv => "aqmc_sgcv",
             Method::AbmcLobe => "abmc_lobe",
             Method::AqmcLobe => "aqmc_lobe",
+            Method::AbmcEnvHybrid => "abmc_env_hybrid",
             Method::AbmcEnv => "abmc_env",
         }
     }
 
     /// Whether the method samples the lobe-adapted directions.
     pub fn lobe_adapted(self) -> bool {
-        matches!(self, Method::AbmcLobe | Method::AqmcLobe | Method::AbmcEnv)
+        matches!(
+            self,
+            Method::AbmcLobe | Method::AqmcLobe | Method::AbmcEnv | Method::AbmcEnvHybrid
+        )
     }
 }
 
@@ -379,6 +403,7 @@ impl Plans {
             .collect::<adaptive_bmc::Result<Vec<_>>>()?;
         Ok(Plans {
             lobes,
+            posterior: PosteriorMean::new(&bmc_zero, levels[0].len())?,
             n1: levels[0].len(),
             n: bmc_const.directions().len(),
             bmc_const,
@@ -462,6 +487,7 @@ pub fn render_with(
     let (w, h) = (sc.pixels.width, sc.pixels.height);
     let paper_dirs = plans.bmc_const.directions();
     let criterion = ColorEntropy::new(plans.threshold).expect("threshold in [0, 1]");
+    let lobes = MixtureLobes::new(sc.mixture);
     let out: Vec<(DVec3, bool)> = par_pixels_with(w, h, Scratch::default, |scratch, x, y| {
         let k = y * w + x;
         let s = match &sc.pixels.pixels[k] {
@@ -472,6 +498,8 @@ pub fn render_with(
             world,
             values,
             residual,
+            alpha,
+            active,
         } = scratch;
         let pf = pixel_frame(sc.scene, s, k, sc.seed);
         let frame = match &pf {
@@ -502,7 +530,10 @@ pub fn render_with(
                 scaled_std: None,
             }),
         };
-        if refine {
+        // `abmc_env_hybrid` spends a refined pixel's level 2 on MIS samples of the residual
+        // (below) instead of the fixed level-2 directions.
+        let use_hybrid = refine && method == Method::AbmcEnvHybrid;
+        if refine && !use_hybrid {
             for &d in &dirs[plans.n1..plans.n] {
                 let wd = frame.to_world(d);
                 world.push(wd);
@@ -511,12 +542,12 @@ pub fn render_with(
         }
         let sg = matches!(
             method,
-            Method::AbmcSgPrior | Method::AqmcSgCv | Method::AbmcEnv
+            Method::AbmcSgPrior | Method::AqmcSgCv | Method::AbmcEnv | Method::AbmcEnvHybrid
         );
-        // The SG-mixture prior mean (or control variate) in this pixel's frame.
-        let mean_integral = if sg {
-            // Render time: the mixture's integral by the fast SG route (the same for both
-            // SG variants, so the comparison stays fair).
+        // The SG-mixture prior mean (or control variate) in this pixel's frame, and the
+        // pixel's own measure (render time: the fast SG route, the same for every SG variant,
+        // so the comparison stays fair).
+        let (mean_integral, measure) = if sg {
             let m = match &pf {
                 PixelFrame::Diffuse(_, albedo) => SgMeasure::diffuse(*albedo)
                     .expect("albedo")
@@ -529,18 +560,39 @@ pub fn render_with(
                         .with_route(Route::Fast)
                 }
             };
+            lobes.cull(s.normal, active);
             residual.extend(
                 values
                     .iter()
                     .zip(world.iter())
-                    .map(|(v, &wd)| *v - sc.mixture.value(wd)),
+                    .map(|(v, &wd)| *v - lobes.value(active, wd)),
             );
-            sc.mixture.integral_in(&frame, &m)
+            (lobes.integral_in(active, &frame, &m), Some(m))
         } else {
-            DVec3::ZERO
+            (DVec3::ZERO, None)
         };
+        if use_hybrid {
+            let posterior = lobe_bin.map_or(&plans.posterior, |b| &b.posterior);
+            let lobe = mis::MaterialLobe::new(sc.scene.material(s), s.normal, s.mirror());
+            let stream = mis::SobolStream::for_pixel(sc.seed ^ HYBRID_STREAM, k as u64);
+            let light = sc.residual_light.unwrap_or(sc.light);
+            let samples = mis::plan(light, &lobe, &stream, plans.n - plans.n1);
+            let est = hybrid::estimate(
+                posterior,
+                measure.as_ref().expect("the hybrid is an SG-mixture row"),
+                mean_integral,
+                &dirs[..plans.n1],
+                world,
+                residual,
+                &samples,
+                |d| sc.map.lookup(d),
+                |d| lobes.value(active, d),
+                alpha,
+            );
+            return (est + light_integral(sc, s), true);
+        }
         let est = match (&pf, method) {
-            (PixelFrame::Glossy(_, cos, _), Method::AbmcEnv) => lobe_bin
+            (PixelFrame::Glossy(_, cos, _), Method::AbmcEnv | Method::AbmcEnvHybrid) => lobe_bin
                 .expect("lobe plans of a glossy material")
                 .estimate(true, *cos, residual)
                 .map(|e| mean_integral + e),
@@ -592,7 +644,10 @@ pub fn render_with(
             (PixelFrame::Diffuse(..), Method::Aqmc | Method::AqmcLobe) => {
                 plans.qmc.estimate_rgb(values).map(|e| e.mean)
             }
-            (PixelFrame::Diffuse(..), Method::AbmcSgPrior | Method::AbmcEnv) => plans
+            (
+                PixelFrame::Diffuse(..),
+                Method::AbmcSgPrior | Method::AbmcEnv | Method::AbmcEnvHybrid,
+            ) => plans
                 .bmc_zero
                 .estimate_rgb(residual)
                 .map(|e| mean_integral + e.mean),
@@ -648,6 +703,9 @@ pub fn render_with(
     }
     (img, mask)
 }
+
+/// Seed offset of `abmc_env_hybrid`'s MIS streams (independent of the `mis` row's streams).
+const HYBRID_STREAM: u64 = 0x6879_6272;
 
 /// The pbrt-grade MIS row `mis` ([`super::mis`]: MIS-compensated environment sampling + BRDF
 /// sampling, power heuristic, per-pixel Owen-scrambled Sobol streams) with `n_lo` samples per

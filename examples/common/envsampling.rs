@@ -80,6 +80,14 @@ impl EnvSampler {
         Self::from_weights(map, &weights, 0.0)
     }
 
+    /// The compensated sampler ([`Self::compensated`]) of the residual magnitude
+    /// `|map(ω) − mean(ω)|` (per channel, at the pixel centres) against a known prior mean: the
+    /// light strategy for an MIS estimate of `∫ (f − mean) p` (`abmc_env`'s correction).
+    pub fn residual(map: &EnvMap, mean: impl Fn(DVec3) -> DVec3) -> Self {
+        let r = EnvMap::from_dir_fn(map.width, map.height, |d| (map.lookup(d) - mean(d)).abs());
+        Self::compensated(&r)
+    }
+
     /// A sampler whose map part is ∝ `weight[i·W + j]` per solid angle in pixel (i, j) (weights
     /// ≥ 0, row-major), mixed with `uniform_fraction` of the uniform sphere; all-zero (or
     /// non-finite) weights give the uniform density.

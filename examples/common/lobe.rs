@@ -25,6 +25,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use super::abmc::VmfMaterial;
+use super::hybrid::PosteriorMean;
 
 /// One view-angle bin: the lobe-warped directions of every level, their pdfs, the plans.
 pub struct LobeBin {
@@ -38,6 +39,9 @@ pub struct LobeBin {
     pub bmc_const: [Arc<BmcQuadrature>; 2],
     /// Zero-mean BMC plans (residual of a prior mean), likewise.
     pub bmc_zero: [Arc<BmcQuadrature>; 2],
+    /// The level-1 posterior mean of the zero-mean plans (both edges share directions and
+    /// prior), for `abmc_env`'s MIS correction of the residual ([`super::hybrid`]).
+    pub posterior: PosteriorMean,
 }
 
 impl LobeBin {
@@ -75,10 +79,19 @@ impl LobeBin {
         cos: f64,
         edge: impl Fn(usize, &BmcQuadrature) -> adaptive_bmc::Result<DVec3>,
     ) -> adaptive_bmc::Result<DVec3> {
+        self.interpolate(cos, &self.bmc_const, edge)
+    }
+
+    fn interpolate(
+        &self,
+        cos: f64,
+        plans: &[Arc<BmcQuadrature>; 2],
+        edge: impl Fn(usize, &BmcQuadrature) -> adaptive_bmc::Result<DVec3>,
+    ) -> adaptive_bmc::Result<DVec3> {
         let theta = cos.clamp(0.0, 1.0).acos();
         let t = ((theta - self.theta[0]) / (self.theta[1] - self.theta[0])).clamp(0.0, 1.0);
-        let a = edge(0, &self.bmc_const[0])?;
-        let b = edge(1, &self.bmc_const[1])?;
+        let a = edge(0, &plans[0])?;
+        let b = edge(1, &plans[1])?;
         Ok(a + (b - a) * t)
     }
 }
@@ -138,6 +151,7 @@ impl LobePlans {
                     sets.push(set);
                 }
                 let theta = [edge(b), edge(b + 1)];
+                let n1 = levels[0].len();
                 let build = |prior: &GpPrior<SeKernel, ConstantMean>, th: f64| {
                     BmcQuadrature::builder(prior.clone(), material.measure(th.cos())?)
                         .levels(sets.iter().cloned())
@@ -145,12 +159,14 @@ impl LobePlans {
                         .build()
                         .map(Arc::new)
                 };
+                let bmc_zero = [build(&priors.1, theta[0])?, build(&priors.1, theta[1])?];
                 Ok(LobeBin {
                     directions,
                     inv_pdf,
                     theta,
                     bmc_const: [build(&priors.0, theta[0])?, build(&priors.0, theta[1])?],
-                    bmc_zero: [build(&priors.1, theta[0])?, build(&priors.1, theta[1])?],
+                    posterior: PosteriorMean::new(&bmc_zero[0], n1)?,
+                    bmc_zero,
                 })
             })
             .collect::<adaptive_bmc::Result<Vec<_>>>()?;
