@@ -300,11 +300,12 @@ fn bmc_mis_hybrid_is_unbiased_given_level_one() {
                 bias[c] / stderr[c]
             );
         }
-        // The check has power: without the correction (or with a correction that missed the
-        // posterior mean's GP part) the estimate would be off by many standard errors.
+        // The check has power: the level-1 estimate alone (no correction) would be rejected by
+        // the per-channel 4σ criterion above, with a margin (a correction that missed the GP
+        // part would be off by the whole level-1 estimate).
         assert!(
-            (0..3).all(|c| level1_error[c] > 10.0 * stderr[c]),
-            "{}: level-1 error {level1_error} is within 10 standard errors {stderr}",
+            (0..3).any(|c| level1_error[c] > 5.0 * stderr[c]),
+            "{}: level-1 error {level1_error} is within 5 standard errors {stderr}",
             material.label()
         );
     }
