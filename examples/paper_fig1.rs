@@ -46,6 +46,7 @@ use common::reference::{load_or_render, ReferenceParams};
 use common::scene::{MaterialKind, Scene};
 use common::split_lights::SceneLights;
 use glam::DVec3;
+use rayon::prelude::*;
 
 type AnyResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -531,7 +532,12 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         reference.rms_stderr(Some(&surface)),
     );
     let t = Instant::now();
-    let env_fit = fit_sg_mixture(|d| map.lookup(d), &args.prior_fit())?;
+    // The two SG-mixture fits (map, split remainder) are independent: run them side by side.
+    let (env_fit, split) = rayon::join(
+        || fit_sg_mixture(|d| map.lookup(d), &args.prior_fit()),
+        || split_map(args, &name, &map, &scene).map_err(|e| e.to_string()),
+    );
+    let (env_fit, split) = (env_fit?, split?);
     eprintln!(
         "{name}: SG-mixture prior mean fitted ({} lobes, relative L2 {:.3}, sphere-integral error {:.1e}, {:.1} s)",
         env_fit.mixture.lobes().len(),
@@ -540,7 +546,6 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         t.elapsed().as_secs_f64()
     );
     let average = env_fit.average;
-    let split = split_map(args, &name, &map, &scene)?;
     report_light_error(&name, &split.split, &scene, &frame, &reference.radiance);
     Ok(MapContext {
         split,
@@ -790,14 +795,19 @@ fn fit_pair(
         PriorMeanArg::Average => MeanModel::Constant(env.average),
         PriorMeanArg::Gls => MeanModel::Gls,
     };
-    let h_const = fit(args, levels, &training, measure, const_mean)?;
-    let h_mix = fit(
-        args,
-        levels,
-        &training,
-        measure,
-        MeanModel::Mixture(env.mixture.clone()),
-    )?;
+    let (h_const, h_mix) = rayon::join(
+        || fit(args, levels, &training, measure, const_mean),
+        || {
+            fit(
+                args,
+                levels,
+                &training,
+                measure,
+                MeanModel::Mixture(env.mixture.clone()),
+            )
+        },
+    );
+    let (h_const, h_mix) = (h_const?, h_mix?);
     Ok((
         (
             h_const.prior(ConstantMean(env.average))?,
@@ -826,31 +836,55 @@ fn fit_lobe_priors(
     if args.lobe_fit == LobeFitArg::Shared {
         return Ok((shared.to_vec(), "as above".to_owned()));
     }
-    let f = |d: DVec3| env.map.lookup(d);
     let normals = fibonacci_sphere(256, 0.5);
-    let cos = std::f64::consts::FRAC_1_SQRT_2;
-    let mirror = DVec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+    // One independent fit per glossy material, in parallel; results in material order.
+    let per_material: Vec<std::result::Result<_, String>> = ctx
+        .scene
+        .materials
+        .par_iter()
+        .zip(shared)
+        .map(|(m, shared_pair)| {
+            let MaterialKind::Glossy { sharpness, albedo } = *m else {
+                return Ok((shared_pair.clone(), None));
+            };
+            lobe_pair(args, cfg, env, &normals, sharpness, albedo)
+                .map(|(pair, text)| (pair, Some(format!("{} {text}", m.label()))))
+                .map_err(|e| e.to_string())
+        })
+        .collect();
     let mut priors = Vec::new();
     let mut fitted = Vec::new();
-    for (m, shared_pair) in ctx.scene.materials.iter().zip(shared) {
-        let MaterialKind::Glossy { sharpness, albedo } = *m else {
-            priors.push(shared_pair.clone());
-            continue;
-        };
-        let warp = adaptive_bmc::warp::LobeWarp::vmf(mirror, sharpness)?;
-        let mut dirs = Vec::new();
-        for level in &cfg.levels {
-            let (set, _) = warp.warp_set(level, common::lobe::base_map(level))?;
-            dirs.extend_from_slice(set.directions());
-        }
-        let union = PointSet::from_directions(dirs, SampleDensity::Unknown)?;
-        let measure = VmfMaterial { sharpness, albedo }.measure(cos)?;
-        let samples = TrainingSet::from_fn(&union, &normals, f)?;
-        let (pair, text) = fit_pair(args, &cfg.level_sizes(), samples, &measure, env)?;
+    for r in per_material {
+        let (pair, text) = r?;
         priors.push(pair);
-        fitted.push(format!("{} {text}", m.label()));
+        fitted.extend(text);
     }
     Ok((priors, fitted.join(", ")))
+}
+
+/// [`fit_lobe_priors`] for one glossy material: its vMF warp and measure at a view 45° off the
+/// normal.
+fn lobe_pair(
+    args: &Args,
+    cfg: &Config,
+    env: &Environment,
+    normals: &[DVec3],
+    sharpness: f64,
+    albedo: f64,
+) -> AnyResult<(common::abmc::PriorPair, String)> {
+    let f = |d: DVec3| env.map.lookup(d);
+    let cos = std::f64::consts::FRAC_1_SQRT_2;
+    let mirror = DVec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+    let warp = adaptive_bmc::warp::LobeWarp::vmf(mirror, sharpness)?;
+    let mut dirs = Vec::new();
+    for level in &cfg.levels {
+        let (set, _) = warp.warp_set(level, common::lobe::base_map(level))?;
+        dirs.extend_from_slice(set.directions());
+    }
+    let union = PointSet::from_directions(dirs, SampleDensity::Unknown)?;
+    let measure = VmfMaterial { sharpness, albedo }.measure(cos)?;
+    let samples = TrainingSet::from_fn(&union, normals, f)?;
+    fit_pair(args, &cfg.level_sizes(), samples, &measure, env)
 }
 
 /// The plans of one configuration: on the whole map (the paper's rows) and on the remainder of
@@ -868,20 +902,32 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans,
         mixture: &ctx.split.env_fit.mixture,
         average: ctx.split.env_fit.average,
     };
-    let (priors, fitted) = fit_priors(args, ctx, cfg, &whole)?;
-    let (lobe_priors, lobe_fitted) = fit_lobe_priors(args, ctx, cfg, &whole, &priors)?;
-    let split = if ctx.split.split.is_empty() {
-        None
-    } else {
-        let (split_priors, split_fitted) = fit_priors(args, ctx, cfg, &rest)?;
-        let (split_lobe_priors, split_lobe_fitted) =
-            fit_lobe_priors(args, ctx, cfg, &rest, &split_priors)?;
-        Some((
-            split_priors,
-            split_lobe_priors,
-            format!("{split_fitted}; lobe rows on the remainder: {split_lobe_fitted}"),
-        ))
+    // The fits on the whole map and on the remainder are independent (the defaults' run time
+    // is mostly these fits, which are single-threaded inside the crate): run them side by side.
+    let fit_env = |env: &Environment| -> std::result::Result<_, String> {
+        let (priors, fitted) = fit_priors(args, ctx, cfg, env).map_err(|e| e.to_string())?;
+        let (lobe_priors, lobe_fitted) =
+            fit_lobe_priors(args, ctx, cfg, env, &priors).map_err(|e| e.to_string())?;
+        Ok((priors, fitted, lobe_priors, lobe_fitted))
     };
+    let (whole_fit, split) = rayon::join(
+        || fit_env(&whole),
+        || {
+            (!ctx.split.split.is_empty())
+                .then(|| fit_env(&rest))
+                .transpose()
+        },
+    );
+    let (priors, fitted, lobe_priors, lobe_fitted) = whole_fit?;
+    let split = split?.map(
+        |(split_priors, split_fitted, split_lobe_priors, split_lobe_fitted)| {
+            (
+                split_priors,
+                split_lobe_priors,
+                format!("{split_fitted}; lobe rows on the remainder: {split_lobe_fitted}"),
+            )
+        },
+    );
     let fit_seconds = t.elapsed().as_secs_f64();
     let mut plans = Plans::with_lobe_priors(&ctx.scene, &cfg.levels, &priors, &lobe_priors)?;
     plans.threshold = match args.threshold {
