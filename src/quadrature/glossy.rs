@@ -61,7 +61,7 @@
 
 use std::sync::{Arc, OnceLock};
 
-use glam::{DVec3, Vec3};
+use glam::{DVec3, Vec3, Vec4};
 
 use super::{BmcQuadrature, LevelWeights, ViewState};
 use crate::error::{Error, Result};
@@ -363,7 +363,7 @@ pub struct TableStats {
     pub bins_filled: usize,
     /// The worst unit-weight-norm bound measured at the probe midpoints.
     pub measured_error: f64,
-    /// Bytes held by the filled bins.
+    /// Bytes held by the filled bins and interval spans.
     pub bytes: usize,
 }
 
@@ -400,7 +400,52 @@ struct Table {
     intervals: usize,
     step: f64,
     nodes: Vec<OnceLock<Result<Node>>>,
+    /// Per interval, the f32 data of its (up to) four nodes interleaved ([`Span`]), built on
+    /// first use from the nodes (the f32 render path's tabulated mode).
+    spans: Vec<OnceLock<Result<Span>>>,
     measured_error: f64,
+}
+
+/// The f32 weights and offsets of the (up to) four nodes an interval interpolates from, in the
+/// order of [`Table::coefs_at`] (absent nodes zero): a shading point resolves one span instead of
+/// four nodes, and interpolating its weights is one pass over contiguous memory.
+#[derive(Debug)]
+struct Span {
+    levels: Vec<SpanLevel>,
+}
+
+#[derive(Debug)]
+struct SpanLevel {
+    /// Weights `4b..4b+4` of the four nodes: lane `i` of `w[b][k]` is node `k`'s weight `4b + i`
+    /// (the last block padded with zeros). `Vec4` is one SSE/NEON register, so a block is four
+    /// vector multiplies and three adds.
+    w: Vec<[Vec4; 4]>,
+    offsets: [Vec3; 4],
+}
+
+impl SpanLevel {
+    /// `out[..4·blocks] = Σ_k c_k w_k` (the interpolated f32 weights, `out` at least
+    /// `4 · w.len()` long) and returns `Σ_k c_k offset_k`: the same products and sums, in the
+    /// same order, as interpolating from the nodes.
+    #[inline]
+    fn interp(&self, [c0, c1, c2, c3]: [f32; 4], out: &mut [f32]) -> Vec3 {
+        let (out, _) = out.as_chunks_mut::<4>();
+        for (o, &[a, b, d, e]) in out.iter_mut().zip(&self.w) {
+            *o = (c0 * a + c1 * b + c2 * d + c3 * e).to_array();
+        }
+        let [o0, o1, o2, o3] = self.offsets;
+        o0 * c0 + o1 * c1 + o2 * c2 + o3 * c3
+    }
+}
+
+impl Span {
+    fn bytes(&self) -> usize {
+        self.levels
+            .iter()
+            .map(|l| l.w.len() * 64 + std::mem::size_of::<SpanLevel>())
+            .sum::<usize>()
+            + std::mem::size_of::<Span>()
+    }
 }
 
 impl Table {
@@ -409,6 +454,7 @@ impl Table {
             intervals,
             step: 1.0 / intervals as f64,
             nodes: (0..=intervals).map(|_| OnceLock::new()).collect(),
+            spans: (0..intervals).map(|_| OnceLock::new()).collect(),
             measured_error: f64::NAN,
         }
     }
@@ -424,17 +470,33 @@ impl Table {
         out
     }
 
-    /// Node indices and coefficients for the table coordinate `x` (unused slots have
-    /// coefficient 0).
+    /// The interval `j` and the position `u ∈ [0, 1]` in it of the table coordinate `x`.
     #[inline]
-    fn coefs(&self, x: f64, interp: Interpolation) -> [(usize, f64); 4] {
+    fn locate(&self, x: f64) -> (usize, f64) {
         let r = self.intervals;
         let t = (s_of(x) / self.step).clamp(0.0, r as f64);
         // `t ≥ 0`, so the truncating cast is the floor (without a call to `floor`).
         let j = (t as usize).min(r - 1);
-        let u = t - j as f64;
+        (j, t - j as f64)
+    }
+
+    /// The nodes interval `j` interpolates from (`None`: an unused slot, coefficient 0).
+    fn slots(&self, j: usize, interp: Interpolation) -> [Option<usize>; 4] {
+        let r = self.intervals;
         match interp {
-            Interpolation::Linear => [(j, 1.0 - u), (j + 1, u), (j, 0.0), (j, 0.0)],
+            Interpolation::Linear => [Some(j), Some(j + 1), None, None],
+            Interpolation::Cubic if j == 0 => [Some(0), Some(1), Some(2), None],
+            Interpolation::Cubic if j == r - 1 => [Some(r - 2), Some(r - 1), Some(r), None],
+            Interpolation::Cubic => [Some(j - 1), Some(j), Some(j + 1), Some(j + 2)],
+        }
+    }
+
+    /// The coefficients of the nodes of [`slots`](Self::slots) at position `u` in interval `j`.
+    #[inline]
+    fn coefs_at(&self, j: usize, u: f64, interp: Interpolation) -> [f64; 4] {
+        let r = self.intervals;
+        match interp {
+            Interpolation::Linear => [1.0 - u, u, 0.0, 0.0],
             Interpolation::Cubic => {
                 let (u2, u3) = (u * u, u * u * u);
                 let cm = 0.5 * (-u + 2.0 * u2 - u3);
@@ -443,25 +505,25 @@ impl Table {
                 let c2 = 0.5 * (-u2 + u3);
                 if j == 0 {
                     // Ghost p₋₁ = 3p₀ − 3p₁ + p₂.
-                    [
-                        (0, c0 + 3.0 * cm),
-                        (1, c1 - 3.0 * cm),
-                        (2, c2 + cm),
-                        (0, 0.0),
-                    ]
+                    [c0 + 3.0 * cm, c1 - 3.0 * cm, c2 + cm, 0.0]
                 } else if j == r - 1 {
                     // Ghost p_{r+1} = 3p_r − 3p_{r−1} + p_{r−2}.
-                    [
-                        (r - 2, cm + c2),
-                        (r - 1, c0 - 3.0 * c2),
-                        (r, c1 + 3.0 * c2),
-                        (r, 0.0),
-                    ]
+                    [cm + c2, c0 - 3.0 * c2, c1 + 3.0 * c2, 0.0]
                 } else {
-                    [(j - 1, cm), (j, c0), (j + 1, c1), (j + 2, c2)]
+                    [cm, c0, c1, c2]
                 }
             }
         }
+    }
+
+    /// Node indices and coefficients for the table coordinate `x` (unused slots have
+    /// coefficient 0).
+    #[inline]
+    fn coefs(&self, x: f64, interp: Interpolation) -> [(usize, f64); 4] {
+        let (j, u) = self.locate(x);
+        let slots = self.slots(j, interp);
+        let c = self.coefs_at(j, u, interp);
+        std::array::from_fn(|k| (slots[k].unwrap_or(j), c[k]))
     }
 
     fn filled(&self) -> usize {
@@ -474,7 +536,14 @@ impl Table {
             .filter_map(|n| n.get().and_then(|r| r.as_ref().ok()))
             .map(Node::bytes)
             .sum::<usize>()
+            + self
+                .spans
+                .iter()
+                .filter_map(|n| n.get().and_then(|r| r.as_ref().ok()))
+                .map(Span::bytes)
+                .sum::<usize>()
             + self.nodes.len() * std::mem::size_of::<OnceLock<Result<Node>>>()
+            + self.spans.len() * std::mem::size_of::<OnceLock<Result<Span>>>()
     }
 }
 
@@ -680,18 +749,16 @@ pub struct GlossyPlan {
 }
 
 /// What a shading point resolved to before sampling.
-struct Shade<'a> {
+struct Shade {
     frame: Frame,
     flip: bool,
     /// Rotation about the lobe axis: (axis, cos, sin).
     rot: Option<(DVec3, f64, f64)>,
-    /// Tabulated mode: nodes and coefficients.
-    nodes: [(Option<&'a Node>, f64); 4],
     /// The table coordinate of the view ([`x_of_cos`]).
     x: f64,
 }
 
-impl Shade<'_> {
+impl Shade {
     #[inline]
     fn local(&self, d: DVec3) -> DVec3 {
         let mut d = if self.flip {
@@ -829,6 +896,55 @@ impl GlossyPlan {
             .map_err(Clone::clone)
     }
 
+    /// The span of interval `j` (built on first use from its nodes, which are computed if needed).
+    #[inline]
+    fn span<'a>(&self, table: &'a Table, j: usize) -> Result<&'a Span> {
+        table.spans[j]
+            .get_or_init(|| self.make_span(table, j))
+            .as_ref()
+            .map_err(Clone::clone)
+    }
+
+    fn make_span(&self, table: &Table, j: usize) -> Result<Span> {
+        let mut nodes = [None; 4];
+        for (n, slot) in nodes.iter_mut().zip(table.slots(j, self.interpolation)) {
+            if let Some(i) = slot {
+                *n = Some(self.node(table, i)?);
+            }
+        }
+        let levels = (0..self.quadrature.num_levels())
+            .map(|l| {
+                let len = self.quadrature.level_end(l + 1);
+                let mut w = vec![[[0.0f32; 4]; 4]; len.div_ceil(4)];
+                let mut offsets = [Vec3::ZERO; 4];
+                for (k, n) in nodes.iter().enumerate() {
+                    if let Some(n) = n {
+                        let nl = &n.levels[l];
+                        offsets[k] = nl.offset32;
+                        for (i, &x) in nl.w32.iter().enumerate() {
+                            w[i / 4][k][i % 4] = x;
+                        }
+                    }
+                }
+                let w = w
+                    .iter()
+                    .map(|b: &[[f32; 4]; 4]| b.map(Vec4::from_array))
+                    .collect();
+                SpanLevel { w, offsets }
+            })
+            .collect();
+        Ok(Span { levels })
+    }
+
+    /// The span and the f32 coefficients of its nodes for the table coordinate `x`.
+    #[inline]
+    fn resolve_span(&self, x: f64) -> Result<(&Span, [f32; 4])> {
+        let table = self.table()?;
+        let (j, u) = table.locate(x);
+        let c = table.coefs_at(j, u, self.interpolation);
+        Ok((self.span(table, j)?, c.map(|c| c as f32)))
+    }
+
     /// The table, calibrated on first call (thread-safe; built once).
     #[inline]
     fn table(&self) -> Result<&Table> {
@@ -911,7 +1027,7 @@ impl GlossyPlan {
     /// Always inlined (into the render paths): the shade is built in place, not returned through
     /// a copy of its ≈ 200 bytes (issue 13 §2, ≈ 70 instructions per shading point).
     #[inline(always)]
-    fn shade(&self, normal: DVec3, view: DVec3) -> Result<(Shade<'_>, f64)> {
+    fn shade(&self, normal: DVec3, view: DVec3) -> Result<(Shade, f64)> {
         let (frame, cos) = canonical_frame_inline(normal, view)?;
         let cos = clamp_cos(cos);
         let x = x_of_cos(cos);
@@ -932,17 +1048,11 @@ impl GlossyPlan {
                 (false, Some((r, c, s)))
             }
         };
-        let nodes = if self.mode == GlossyMode::Tabulated {
-            self.resolve(self.table()?, x)?
-        } else {
-            [(None, 0.0); 4]
-        };
         Ok((
             Shade {
                 frame,
                 flip,
                 rot,
-                nodes,
                 x,
             },
             cos,
@@ -1083,6 +1193,11 @@ impl GlossyPlan {
         } = scratch;
         values.clear();
         let on_the_fly = self.mode == GlossyMode::OnTheFly;
+        let nodes = if on_the_fly {
+            [(None, 0.0); 4]
+        } else {
+            self.resolve(self.table()?, shade.x)?
+        };
         let dirs = q.directions();
         let levels = q.num_levels();
         let mut level = 1;
@@ -1115,9 +1230,8 @@ impl GlossyPlan {
                 };
                 Estimate::new(acc, DVec3::splat(variance.max(0.0))).with_clamped(variance < 0.0)
             } else {
-                interp_weights(&shade.nodes, level - 1, weights);
-                let mut acc: DVec3 = shade
-                    .nodes
+                interp_weights(&nodes, level - 1, weights);
+                let mut acc: DVec3 = nodes
                     .iter()
                     .filter_map(|(n, c)| n.map(|n| n.levels[level - 1].offset * *c))
                     .sum();
@@ -1125,7 +1239,7 @@ impl GlossyPlan {
                     acc += wi * y;
                 }
                 let variance = if self.with_variance {
-                    self.interp_variance(&shade.nodes, level - 1, None)
+                    self.interp_variance(&nodes, level - 1, None)
                 } else {
                     0.0
                 };
@@ -1149,7 +1263,7 @@ impl GlossyPlan {
     /// `values32[range]` and returns `Σ wᵢ yᵢ` over them (f64 or f32 by the weights).
     fn sample_f32(
         &self,
-        shade: &Shade<'_>,
+        shade: &Shade,
         range: std::ops::Range<usize>,
         radiance: &mut impl FnMut(Vec3) -> Vec3,
         values32: &mut [Vec3],
@@ -1250,6 +1364,11 @@ impl GlossyPlan {
             values32.resize(total, Vec3::ZERO);
         }
         let on_the_fly = self.mode == GlossyMode::OnTheFly;
+        let span = if on_the_fly {
+            None
+        } else {
+            Some(self.resolve_span(shade.x)?)
+        };
         let levels = q.num_levels();
         let mut level = 1;
         loop {
@@ -1275,10 +1394,16 @@ impl GlossyPlan {
                     .sum();
                 (w, mean_integral - f, Vec3::ZERO)
             } else {
-                if weights32.len() < end {
-                    weights32.resize(end, 0.0);
-                }
-                let offset = interp_weights_f32(&shade.nodes, l, weights32);
+                let offset = match span {
+                    Some((span, c)) => {
+                        let sl = &span.levels[l];
+                        if weights32.len() < 4 * sl.w.len() {
+                            weights32.resize(4 * sl.w.len(), 0.0);
+                        }
+                        sl.interp(c, weights32)
+                    }
+                    None => Vec3::ZERO,
+                };
                 (&[], DVec3::ZERO, offset)
             };
             // The samples of earlier levels (their weights change with the level) from the
@@ -1319,7 +1444,8 @@ impl GlossyPlan {
                 (acc64.as_vec3(), variance as f32)
             } else {
                 let variance = if self.with_variance {
-                    self.interp_variance(&shade.nodes, l, None)
+                    let nodes = self.resolve(self.table()?, shade.x)?;
+                    self.interp_variance(&nodes, l, None)
                 } else {
                     0.0
                 };
@@ -1415,45 +1541,75 @@ enum LevelWeights32<'a> {
     F32(&'a [f32]),
 }
 
-/// `out[..N_l] = Σ_k c_k w32_k` for level `l` in f32 (`out` holds at least `N_l` values; always
-/// four terms, absent nodes with `c = 0`, so that the loop vectorises); returns the interpolated
-/// offset.
-fn interp_weights_f32(nodes: &[(Option<&Node>, f64); 4], l: usize, out: &mut [f32]) -> Vec3 {
-    let Some(first) = nodes.iter().find_map(|(n, _)| *n) else {
-        return Vec3::ZERO;
-    };
-    let mut w = [&first.levels[l].w32[..]; 4];
-    let mut c = [0.0f32; 4];
-    let mut offset = Vec3::ZERO;
-    for ((wk, ck), (n, cf)) in w.iter_mut().zip(&mut c).zip(nodes) {
-        if let Some(n) = n {
-            let nl = &n.levels[l];
-            *wk = &nl.w32;
-            *ck = *cf as f32;
-            offset += nl.offset32 * *ck;
-        }
-    }
-    let n = w[0].len();
-    combine4(&mut out[..n], w, c);
-    offset
-}
-
-/// `out = Σ_k c_k w_k` over four slices at least as long as `out` (its own `&mut` argument, so
-/// the loop vectorises without run-time alias checks).
-fn combine4(out: &mut [f32], w: [&[f32]; 4], [c0, c1, c2, c3]: [f32; 4]) {
-    let n = out.len();
-    let [a, b, d, e] = w.map(|w| &w[..n]);
-    // Zipped iterators (no indexing): no panic path, so the vector loop needs no scalar
-    // remainder when `n` is a multiple of the vector width.
-    for ((((o, &a), &b), &d), &e) in out.iter_mut().zip(a).zip(b).zip(d).zip(e) {
-        *o = c0 * a + c1 * b + c2 * d + c3 * e;
-    }
-}
-
 #[allow(dead_code)]
 fn _assert_send_sync() {
     fn is<T: Send + Sync>() {}
     is::<GlossyPlan>();
     is::<GlossyScratch>();
     is::<GlossyPlanBuilder>();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prelude::*;
+
+    /// The span path interpolates exactly what the node path did before spans existed: for each
+    /// slot in order, `c_k` as f32 (0 for an absent node) times node `k`'s f32 weights, summed
+    /// left to right, and the offsets likewise. Compared with `==` (bit equality up to the sign
+    /// of zero) at the table ends, at nodes, and in between, for both interpolations, two levels
+    /// whose sizes are not multiples of 4.
+    #[test]
+    fn span_interpolation_equals_node_interpolation() {
+        let prior = GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), ConstantMean::grey(0.5));
+        let base = BmcQuadrature::builder(prior, SgMeasure::diffuse(1.0).unwrap())
+            .levels(
+                Sobol::new(HemisphereMap::Uniform)
+                    .levels(&[13, 10])
+                    .unwrap(),
+            )
+            .with_variance(false)
+            .build()
+            .unwrap();
+        let base = Arc::new(base);
+        for interp in [Interpolation::Cubic, Interpolation::Linear] {
+            let plan =
+                GlossyPlan::builder(base.clone(), Arc::new(PhongLobe::new(60.0, 1.0).unwrap()))
+                    .interpolation(interp)
+                    .table_intervals(8)
+                    .build()
+                    .unwrap();
+            let table = plan.table().unwrap();
+            let mut xs: Vec<f64> = (0..=8).map(|j| x_at(j as f64 / 8.0)).collect();
+            xs.extend((0..40).map(|i| (i as f64 + 0.37) / 40.0));
+            xs.extend([0.0, 1.0, 1e-9, 1.0 - 1e-12]);
+            for x in xs {
+                let nodes = plan.resolve(table, x).unwrap();
+                let (span, c) = plan.resolve_span(x).unwrap();
+                for l in 0..2 {
+                    let len = base.level_end(l + 1);
+                    let first = nodes.iter().find_map(|(n, _)| *n).unwrap();
+                    let mut w = [&first.levels[l].w32[..]; 4];
+                    let mut cr = [0.0f32; 4];
+                    let mut offset = Vec3::ZERO;
+                    for ((wk, ck), (n, cf)) in w.iter_mut().zip(&mut cr).zip(&nodes) {
+                        if let Some(n) = n {
+                            *wk = &n.levels[l].w32;
+                            *ck = *cf as f32;
+                            offset += n.levels[l].offset32 * *ck;
+                        }
+                    }
+                    let mut out = vec![f32::NAN; 4 * span.levels[l].w.len()];
+                    let got = span.levels[l].interp(c, &mut out);
+                    assert_eq!(got, offset, "{interp:?} x = {x} level {l}");
+                    for i in 0..len {
+                        let want =
+                            cr[0] * w[0][i] + cr[1] * w[1][i] + cr[2] * w[2][i] + cr[3] * w[3][i];
+                        assert_eq!(out[i], want, "{interp:?} x = {x} level {l} weight {i}");
+                    }
+                    assert!(out[len..].iter().all(|&v| v == 0.0));
+                }
+            }
+        }
+    }
 }
