@@ -21,7 +21,9 @@
 //!   stored on a grid over the view coordinate `x = √((1 − cos θ)/(1 − GRAZING_COS)) ∈ [0, 1]`
 //!   (`∝ sin(θ/2)`: one square root per shading point, no `acos`) and interpolated
 //!   (Catmull–Rom cubic by default, quadratic end conditions; or linear), so a shading point
-//!   costs `O(N)` — four multiply-adds per weight plus the dot product. The grid is uniform in
+//!   costs `O(N)` — four multiply-adds per weight plus the dot product (the f32 path reads them
+//!   from one per-interval copy of its four nodes' f32 weights, interleaved four to a vector
+//!   register and built on first use, so a point resolves one interval, not four nodes). The grid is uniform in
 //!   `s` with `x = (1+α)s − αs²`, α = 0.9 (19× finer in `x` at grazing than at normal incidence,
 //!   ≈ 14× in `θ`, where sharp lobes clipped by the horizon change fastest). Grid nodes (*bins*) are computed on first
 //!   use (one [`OnceLock`] per node, exact route, f64), so a scene builds only the bins its views
