@@ -156,29 +156,70 @@ impl InverseBlocks {
 /// dot product of the rows `i` and `j` already factored, in four independent accumulators so that
 /// it vectorises), without nalgebra's copies to and from a column-major matrix (the factor is
 /// the per-pixel solve of [`crate::visibility`]; `benches/visibility.rs` counts it).
+///
+/// Rows are factored [`ROW_BLOCK`] at a time: their entries left of the block's diagonal
+/// sub-block need only rows already finished, so the block's dot products with one such row run
+/// side by side and share its loads; each entry is still the same dot product, summed in the
+/// same order, so `L` is bit-for-bit that of the row-by-row loop.
 fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
     debug_assert_eq!(a.len(), n * n);
-    for i in 0..n {
-        for j in 0..=i {
-            let s = dot(&a[i * n..i * n + j], &a[j * n..j * n + j]);
-            let v = a[i * n + j] - s;
-            if i == j {
-                if !(v > 0.0 && v.is_finite()) {
-                    return false;
+    let mut i0 = 0;
+    while i0 < n {
+        let rows = ROW_BLOCK.min(n - i0);
+        let (done, block) = a.split_at_mut(i0 * n);
+        if rows == ROW_BLOCK {
+            for j in 0..i0 {
+                let (row_j, l_jj) = (&done[j * n..j * n + j], done[j * n + j]);
+                let s = dot_rows(block, n, row_j);
+                for (k, s) in s.iter().enumerate() {
+                    let l = (block[k * n + j] - s) / l_jj;
+                    if !l.is_finite() {
+                        return false;
+                    }
+                    block[k * n + j] = l;
                 }
-                a[i * n + i] = v.sqrt();
-            } else {
-                let l = v / a[j * n + j];
-                if !l.is_finite() {
-                    return false;
+            }
+        } else {
+            for k in 0..rows {
+                for j in 0..i0 {
+                    let s = dot(&block[k * n..k * n + j], &done[j * n..j * n + j]);
+                    let l = (block[k * n + j] - s) / done[j * n + j];
+                    if !l.is_finite() {
+                        return false;
+                    }
+                    block[k * n + j] = l;
                 }
-                a[i * n + j] = l;
             }
         }
-        a[i * n + i + 1..(i + 1) * n].fill(0.0);
+        // The diagonal sub-block, row by row.
+        for k in 0..rows {
+            let i = i0 + k;
+            for j in i0..=i {
+                let kj = j - i0;
+                let s = dot(&block[k * n..k * n + j], &block[kj * n..kj * n + j]);
+                let v = block[k * n + j] - s;
+                if i == j {
+                    if !(v > 0.0 && v.is_finite()) {
+                        return false;
+                    }
+                    block[k * n + j] = v.sqrt();
+                } else {
+                    let l = v / block[kj * n + j];
+                    if !l.is_finite() {
+                        return false;
+                    }
+                    block[k * n + j] = l;
+                }
+            }
+            block[k * n + i + 1..(k + 1) * n].fill(0.0);
+        }
+        i0 += rows;
     }
     true
 }
+
+/// Rows factored together by [`cholesky_in_place`].
+const ROW_BLOCK: usize = 4;
 
 /// `Σ_k a_k b_k` in four independent accumulators (equal lengths).
 #[inline]
@@ -193,6 +234,39 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     }
     let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// [`dot`] of the first `b.len()` entries of each of the four rows of `rows` (row-major, `n`
+/// wide) with `b`, side by side (one load of `b` per four products): each result is bit for bit
+/// `dot(row, b)`.
+#[inline]
+fn dot_rows(rows: &[f64], n: usize, b: &[f64]) -> [f64; ROW_BLOCK] {
+    let m = b.len();
+    let (r0, r1, r2, r3) = (
+        &rows[..m],
+        &rows[n..n + m],
+        &rows[2 * n..2 * n + m],
+        &rows[3 * n..3 * n + m],
+    );
+    let (cb, tb) = b.as_chunks::<4>();
+    let ((c0, t0), (c1, t1), (c2, t2), (c3, t3)) = (
+        r0.as_chunks::<4>(),
+        r1.as_chunks::<4>(),
+        r2.as_chunks::<4>(),
+        r3.as_chunks::<4>(),
+    );
+    let (mut a0, mut a1, mut a2, mut a3) = ([0.0f64; 4], [0.0f64; 4], [0.0f64; 4], [0.0f64; 4]);
+    for ((((y, x0), x1), x2), x3) in cb.iter().zip(c0).zip(c1).zip(c2).zip(c3) {
+        for k in 0..4 {
+            a0[k] += x0[k] * y[k];
+            a1[k] += x1[k] * y[k];
+            a2[k] += x2[k] * y[k];
+            a3[k] += x3[k] * y[k];
+        }
+    }
+    let tail = |t: &[f64]| -> f64 { t.iter().zip(tb).map(|(x, y)| x * y).sum() };
+    let total = |a: [f64; 4], t: &[f64]| (a[0] + a[1]) + (a[2] + a[3]) + tail(t);
+    [total(a0, t0), total(a1, t1), total(a2, t2), total(a3, t3)]
 }
 
 impl LowerFactor {
@@ -472,7 +546,7 @@ mod tests {
     /// diagonal added), entry by entry, and a failure on an indefinite matrix.
     #[test]
     fn in_place_cholesky_matches_nalgebra() {
-        for n in [1usize, 2, 3, 7, 40, 81] {
+        for n in [1usize, 2, 3, 4, 5, 7, 8, 9, 13, 40, 81] {
             let x: Vec<DVec3> = (0..n)
                 .map(|i| {
                     let t = i as f64 * 2.399_963;
@@ -500,6 +574,26 @@ mod tests {
                     assert!(d < 1e-12, "n = {n}, L[{i},{j}] off by {d}");
                 }
             }
+            // Bit for bit the row-by-row loop (the blocked rows change no sum's order).
+            let mut rowwise = a.clone();
+            for i in 0..n {
+                for j in 0..=i {
+                    let s = dot(&rowwise[i * n..i * n + j], &rowwise[j * n..j * n + j]);
+                    let v = rowwise[i * n + j] - s;
+                    rowwise[i * n + j] = if i == j {
+                        v.sqrt()
+                    } else {
+                        v / rowwise[j * n + j]
+                    };
+                }
+                rowwise[i * n + i + 1..(i + 1) * n].fill(0.0);
+            }
+            assert!(
+                l.iter()
+                    .zip(&rowwise)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "n = {n}: blocked factor differs from the row-by-row loop"
+            );
         }
         let mut indefinite = vec![1.0, 2.0, 2.0, 1.0];
         assert!(!cholesky_in_place(&mut indefinite, 2));
