@@ -103,11 +103,13 @@ const INV_BLOCK: usize = 8;
 /// serves every level.
 #[derive(Clone, Debug, Default)]
 struct InverseBlocks {
+    /// The order of `M`.
+    n: usize,
     data: Vec<f64>,
-    /// The same blocks with the eight rows of a block one after the other (row `k` of block `b`
-    /// = `M[8b+k, ..8(b+1)]`), for `Mᵀ ẑ`: each column's eight products then come from
-    /// contiguous runs, two columns per vector.
-    rows: Vec<f64>,
+    /// `Mᵀ` in the same layout, for `Mᵀ ẑ`: column block `c` (columns `8c..8c+8`) holds, for
+    /// each row `i` from `8c` to `n`, the eight entries `M[i, 8c..8c+8]` contiguously (zeros
+    /// above the diagonal), so that the eight sums of a column block stay in registers.
+    cols: Vec<f64>,
 }
 
 impl InverseBlocks {
@@ -137,16 +139,16 @@ impl InverseBlocks {
                 }
             }
         }
-        let mut rows = Vec::with_capacity(data.len());
-        for b in 0..blocks {
-            for k in 0..INV_BLOCK {
-                let i = b * INV_BLOCK + k;
-                for j in 0..(b + 1) * INV_BLOCK {
-                    rows.push(if i < n && j <= i { m[i * n + j] } else { 0.0 });
+        let mut cols = Vec::with_capacity(data.len());
+        for c in 0..blocks {
+            for i in c * INV_BLOCK..n {
+                for k in 0..INV_BLOCK {
+                    let j = c * INV_BLOCK + k;
+                    cols.push(if j < n && j <= i { m[i * n + j] } else { 0.0 });
                 }
             }
         }
-        Self { data, rows }
+        Self { n, data, cols }
     }
 }
 
@@ -378,36 +380,34 @@ impl InverseBlocks {
                     acc[k] += col[k] * zj;
                 }
             }
-            for i in rows.start.max(start)..rows.end {
-                out[i] = acc[i - rows.start];
-            }
+            let lo = rows.start.max(start);
+            out[lo..rows.end].copy_from_slice(&acc[lo - rows.start..rows.len()]);
         }
     }
 
-    /// `w = Mᵀ ẑ` over the leading `m = zhat.len()` rows and columns, block by block:
-    /// `w_j += Σ_k M[8b+k, j] ẑ_{8b+k}` with the block's rows contiguous in `j`.
+    /// `w = Mᵀ ẑ` over the leading `m = zhat.len()` rows and columns, column block by column
+    /// block: `w[8c..8c+8] = Σ_{8c ≤ i < m} M[i, 8c..8c+8] ẑ_i`, eight independent
+    /// accumulators in registers (the same products, summed in the same order of `i`, as the
+    /// row-block traversal this replaces; only exact zeros are left out).
     fn mul_transposed(&self, zhat: &[f64], w: &mut Vec<f64>) {
         let m = zhat.len();
         w.clear();
         w.resize(m, 0.0);
+        let n = self.n;
         let mut start = 0;
-        for b in 0..m.div_ceil(INV_BLOCK) {
-            let width = (b + 1) * INV_BLOCK;
-            let block = &self.rows[start..start + INV_BLOCK * width];
-            start += INV_BLOCK * width;
-            let mut zb = [0.0f64; INV_BLOCK];
-            let rows = b * INV_BLOCK..width.min(m);
-            zb[..rows.len()].copy_from_slice(&zhat[rows]);
-            let cols = width.min(m);
-            let r: [&[f64]; INV_BLOCK] =
-                std::array::from_fn(|k| &block[k * width..k * width + cols]);
-            for (j, wj) in w[..cols].iter_mut().enumerate() {
-                let mut a = *wj;
+        for c in 0..m.div_ceil(INV_BLOCK) {
+            let first = c * INV_BLOCK;
+            let len = (n - first) * INV_BLOCK;
+            let (block, _) = self.cols[start..start + len].as_chunks::<INV_BLOCK>();
+            start += len;
+            let mut acc = [0.0f64; INV_BLOCK];
+            for (row, &z) in block.iter().zip(&zhat[first..]) {
                 for k in 0..INV_BLOCK {
-                    a += r[k][j] * zb[k];
+                    acc[k] += row[k] * z;
                 }
-                *wj = a;
             }
+            let end = (first + INV_BLOCK).min(m);
+            w[first..end].copy_from_slice(&acc[..end - first]);
         }
     }
 
@@ -439,6 +439,65 @@ impl InverseBlocks {
             }
         }
         norm2
+    }
+}
+
+#[cfg(test)]
+mod inverse_blocks_tests {
+    use super::*;
+
+    /// `Mᵀ ẑ` by the column blocks against the plain sum over the row-block layout in increasing
+    /// row order (what the row-block traversal computed), with `==`, and against the backward
+    /// substitution `Lᵀ w = ẑ`, for orders around the block size and every leading block size.
+    #[test]
+    fn unwhiten_matches_row_order_sum_and_backward_substitution() {
+        for n in [1usize, 5, 8, 9, 16, 23, 40, 81] {
+            let x: Vec<DVec3> = (0..n)
+                .map(|i| {
+                    let t = i as f64 * 2.399_963;
+                    let z = 1.0 - (i as f64 + 0.5) / n as f64;
+                    let r = (1.0 - z * z).sqrt();
+                    DVec3::new(r * t.cos(), r * t.sin(), z)
+                })
+                .collect();
+            let mut gram = vec![0.0; n * n];
+            for i in 0..n {
+                for j in 0..n {
+                    gram[i * n + j] = (3.0 * (x[i].dot(x[j]) - 1.0)).exp();
+                }
+            }
+            let (l, _) = LowerFactor::factor(&gram, n, 1e-8, 1.0, &JitterPolicy::none()).unwrap();
+            let inv = l.inverse();
+            // M[i, j] from the row-block layout (which stores columns j < 8(b+1) only).
+            let entry = |i: usize, j: usize| {
+                let b = i / INV_BLOCK;
+                if j >= (b + 1) * INV_BLOCK {
+                    return 0.0;
+                }
+                inv.data[INV_BLOCK * INV_BLOCK * b * (b + 1) / 2 + j * INV_BLOCK + i % INV_BLOCK]
+            };
+            for m in 1..=n {
+                let zhat: Vec<f64> = (0..m).map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0).collect();
+                let mut w = Vec::new();
+                l.unwhiten(&zhat, &mut w);
+                let mut back = zhat.clone();
+                l.backward(&mut back);
+                let scale = back.iter().map(|v| v.abs()).fold(0.0, f64::max);
+                for j in 0..m {
+                    let mut want = 0.0;
+                    for (i, &z) in zhat.iter().enumerate() {
+                        want += entry(i, j) * z;
+                    }
+                    assert!(
+                        (w[j] - back[j]).abs() <= 1e-9 * scale,
+                        "n = {n}, m = {m}, w[{j}] {} back {} want {want}",
+                        w[j],
+                        back[j]
+                    );
+                    assert_eq!(w[j], want, "n = {n}, m = {m}, w[{j}]");
+                }
+            }
+        }
     }
 }
 
