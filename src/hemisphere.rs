@@ -493,6 +493,35 @@ fn smooth_erf(x: f64) -> f64 {
     e.copysign(x)
 }
 
+/// `log10 x` for the fast route's table coordinate, without a libm call (≈ 35 instructions
+/// instead of ≈ 90): `x = 2^e m` with `m ∈ [√½, √2)`, `ln m = 2 atanh s`, `s = (m − 1)/(m + 1)`,
+/// `|s| ≤ 0.1716`, by its series to `s¹⁹` (truncation < 1e-16 relative). Within a few ulp of
+/// `log10` for positive normal `x` (≤ 4e-15 absolute over the table range, where it matters only
+/// through the Chebyshev coordinate: the residual's slope is O(1), far below the table's 1e-12);
+/// zero, subnormals and infinity give values far outside the table range, which the caller sends
+/// to the exact route.
+#[inline]
+fn log10_table(x: f64) -> f64 {
+    let bits = x.to_bits();
+    let mut e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let mut m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    if m > std::f64::consts::SQRT_2 {
+        m *= 0.5;
+        e += 1;
+    }
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let p = 1.0 / 3.0
+        + s2 * (1.0 / 5.0
+            + s2 * (1.0 / 7.0
+                + s2 * (1.0 / 9.0
+                    + s2 * (1.0 / 11.0
+                        + s2 * (1.0 / 13.0
+                            + s2 * (1.0 / 15.0 + s2 * (1.0 / 17.0 + s2 * (1.0 / 19.0))))))));
+    let ln_m = 2.0 * s + 2.0 * s * s2 * p;
+    e as f64 * std::f64::consts::LOG10_2 + ln_m * std::f64::consts::LOG10_E
+}
+
 /// Tokuyoshi's scale `sT(λ) = λ √((λ/2 + A)/(λ² + Bλ + C))`, overflow-free.
 #[inline]
 fn tokuyoshi_scale(lambda: f64) -> f64 {
@@ -772,7 +801,7 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
             return v;
         }
     }
-    let l = lambda.log10();
+    let l = log10_table(lambda);
     if !(TABLE_L_MIN..TABLE_L_MAX).contains(&l) {
         let kernel = if cosine {
             Kernel::Cosine
@@ -795,7 +824,36 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::smooth_erf;
+    use super::{log10_table, smooth_erf};
+
+    /// The table coordinate's `log10` against libm's over the table range and beyond (dense in
+    /// the mantissa, every octave): within 4e-15 absolute; far outside the range for 0,
+    /// subnormals and infinity.
+    #[test]
+    fn log10_table_matches_libm() {
+        let mut worst: f64 = 0.0;
+        let mut x = 1e-4;
+        while x < 1e9 {
+            worst = worst.max((log10_table(x) - x.log10()).abs());
+            x *= 1.000_37;
+        }
+        for &x in &[
+            1e-3,
+            1e8,
+            1.0,
+            2.0,
+            std::f64::consts::SQRT_2,
+            0.999_999_999_999,
+            7.0e7,
+        ] {
+            worst = worst.max((log10_table(x) - f64::log10(x)).abs());
+        }
+        assert!(worst < 4e-15, "{worst:e}");
+        for x in [0.0, 1e-310, f64::INFINITY] {
+            let l = log10_table(x);
+            assert!(!(-3.0..8.0).contains(&l), "{x}: {l}");
+        }
+    }
 
     #[test]
     fn smooth_erf_is_close_to_erf_odd_and_cancellation_free() {
