@@ -139,7 +139,7 @@ pub enum Route {
     /// of 16, 40, 80 and 10 + 70 points, cond Q up to 7.3e7, diffuse, an unnormalised glossy
     /// SG and Phong m = 10…1000 up to 85° views; plus the on-the-fly glossy path over both levels
     /// and views to grazing): the estimate with the fast route differs from the exact route's
-    /// by at most **4.1e-9** relative (plans) and **1.2e-8** (on-the-fly glossy); the tests
+    /// by at most **4.0e-9** relative (plans) and **1.4e-8** (on-the-fly glossy); the tests
     /// assert 1e-6. Variances `V_l = V0 − |ẑ|²` agree to 4e-10 relative at `V_l/V0 ≈ 1e-6`.
     Fast,
 }

@@ -41,7 +41,7 @@
 //! automatic grid chose 128 intervals for all three (probe bound 1.6e-6, 3.1e-5, 6.5e-5); the
 //! worst relative difference of the tabulated estimate from the exact-route on-the-fly estimate
 //! was **5.1e-6** (4.2e-6 on the earlier grid uniform in `θ`). The default on-the-fly path ([`Route::Fast`]) differs from the exact route
-//! by at most 1.2e-8 relative (`tests/fast_route_estimates.rs`, ℓ up to 2.46 with cond Q ≈ 7e7,
+//! by at most 1.4e-8 relative (`tests/fast_route_estimates.rs`, ℓ up to 2.46 with cond Q ≈ 7e7,
 //! m = 10…1000, views to grazing, both levels). The f32 render path ([`GlossyPlan::render_f32`], both modes) differs from
 //! the f64 path by at most **1.0e-6** relative (`f32_path_matches_f64`).
 //!
