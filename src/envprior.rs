@@ -197,6 +197,71 @@ struct Design<'a> {
     /// Cached right-hand sides `Σ Ω f g_j`.
     h: Vec<DVec3>,
     cap: usize,
+    /// The whole-sphere energy constraint (always present), kept up to date by `push`/`set`.
+    sphere: Constraint,
+    /// From this lobe on every lobe is narrow and carries a cap constraint (`usize::MAX` until
+    /// [`Design::start_narrow`]).
+    narrow_from: usize,
+    /// The cap constraint of each narrow lobe (`caps[j − narrow_from]`).
+    caps: Vec<Constraint>,
+}
+
+/// One energy constraint `Σ_k x_k ∫_C g_k = ∫_C f` over a set `C` of cells: its cells (in cell
+/// order), `area = Σ_C Ω`, `b = Σ_C Ω f` and `a_k = Σ_C Ω g_k` per column, every sum taken in
+/// cell order (so the cached rows are bit for bit the rows a full pass over the grid gives).
+#[derive(Clone, Debug)]
+struct Constraint {
+    /// The cells of `C` in increasing order; `None`: every cell (the whole sphere).
+    cells: Option<Vec<u32>>,
+    area: f64,
+    b: DVec3,
+    a: Vec<f64>,
+}
+
+impl Constraint {
+    fn new(grid: &SphereGrid, cells: Option<Vec<u32>>) -> Self {
+        let mut area = 0.0;
+        let mut b = DVec3::ZERO;
+        let mut add = |m: usize| {
+            let w = grid.solid_angles[m];
+            area += w;
+            b += grid.values[m] * w;
+        };
+        match &cells {
+            Some(c) => c.iter().for_each(|&m| add(m as usize)),
+            None => (0..grid.directions.len()).for_each(add),
+        }
+        Self {
+            cells,
+            area,
+            b,
+            a: Vec::new(),
+        }
+    }
+
+    /// `Σ_C Ω g` for a column `col` with support `supp`, in cell order. Cells outside the
+    /// support add exactly zero, so the whole sphere sums the support only.
+    fn row_entry(&self, grid: &SphereGrid, col: &[f64], supp: &[u32]) -> f64 {
+        let w = &grid.solid_angles;
+        let mut acc = 0.0;
+        for &m in self.cells.as_deref().unwrap_or(supp) {
+            let m = m as usize;
+            acc += w[m] * col[m];
+        }
+        acc
+    }
+}
+
+/// A [`Design::snapshot`] of one lobe.
+struct LobeState {
+    shape: (DVec3, f64),
+    col: Vec<f64>,
+    supp: Vec<u32>,
+    g_row: Vec<f64>,
+    h: DVec3,
+    /// Entry `j` of the sphere's and then every cap's constraint row.
+    a: Vec<f64>,
+    cap: Option<Constraint>,
 }
 
 fn lobe_column(grid: &SphereGrid, axis: DVec3, lam: f64) -> (Vec<f64>, Vec<u32>) {
@@ -212,6 +277,18 @@ fn lobe_column(grid: &SphereGrid, axis: DVec3, lam: f64) -> (Vec<f64>, Vec<u32>)
     (col, supp)
 }
 
+/// The cells of the cap constraint of a narrow lobe: within `max(3/√λ, 2 cells)` of its axis.
+fn cap_cells(grid: &SphereGrid, axis: DVec3, lam: f64) -> Vec<u32> {
+    let cell = std::f64::consts::PI / grid.height as f64;
+    let rho = (3.0 / lam.sqrt()).max(2.0 * cell);
+    grid.directions
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| !((**d - axis).length() >= rho))
+        .map(|(m, _)| m as u32)
+        .collect()
+}
+
 impl<'a> Design<'a> {
     fn new(grid: &'a SphereGrid, cap: usize) -> Self {
         Self {
@@ -222,7 +299,14 @@ impl<'a> Design<'a> {
             g: vec![0.0; cap * cap],
             h: vec![DVec3::ZERO; cap],
             cap,
+            sphere: Constraint::new(grid, None),
+            narrow_from: usize::MAX,
+            caps: Vec::new(),
         }
+    }
+    /// Every lobe pushed from now on is narrow and gets a cap constraint.
+    fn start_narrow(&mut self) {
+        self.narrow_from = self.shapes.len();
     }
     fn refresh(&mut self, j: usize) {
         for k in 0..self.shapes.len() {
@@ -232,12 +316,43 @@ impl<'a> Design<'a> {
         }
         self.h[j] = self.rhs_entry(j);
     }
+    /// The constraint rows' entries of column `j` (just set), and the cap of lobe `j` if it is
+    /// narrow (its shape just changed).
+    fn refresh_constraints(&mut self, j: usize) {
+        let (grid, col, supp) = (self.grid, &self.cols[j], &self.supp[j]);
+        for c in std::iter::once(&mut self.sphere).chain(self.caps.iter_mut()) {
+            let v = c.row_entry(grid, col, supp);
+            if j < c.a.len() {
+                c.a[j] = v;
+            } else {
+                c.a.push(v);
+            }
+        }
+        if j >= self.narrow_from {
+            let (axis, lam) = self.shapes[j];
+            let mut cap = Constraint::new(grid, Some(cap_cells(grid, axis, lam)));
+            cap.a = self
+                .cols
+                .iter()
+                .zip(&self.supp)
+                .map(|(col, supp)| cap.row_entry(grid, col, supp))
+                .collect();
+            let i = j - self.narrow_from;
+            if i < self.caps.len() {
+                self.caps[i] = cap;
+            } else {
+                self.caps.push(cap);
+            }
+        }
+    }
     fn push(&mut self, axis: DVec3, lam: f64) {
         let (c, s) = lobe_column(self.grid, axis, lam);
         self.shapes.push((axis, lam));
         self.cols.push(c);
         self.supp.push(s);
-        self.refresh(self.shapes.len() - 1);
+        let j = self.shapes.len() - 1;
+        self.refresh(j);
+        self.refresh_constraints(j);
     }
     fn set(&mut self, j: usize, axis: DVec3, lam: f64) {
         let (c, s) = lobe_column(self.grid, axis, lam);
@@ -245,40 +360,54 @@ impl<'a> Design<'a> {
         self.cols[j] = c;
         self.supp[j] = s;
         self.refresh(j);
+        self.refresh_constraints(j);
     }
-    /// Energy constraints: for the whole sphere and for a cap around every narrow lobe (from
-    /// `first_narrow`), `Σ_k x_k ∫_C g_k = ∫_C f`, as heavily weighted extra rows `(a, b, w)`.
-    fn constraints(&self, first_narrow: usize) -> Vec<(Vec<f64>, DVec3, f64)> {
-        let grid = self.grid;
+    /// Everything the design holds about lobe `j` (its column, Gram row, right-hand side and
+    /// constraint entries, its cap), for [`restore`](Self::restore) while no other lobe changes.
+    fn snapshot(&self, j: usize) -> LobeState {
         let k = self.shapes.len();
-        let mut out = Vec::new();
-        let mut caps: Vec<Option<(DVec3, f64)>> = vec![None];
-        let cell = std::f64::consts::PI / grid.height as f64;
-        for &(axis, lam) in &self.shapes[first_narrow.min(k)..] {
-            caps.push(Some((axis, (3.0 / lam.sqrt()).max(2.0 * cell))));
+        LobeState {
+            shape: self.shapes[j],
+            col: self.cols[j].clone(),
+            supp: self.supp[j].clone(),
+            g_row: self.g[j * self.cap..j * self.cap + k].to_vec(),
+            h: self.h[j],
+            a: std::iter::once(&self.sphere)
+                .chain(&self.caps)
+                .map(|c| c.a[j])
+                .collect(),
+            cap: (j >= self.narrow_from).then(|| self.caps[j - self.narrow_from].clone()),
         }
-        for cap in caps {
-            let mut a = vec![0.0; k];
-            let mut b = DVec3::ZERO;
-            let mut area = 0.0;
-            for (m, d) in grid.directions.iter().enumerate() {
-                if let Some((axis, rho)) = cap {
-                    if (*d - axis).length() >= rho {
-                        continue;
-                    }
-                }
-                let w = grid.solid_angles[m];
-                area += w;
-                b += grid.values[m] * w;
-                for (aj, col) in a.iter_mut().zip(&self.cols) {
-                    *aj += w * col[m];
-                }
-            }
-            if area > 0.0 {
-                out.push((a, b, 1000.0 / area));
-            }
+    }
+    /// Puts back a [`snapshot`](Self::snapshot) of lobe `j`: the same state as `set` with its
+    /// shape (every value is a function of the shapes only).
+    fn restore(&mut self, j: usize, s: LobeState) {
+        for (k, &v) in s.g_row.iter().enumerate() {
+            self.g[j * self.cap + k] = v;
+            self.g[k * self.cap + j] = v;
         }
-        out
+        self.h[j] = s.h;
+        for (c, v) in std::iter::once(&mut self.sphere)
+            .chain(self.caps.iter_mut())
+            .zip(s.a)
+        {
+            c.a[j] = v;
+        }
+        if let Some(cap) = s.cap {
+            self.caps[j - self.narrow_from] = cap;
+        }
+        self.shapes[j] = s.shape;
+        self.cols[j] = s.col;
+        self.supp[j] = s.supp;
+    }
+    /// Energy constraints: for the whole sphere and for a cap around every narrow lobe,
+    /// `Σ_k x_k ∫_C g_k = ∫_C f`, as heavily weighted extra rows `(a, b, w)` (empty caps are
+    /// skipped).
+    fn constraints(&self) -> impl Iterator<Item = (&[f64], DVec3, f64)> {
+        std::iter::once(&self.sphere)
+            .chain(&self.caps)
+            .filter(|c| c.area > 0.0)
+            .map(|c| (c.a.as_slice(), c.b, 1000.0 / c.area))
     }
     fn gram_entry(&self, j: usize, k: usize) -> f64 {
         let (a, b) = if self.supp[j].len() <= self.supp[k].len() {
@@ -370,7 +499,7 @@ fn nnls(g: &[f64], h: &[f64], k: usize) -> Vec<f64> {
 /// Amplitudes by NNLS per channel (grid least squares plus the energy constraints of
 /// [`Design::constraints`]); returns them, the augmented objective and the plain grid
 /// `Σ Ω |f − mix|²`.
-fn solve_amplitudes(d: &Design<'_>, total_sq: f64, first_narrow: usize) -> (Vec<DVec3>, f64, f64) {
+fn solve_amplitudes(d: &Design<'_>, total_sq: f64) -> (Vec<DVec3>, f64, f64) {
     let k = d.shapes.len();
     let g0: Vec<f64> = (0..k * k)
         .map(|ij| d.g[(ij / k) * d.cap + ij % k])
@@ -379,7 +508,7 @@ fn solve_amplitudes(d: &Design<'_>, total_sq: f64, first_narrow: usize) -> (Vec<
     let mut g = g0.clone();
     let mut h = h0.clone();
     let mut aug_const = 0.0;
-    for (a, b, w) in d.constraints(first_narrow) {
+    for (a, b, w) in d.constraints() {
         for i in 0..k {
             h[i] += b * (w * a[i]);
             for j in 0..k {
@@ -503,14 +632,28 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> Result<EnvFit>
     }
     .min(lam_max);
     let first_narrow = d.shapes.len();
-    let (mut amps, mut obj, mut sse) = solve_amplitudes(&d, total_sq, first_narrow);
+    d.start_narrow();
+    let (mut amps, mut obj, mut sse) = solve_amplitudes(&d, total_sq);
     for _ in 0..options.narrow_lobes {
         // Residual luminance at the cells.
-        let res: Vec<f64> = (0..grid.values.len())
-            .map(|m| {
-                let mix: DVec3 = d.cols.iter().zip(&amps).map(|(c, a)| *a * c[m]).sum();
-                luminance(grid.values[m] - mix)
-            })
+        // The mixture at the cells, summed lobe by lobe in lobe order: every cell gets the same
+        // additions as `Σ_j a_j g_j(m)` in that order, without the exact zeros (cells outside a
+        // lobe's support, lobes with zero amplitude).
+        let mut mix = vec![DVec3::ZERO; grid.values.len()];
+        for ((col, supp), a) in d.cols.iter().zip(&d.supp).zip(&amps) {
+            if *a == DVec3::ZERO {
+                continue;
+            }
+            for &m in supp {
+                let m = m as usize;
+                mix[m] += *a * col[m];
+            }
+        }
+        let res: Vec<f64> = grid
+            .values
+            .iter()
+            .zip(&mix)
+            .map(|(v, x)| luminance(*v - *x))
             .collect();
         let Some((peak, &vp)) = res.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
             break;
@@ -539,7 +682,7 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> Result<EnvFit>
         }
         let lam = lam.clamp(lam_min_narrow, lam_max);
         d.push(axis, lam);
-        let (a, o, s) = solve_amplitudes(&d, total_sq, first_narrow);
+        let (a, o, s) = solve_amplitudes(&d, total_sq);
         amps = a;
         obj = o;
         sse = s;
@@ -549,6 +692,8 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> Result<EnvFit>
         for j in first_narrow..d.shapes.len() {
             let (axis, lam0) = d.shapes[j];
             let mut best = (obj, lam0, amps.clone(), sse);
+            // The best lobe state so far, restored at the end instead of recomputed.
+            let mut best_state = d.snapshot(j);
             for fct in [
                 0.5,
                 std::f64::consts::FRAC_1_SQRT_2,
@@ -560,12 +705,14 @@ pub fn fit_on_grid(grid: &SphereGrid, options: &EnvFitOptions) -> Result<EnvFit>
                     continue;
                 }
                 d.set(j, axis, lam);
-                let (a, o, s) = solve_amplitudes(&d, total_sq, first_narrow);
+                let (a, o, s) = solve_amplitudes(&d, total_sq);
                 if o < best.0 {
                     best = (o, lam, a, s);
+                    best_state = d.snapshot(j);
                 }
             }
-            d.set(j, axis, best.1);
+            debug_assert_eq!(best_state.shape, (axis, best.1));
+            d.restore(j, best_state);
             obj = best.0;
             amps = best.2;
             sse = best.3;
