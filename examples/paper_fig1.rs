@@ -283,9 +283,13 @@ fn main() -> AnyResult<()> {
     let mut rows = Vec::new();
     let mut plot_series = Vec::new();
     for m in &maps {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_seconds());
         let (map_rows, series) = run_map(&args, m)?;
-        eprintln!("{m}: {:.1} s", t0.elapsed().as_secs_f64());
+        eprintln!(
+            "{m}: {:.1} s wall, {:.1} s CPU",
+            t0.elapsed().as_secs_f64(),
+            cpu_seconds() - c0
+        );
         rows.extend(map_rows);
         plot_series = series;
     }
@@ -312,6 +316,22 @@ fn main() -> AnyResult<()> {
     );
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// The process's CPU time so far (user + system, all threads; `/proc/self/stat`, 0 where there
+/// is none): phase timings print it next to the wall time, whose ratio is the parallelism the
+/// phase got.
+fn cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            // Fields after the parenthesised command name: utime and stime are the 12th and 13th.
+            let rest = &s[s.rfind(')')? + 2..];
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+            Some(ticks / 100.0)
+        })
+        .unwrap_or(0.0)
 }
 
 /// The 1/5/15-minute load averages (`/proc/loadavg`; "n/a" where there is none), printed next to
@@ -361,8 +381,24 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
 
     let mut rows = Vec::new();
     let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-    for cfg in &configs {
-        let (plans, split_plans) = build_plans(args, &ctx, cfg)?;
+    // Every configuration's fits and plans depend on the map only, not on the renders: build
+    // them all side by side (the fits are single-threaded inside the crate; many small jobs keep
+    // both cores busy), then render configuration by configuration.
+    let (t, c) = (Instant::now(), cpu_seconds());
+    let all_plans: Vec<std::result::Result<_, String>> = configs
+        .par_iter()
+        .map(|cfg| build_plans(args, &ctx, cfg).map_err(|e| e.to_string()))
+        .collect();
+    eprintln!(
+        "{}: fits and plans of {} configurations: {:.1} s wall, {:.1} s CPU",
+        ctx.name,
+        configs.len(),
+        t.elapsed().as_secs_f64(),
+        cpu_seconds() - c
+    );
+    let (t_render, c_render) = (Instant::now(), cpu_seconds());
+    for (cfg, built) in configs.iter().zip(all_plans) {
+        let (plans, split_plans) = built?;
         let split_plans = split_plans.as_ref().unwrap_or(&plans);
         let mut mask = vec![false; ctx.surface.len()];
         let mut images = Vec::new();
@@ -461,6 +497,13 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             }
         }
     }
+    eprintln!(
+        "{}: render passes, metrics and images of {} configurations: {:.1} s wall, {:.1} s CPU",
+        ctx.name,
+        configs.len(),
+        t_render.elapsed().as_secs_f64(),
+        cpu_seconds() - c_render
+    );
     let series = curves
         .into_iter()
         .filter(|(k, _)| !k.starts_with("mis") || k.ends_with("sobol"))
@@ -517,33 +560,36 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
         spp: args.ref_spp,
         ..ReferenceParams::default()
     };
-    let t = Instant::now();
-    let (reference, _cache_file) =
-        load_or_render(&args.out.join("cache"), &scene, &frame, &map, &params)?;
+    // The reference render and the SG-mixture fits (map, split remainder) are independent: run
+    // them side by side (the fits are single-threaded, the render fills the other core).
+    let (t, c) = (Instant::now(), cpu_seconds());
+    let (reference, fits) = rayon::join(
+        || {
+            let t = Instant::now();
+            load_or_render(&args.out.join("cache"), &scene, &frame, &map, &params)
+                .map(|(r, _cache_file)| (r, t.elapsed().as_secs_f64()))
+                .map_err(|e| e.to_string())
+        },
+        || fit_map_and_split(args, &name, &map, &scene).map_err(|e| e.to_string()),
+    );
+    let ((reference, ref_seconds), (env_fit, split)) = (reference?, fits?);
     eprintln!(
-        "{name}: reference {} spp ({}, {:.1} s), estimated RMS error {:.3e} on the spheres",
+        "{name}: reference {} spp ({}, {ref_seconds:.1} s), estimated RMS error {:.3e} on the spheres",
         reference.spp,
         if reference.from_cache {
             "cached"
         } else {
             "rendered"
         },
-        t.elapsed().as_secs_f64(),
         reference.rms_stderr(Some(&surface)),
     );
-    let t = Instant::now();
-    // The two SG-mixture fits (map, split remainder) are independent: run them side by side.
-    let (env_fit, split) = rayon::join(
-        || fit_sg_mixture(|d| map.lookup(d), &args.prior_fit()),
-        || split_map(args, &name, &map, &scene).map_err(|e| e.to_string()),
-    );
-    let (env_fit, split) = (env_fit?, split?);
     eprintln!(
-        "{name}: SG-mixture prior mean fitted ({} lobes, relative L2 {:.3}, sphere-integral error {:.1e}, {:.1} s)",
+        "{name}: SG-mixture prior mean fitted ({} lobes, relative L2 {:.3}, sphere-integral error {:.1e}); reference and fits {:.1} s wall, {:.1} s CPU",
         env_fit.mixture.lobes().len(),
         env_fit.relative_l2,
         env_fit.integral_error,
-        t.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64(),
+        cpu_seconds() - c
     );
     let average = env_fit.average;
     report_light_error(&name, &split.split, &scene, &frame, &reference.radiance);
@@ -562,9 +608,15 @@ fn load_context(args: &Args, map_name: &str) -> AnyResult<MapContext> {
     })
 }
 
-/// Splits the map's compact lights off by the crate's default rule (the same rule the occlusion
-/// renderer uses) and fits the SG-mixture prior on the remainder.
-fn split_map(args: &Args, name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<SplitContext> {
+/// The SG-mixture prior fit of the map and the light split with its remainder's fit, the two
+/// fits side by side; an empty split's remainder is the map texel for texel, and its fit is the
+/// map's (the fit is deterministic).
+fn fit_map_and_split(
+    args: &Args,
+    name: &str,
+    map: &EnvMap,
+    scene: &Scene,
+) -> AnyResult<(EnvFit, SplitContext)> {
     let t = Instant::now();
     let ll = LatLongMap::new(map.width, map.height, map.texels.clone())?;
     let split = LightSplit::new(&ll, &SplitOptions::default())?;
@@ -574,25 +626,42 @@ fn split_map(args: &Args, name: &str, map: &EnvMap, scene: &Scene) -> AnyResult<
         height: map.height,
         texels: split.remainder().texels().to_vec(),
     };
-    let env_fit = fit_sg_mixture(|d| remainder.lookup(d), &args.prior_fit())?;
+    let (env_fit, remainder_fit) = if remainder.texels == map.texels {
+        let fit = fit_sg_mixture(|d| map.lookup(d), &args.prior_fit())?;
+        (fit.clone(), fit)
+    } else {
+        let (a, b) = rayon::join(
+            || fit_sg_mixture(|d| map.lookup(d), &args.prior_fit()),
+            || fit_sg_mixture(|d| remainder.lookup(d), &args.prior_fit()),
+        );
+        (a?, b?)
+    };
     eprintln!(
-        "{name}: light split: {} lights, {:.3} % of the sphere, {:.1} % of the energy (clamp {:.3e}); remainder SG mixture {} lobes, relative L2 {:.3} ({:.1} s)",
+        "{name}: light split: {} lights, {:.3} % of the sphere, {:.1} % of the energy (clamp {:.3e}); remainder SG mixture {} lobes, relative L2 {:.3}{} ({:.1} s)",
         split.lights().len(),
         100.0 * split.sphere_share(),
         100.0 * split.energy_share(),
         split.clamp_level(),
-        env_fit.mixture.lobes().len(),
-        env_fit.relative_l2,
+        remainder_fit.mixture.lobes().len(),
+        remainder_fit.relative_l2,
+        if remainder.texels == map.texels {
+            ", the map's fit (the remainder is the map)"
+        } else {
+            ""
+        },
         t.elapsed().as_secs_f64()
     );
-    Ok(SplitContext {
-        residual_light: EnvSampler::residual(&remainder, |d| env_fit.mixture.value(d)),
-        sampler: EnvSampler::new(&remainder),
-        light: EnvSampler::compensated(&remainder),
-        remainder,
-        split: SceneLights::new(split, scene)?,
+    Ok((
         env_fit,
-    })
+        SplitContext {
+            residual_light: EnvSampler::residual(&remainder, |d| remainder_fit.mixture.value(d)),
+            sampler: EnvSampler::new(&remainder),
+            light: EnvSampler::compensated(&remainder),
+            remainder,
+            split: SceneLights::new(split, scene)?,
+            env_fit: remainder_fit,
+        },
+    ))
 }
 
 /// What the render-time light integral (one cluster cut per material) costs in accuracy and

@@ -366,15 +366,21 @@ impl Plans {
             })
             .map(|o| o.transpose())
             .collect::<adaptive_bmc::Result<Vec<_>>>()?;
-        for (a, b) in glossy.iter().flatten() {
-            for i in 0..=1024 {
-                let cos = (i as f64 / 1024.0).max(1e-3);
-                for level in 1..=levels.len() {
-                    a.weights(cos, level)?;
-                    b.weights(cos, level)?;
+        // Build every glossy table now (each is built once, on first use), the plans side by
+        // side: each table's calibration is sequential.
+        glossy
+            .par_iter()
+            .flatten()
+            .flat_map(|(a, b)| [a, b])
+            .try_for_each(|plan| -> adaptive_bmc::Result<()> {
+                for i in 0..=1024 {
+                    let cos = (i as f64 / 1024.0).max(1e-3);
+                    for level in 1..=levels.len() {
+                        plan.weights(cos, level)?;
+                    }
                 }
-            }
-        }
+                Ok(())
+            })?;
         let inv_pdf = levels
             .iter()
             .flat_map(|l| {
