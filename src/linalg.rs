@@ -374,12 +374,7 @@ impl InverseBlocks {
             if rows.end <= start {
                 continue;
             }
-            let mut acc = [0.0f64; INV_BLOCK];
-            for (col, &zj) in block.iter().zip(z) {
-                for k in 0..INV_BLOCK {
-                    acc[k] += col[k] * zj;
-                }
-            }
+            let acc = combine8(block, z);
             let lo = rows.start.max(start);
             out[lo..rows.end].copy_from_slice(&acc[lo - rows.start..rows.len()]);
         }
@@ -400,12 +395,7 @@ impl InverseBlocks {
             let len = (n - first) * INV_BLOCK;
             let (block, _) = self.cols[start..start + len].as_chunks::<INV_BLOCK>();
             start += len;
-            let mut acc = [0.0f64; INV_BLOCK];
-            for (row, &z) in block.iter().zip(&zhat[first..]) {
-                for k in 0..INV_BLOCK {
-                    acc[k] += row[k] * z;
-                }
-            }
+            let acc = combine8(block, &zhat[first..]);
             let end = (first + INV_BLOCK).min(m);
             w[first..end].copy_from_slice(&acc[..end - first]);
         }
@@ -499,6 +489,30 @@ mod inverse_blocks_tests {
             }
         }
     }
+}
+
+/// `Σ_j block[j] z_j` over `j < min(len)`, in increasing `j` per lane, two entries per
+/// iteration (the loop overhead halved; the same sums in the same order as one at a time).
+#[inline(always)]
+fn combine8(block: &[[f64; INV_BLOCK]], z: &[f64]) -> [f64; INV_BLOCK] {
+    let len = block.len().min(z.len());
+    let (pairs, rest) = block[..len].as_chunks::<2>();
+    let (zpairs, zrest) = z[..len].as_chunks::<2>();
+    let mut acc = [0.0f64; INV_BLOCK];
+    for ([c0, c1], &[z0, z1]) in pairs.iter().zip(zpairs) {
+        for k in 0..INV_BLOCK {
+            acc[k] += c0[k] * z0;
+        }
+        for k in 0..INV_BLOCK {
+            acc[k] += c1[k] * z1;
+        }
+    }
+    for (c, &zj) in rest.iter().zip(zrest) {
+        for k in 0..INV_BLOCK {
+            acc[k] += c[k] * zj;
+        }
+    }
+    acc
 }
 
 impl LowerFactor {
