@@ -436,20 +436,26 @@ impl InverseBlocks {
 mod inverse_blocks_tests {
     use super::*;
 
+    /// `n` directions on a golden-angle spiral over the upper hemisphere (the test matrices'
+    /// points).
+    pub(super) fn spiral(n: usize) -> Vec<DVec3> {
+        (0..n)
+            .map(|i| {
+                let t = i as f64 * 2.399_963;
+                let z = 1.0 - (i as f64 + 0.5) / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                DVec3::new(r * t.cos(), r * t.sin(), z)
+            })
+            .collect()
+    }
+
     /// `Mᵀ ẑ` by the column blocks against the plain sum over the row-block layout in increasing
     /// row order (what the row-block traversal computed), with `==`, and against the backward
     /// substitution `Lᵀ w = ẑ`, for orders around the block size and every leading block size.
     #[test]
     fn unwhiten_matches_row_order_sum_and_backward_substitution() {
         for n in [1usize, 5, 8, 9, 16, 23, 40, 81] {
-            let x: Vec<DVec3> = (0..n)
-                .map(|i| {
-                    let t = i as f64 * 2.399_963;
-                    let z = 1.0 - (i as f64 + 0.5) / n as f64;
-                    let r = (1.0 - z * z).sqrt();
-                    DVec3::new(r * t.cos(), r * t.sin(), z)
-                })
-                .collect();
+            let x = spiral(n);
             let mut gram = vec![0.0; n * n];
             for i in 0..n {
                 for j in 0..n {
@@ -613,6 +619,7 @@ pub(crate) fn condition_number(gram: &[f64], n: usize) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    use super::inverse_blocks_tests::spiral;
     use super::*;
 
     /// The in-place factor against nalgebra's on kernel matrices of several sizes (with the
@@ -620,14 +627,7 @@ mod tests {
     #[test]
     fn in_place_cholesky_matches_nalgebra() {
         for n in [1usize, 2, 3, 4, 5, 7, 8, 9, 13, 40, 81] {
-            let x: Vec<DVec3> = (0..n)
-                .map(|i| {
-                    let t = i as f64 * 2.399_963;
-                    let z = 1.0 - (i as f64 + 0.5) / n as f64;
-                    let r = (1.0 - z * z).sqrt();
-                    DVec3::new(r * t.cos(), r * t.sin(), z)
-                })
-                .collect();
+            let x = spiral(n);
             let mut a = vec![0.0; n * n];
             for i in 0..n {
                 for j in 0..n {
