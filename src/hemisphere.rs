@@ -732,30 +732,111 @@ fn chebyshev_values(x: f64) -> [f64; NODES] {
 }
 
 impl Table {
-    /// The interpolant at `(l, v)`, `l` in the table range, `v ∈ [−1, 1]`.
-    #[inline]
-    fn lookup(&self, l: f64, v: f64) -> f64 {
+    /// The interpolant at `(l, v)`, `l` in the table range, `v ∈ [−1, 1]`: the cell and the
+    /// local Chebyshev coordinates, then [`tensor_portable`] or, with `FMA`, [`tensor_avx2`].
+    #[inline(always)]
+    fn lookup<const FMA: bool>(&self, l: f64, v: f64) -> f64 {
         let fl = (l - TABLE_L_MIN) * CELLS_PER_DECADE as f64;
         let il = (fl as usize).min(L_CELLS - 1);
         let xl = 2.0 * (fl - il as f64) - 1.0;
         let fv = (v + 1.0) * (0.5 * V_CELLS as f64);
         let iv = (fv as usize).min(V_CELLS - 1);
         let xv = 2.0 * (fv - iv as f64) - 1.0;
-        let tl = chebyshev_values(xl);
-        let tv = chebyshev_values(xv);
         let cell = self.cell(il, iv);
-        // u_b = Σ_a T_a(xl) C_ab (independent accumulators), then Σ_b u_b T_b(xv).
-        let mut u = [0.0; NODES];
-        for (row, &ta) in cell.chunks_exact(NODES).zip(&tl) {
-            for (ub, &c) in u.iter_mut().zip(row) {
-                *ub += ta * c;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: `FMA` is only set by `fast`'s dispatch after `has_avx2_fma()`.
+            #[allow(unsafe_code)]
+            return unsafe { tensor_avx2(cell, xl, xv) };
         }
-        let mut acc = [0.0; 4];
-        for (k, (&ub, &tb)) in u.iter().zip(&tv).enumerate() {
-            acc[k % 4] += ub * tb;
+        tensor_portable(cell, xl, xv)
+    }
+}
+
+/// `Σ_ab C_ab T_a(xl) T_b(xv)` for one cell, portable (SSE2) version: `u_b = Σ_a T_a(xl) C_ab`
+/// row by row, then `Σ_b u_b T_b(xv)` in four independent sums.
+#[inline(always)]
+fn tensor_portable(cell: &Cell, xl: f64, xv: f64) -> f64 {
+    let tl = chebyshev_values(xl);
+    let tv = chebyshev_values(xv);
+    let mut u = [0.0; NODES];
+    for (row, &ta) in cell.chunks_exact(NODES).zip(&tl) {
+        for (ub, &c) in u.iter_mut().zip(row) {
+            *ub += ta * c;
         }
-        (acc[0] + acc[2]) + (acc[1] + acc[3])
+    }
+    let mut acc = [0.0; 4];
+    for (k, (&ub, &tb)) in u.iter().zip(&tv).enumerate() {
+        acc[k % 4] += ub * tb;
+    }
+    (acc[0] + acc[2]) + (acc[1] + acc[3])
+}
+
+/// [`tensor_portable`] with AVX2 and FMA: the same sums in the same order (`u` in three
+/// 4-lane registers, one broadcast of `T_a(xl)` and three fused multiply-adds per row; the dot
+/// with `T_b(xv)` in the same four partial sums), each product-and-add fused, so the result may
+/// differ from the portable one in the last bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code)]
+fn tensor_avx2(cell: &Cell, xl: f64, xv: f64) -> f64 {
+    use std::arch::x86_64::{
+        __m256d, _mm256_castpd256_pd128, _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd,
+        _mm256_mul_pd, _mm256_set1_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd,
+    };
+    let (tl, tv) = chebyshev_values_fma(xl, xv);
+    // Four contiguous f64 of `x` from `i` (bounds-checked).
+    let load = |x: &[f64], i: usize| -> __m256d {
+        let q: &[f64; 4] = x[i..i + 4].try_into().expect("4 lanes");
+        // SAFETY: `q` is 4 readable f64; the load is unaligned.
+        unsafe { _mm256_loadu_pd(q.as_ptr()) }
+    };
+    // Row 0 has T_0 = 1: u = C_0· exactly, as in the portable version.
+    let (mut u0, mut u1, mut u2) = (load(cell, 0), load(cell, 4), load(cell, 8));
+    for a in 1..NODES {
+        let t = _mm256_set1_pd(tl[a]);
+        u0 = _mm256_fmadd_pd(t, load(cell, a * NODES), u0);
+        u1 = _mm256_fmadd_pd(t, load(cell, a * NODES + 4), u1);
+        u2 = _mm256_fmadd_pd(t, load(cell, a * NODES + 8), u2);
+    }
+    // Lane k = Σ_j u_{4j+k} T_{4j+k}(xv), the portable version's acc[k].
+    let mut acc = _mm256_mul_pd(u0, load(&tv, 0));
+    acc = _mm256_fmadd_pd(u1, load(&tv, 4), acc);
+    acc = _mm256_fmadd_pd(u2, load(&tv, 8), acc);
+    let s = _mm_add_pd(_mm256_castpd256_pd128(acc), _mm256_extractf128_pd::<1>(acc));
+    _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
+}
+
+/// [`chebyshev_values`] of `xl` and `xv` with the recurrence fused (`2x T_{k−1} − T_{k−2}` as
+/// one FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn chebyshev_values_fma(xl: f64, xv: f64) -> ([f64; NODES], [f64; NODES]) {
+    let (mut tl, mut tv) = ([1.0; NODES], [1.0; NODES]);
+    tl[1] = xl;
+    tv[1] = xv;
+    let (xl2, xv2) = (2.0 * xl, 2.0 * xv);
+    for k in 2..NODES {
+        tl[k] = xl2.mul_add(tl[k - 1], -tl[k - 2]);
+        tv[k] = xv2.mul_add(tv[k - 1], -tv[k - 2]);
+    }
+    (tl, tv)
+}
+
+/// Whether the CPU has AVX2 and FMA, detected once (then one relaxed load per call).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn has_avx2_fma() -> bool {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    // 0 = not yet detected, 1 = no, 2 = yes.
+    static STATE: AtomicU8 = AtomicU8::new(0);
+    match STATE.load(Ordering::Relaxed) {
+        0 => {
+            let yes = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+            STATE.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
+            yes
+        }
+        s => s == 2,
     }
 }
 
@@ -787,7 +868,31 @@ fn horizon_free(lambda: f64, c: f64, cosine: bool) -> Option<f64> {
     (c >= HORIZON_FREE_MIN_C).then(|| TAU * c * (lambda - 1.0) / (lambda * lambda))
 }
 
+/// The fast route, dispatched once per call to the AVX2/FMA build of [`fast_impl`] where the
+/// CPU has them.
+#[inline]
 fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { fast_avx2(lambda, c, cosine) };
+    }
+    fast_impl::<false>(lambda, c, cosine)
+}
+
+/// [`fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them,
+/// [`has_avx2_fma`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fast_avx2(lambda: f64, c: f64, cosine: bool) -> f64 {
+    fast_impl::<true>(lambda, c, cosine)
+}
+
+/// The fast route; `FMA` selects the AVX2/FMA tensor evaluation (only the table's sum differs,
+/// in the last bits; every other operation is the same in both builds).
+#[inline(always)]
+fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
     debug_assert!(
         lambda.is_nan() || lambda >= 0.0,
         "sharpness must be >= 0, got {lambda}"
@@ -819,12 +924,45 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     } else {
         (&tables.h, fl.h_pole(), fl.base_h(t))
     };
-    pole * (base + table.lookup(l, v)).clamp(0.0, 1.0)
+    pole * (base + table.lookup::<FMA>(l, v)).clamp(0.0, 1.0)
 }
 
 #[cfg(test)]
 mod tests {
     use super::{log10_table, smooth_erf};
+
+    /// The AVX2/FMA tensor sum against the portable one on random cells and coordinates (where
+    /// the CPU has them): equal to rounding, `≤ 4 ε Σ |C_ab T_a T_b|`.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn tensor_avx2_matches_portable() {
+        use super::{has_avx2_fma, tensor_avx2, tensor_portable, Cell, CELL_LEN};
+        if !has_avx2_fma() {
+            return;
+        }
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let mut worst: f64 = 0.0;
+        for _ in 0..2000 {
+            let mut cell: Cell = [0.0; CELL_LEN];
+            for (i, c) in cell.iter_mut().enumerate() {
+                *c = next() * 0.5f64.powi((i / 12 + i % 12) as i32);
+            }
+            let (xl, xv) = (next(), next());
+            let p = tensor_portable(&cell, xl, xv);
+            #[allow(unsafe_code)]
+            // SAFETY: checked above.
+            let f = unsafe { tensor_avx2(&cell, xl, xv) };
+            let scale: f64 = cell.iter().map(|c| c.abs()).sum();
+            worst = worst.max((f - p).abs() / scale);
+        }
+        assert!(worst < 4.0 * f64::EPSILON, "{worst:e}");
+    }
 
     /// The table coordinate's `log10` against libm's over the table range and beyond (dense in
     /// the mantissa, every octave): within 4e-15 absolute; far outside the range for 0,

@@ -42,7 +42,7 @@
 //! assert!(err(b.mean) < err(q.mean));
 //! # Ok::<(), adaptive_bmc::Error>(())
 //! ```
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)]
 // `!(x > 0.0)` is the crate's idiom for "positive and not NaN" in input validation.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![deny(missing_docs)]
