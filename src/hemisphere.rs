@@ -464,12 +464,24 @@ const ERF_SATURATED: f64 = 6.0;
 const L_CELLS: usize = ((TABLE_L_MAX - TABLE_L_MIN) as usize) * CELLS_PER_DECADE;
 const CELL_LEN: usize = NODES * NODES;
 
+/// `a·b + c`: fused (one rounding) when `FMA` (only instantiated in the AVX2/FMA build of the
+/// fast route), else a product and a sum, as the portable build has always computed it.
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 /// A cheap smooth stand-in for `erf` in the fast route's base sigmoid: Abramowitz & Stegun
 /// 7.1.28, `1 − (1 + a₁x + … + a₆x⁶)^{−16}` for `x ≥ 0` (odd extension), within 3e-7 of `erf`.
 /// The base only has to be smooth on each table cell (cell edges include `v = 0`) and the same
 /// at build and lookup: the table holds the residual against it.
-#[inline]
-fn smooth_erf(x: f64) -> f64 {
+/// With `FMA`, the polynomial's Horner steps are fused.
+#[inline(always)]
+fn smooth_erf<const FMA: bool>(x: f64) -> f64 {
     const A: [f64; 6] = [
         0.070_523_078_4,
         0.042_282_012_3,
@@ -480,7 +492,15 @@ fn smooth_erf(x: f64) -> f64 {
     ];
     let y = x.abs();
     // q = p − 1 and 1 − p^{−16} = q (p + 1)(p² + 1)(p⁴ + 1)(p⁸ + 1)/p¹⁶: no cancellation near 0.
-    let q = y * (A[0] + y * (A[1] + y * (A[2] + y * (A[3] + y * (A[4] + y * A[5])))));
+    let q = y * madd::<FMA>(
+        y,
+        madd::<FMA>(
+            y,
+            madd::<FMA>(y, madd::<FMA>(y, madd::<FMA>(y, A[5], A[4]), A[3]), A[2]),
+            A[1],
+        ),
+        A[0],
+    );
     let p = 1.0 + q;
     let p2 = p * p;
     let p4 = p2 * p2;
@@ -500,8 +520,9 @@ fn smooth_erf(x: f64) -> f64 {
 /// through the Chebyshev coordinate: the residual's slope is O(1), far below the table's 1e-12);
 /// zero, subnormals and infinity give values far outside the table range, which the caller sends
 /// to the exact route.
-#[inline]
-fn log10_table(x: f64) -> f64 {
+/// With `FMA`, the series' Horner steps are fused.
+#[inline(always)]
+fn log10_table<const FMA: bool>(x: f64) -> f64 {
     let bits = x.to_bits();
     let mut e = ((bits >> 52) & 0x7ff) as i64 - 1023;
     let mut m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
@@ -511,15 +532,28 @@ fn log10_table(x: f64) -> f64 {
     }
     let s = (m - 1.0) / (m + 1.0);
     let s2 = s * s;
-    let p = 1.0 / 3.0
-        + s2 * (1.0 / 5.0
-            + s2 * (1.0 / 7.0
-                + s2 * (1.0 / 9.0
-                    + s2 * (1.0 / 11.0
-                        + s2 * (1.0 / 13.0
-                            + s2 * (1.0 / 15.0 + s2 * (1.0 / 17.0 + s2 * (1.0 / 19.0))))))));
-    let ln_m = 2.0 * s + 2.0 * s * s2 * p;
-    e as f64 * std::f64::consts::LOG10_2 + ln_m * std::f64::consts::LOG10_E
+    // 1/3 + s²/5 + … + s¹⁶/19 by Horner, from the innermost term out.
+    const INV_ODD: [f64; 9] = [
+        1.0 / 3.0,
+        1.0 / 5.0,
+        1.0 / 7.0,
+        1.0 / 9.0,
+        1.0 / 11.0,
+        1.0 / 13.0,
+        1.0 / 15.0,
+        1.0 / 17.0,
+        1.0 / 19.0,
+    ];
+    let mut p = INV_ODD[8];
+    for &k in INV_ODD[..8].iter().rev() {
+        p = madd::<FMA>(s2, p, k);
+    }
+    let ln_m = madd::<FMA>(2.0 * s * s2, p, 2.0 * s);
+    madd::<FMA>(
+        e as f64,
+        std::f64::consts::LOG10_2,
+        ln_m * std::f64::consts::LOG10_E,
+    )
 }
 
 /// Tokuyoshi's scale `sT(λ) = λ √((λ/2 + A)/(λ² + Bλ + C))`, overflow-free.
@@ -550,6 +584,12 @@ struct FastLambda {
 impl FastLambda {
     #[inline]
     fn new(lambda: f64) -> Self {
+        Self::new_with::<false>(lambda)
+    }
+
+    /// [`Self::new`], with [`smooth_erf`]'s Horner steps fused when `FMA`.
+    #[inline(always)]
+    fn new_with<const FMA: bool>(lambda: f64) -> Self {
         let st = tokuyoshi_scale(lambda);
         Self {
             lambda,
@@ -562,7 +602,7 @@ impl FastLambda {
                 (-lambda).exp_m1()
             },
             inv: if st < ERF_SATURATED {
-                1.0 / smooth_erf(st)
+                1.0 / smooth_erf::<FMA>(st)
             } else {
                 1.0
             },
@@ -584,7 +624,13 @@ impl FastLambda {
     /// Tokuyoshi's sigmoid `t(c) = ½ + ½ E(sT c)/E(sT)`, `E` = [`smooth_erf`].
     #[inline]
     fn sigmoid(&self, c: f64) -> f64 {
-        0.5 + 0.5 * smooth_erf(self.st * c) * self.inv
+        self.sigmoid_with::<false>(c)
+    }
+
+    /// [`Self::sigmoid`], with [`smooth_erf`]'s Horner steps fused when `FMA`.
+    #[inline(always)]
+    fn sigmoid_with<const FMA: bool>(&self, c: f64) -> f64 {
+        0.5 + 0.5 * smooth_erf::<FMA>(self.st * c) * self.inv
     }
 
     /// `H(λ, 1) = 2π (1 − e^{−λ})/λ`.
@@ -737,12 +783,14 @@ impl Table {
     #[inline(always)]
     fn lookup<const FMA: bool>(&self, l: f64, v: f64) -> f64 {
         let fl = (l - TABLE_L_MIN) * CELLS_PER_DECADE as f64;
-        let il = (fl as usize).min(L_CELLS - 1);
-        let xl = 2.0 * (fl - il as f64) - 1.0;
+        // `fl ∈ [0, 44)`, `fv ∈ [0, 16]`: the saturating i32 conversion is exact and cheaper
+        // than the usize one.
+        let il = (fl as i32).min(L_CELLS as i32 - 1);
+        let xl = 2.0 * (fl - f64::from(il)) - 1.0;
         let fv = (v + 1.0) * (0.5 * V_CELLS as f64);
-        let iv = (fv as usize).min(V_CELLS - 1);
-        let xv = 2.0 * (fv - iv as f64) - 1.0;
-        let cell = self.cell(il, iv);
+        let iv = (fv as i32).min(V_CELLS as i32 - 1);
+        let xv = 2.0 * (fv - f64::from(iv)) - 1.0;
+        let cell = self.cell(il as usize, iv as usize);
         #[cfg(target_arch = "x86_64")]
         if FMA {
             // SAFETY: `FMA` is only set by `fast`'s dispatch after `has_avx2_fma()`.
@@ -793,8 +841,8 @@ fn tensor_avx2(cell: &Cell, xl: f64, xv: f64) -> f64 {
     };
     // Row 0 has T_0 = 1: u = C_0· exactly, as in the portable version.
     let (mut u0, mut u1, mut u2) = (load(cell, 0), load(cell, 4), load(cell, 8));
-    for a in 1..NODES {
-        let t = _mm256_set1_pd(tl[a]);
+    for (a, &ta) in tl.iter().enumerate().skip(1) {
+        let t = _mm256_set1_pd(ta);
         u0 = _mm256_fmadd_pd(t, load(cell, a * NODES), u0);
         u1 = _mm256_fmadd_pd(t, load(cell, a * NODES + 4), u1);
         u2 = _mm256_fmadd_pd(t, load(cell, a * NODES + 8), u2);
@@ -881,6 +929,47 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     fast_impl::<false>(lambda, c, cosine)
 }
 
+/// `out[i] += amp[i] · Hcos(λ[i], c[i])` (`H` if `!cosine`) by [`Route::Fast`] for a batch (the
+/// kernel means of view-dependent plans), with the CPU dispatch once per batch and the fast route
+/// inlined into the loop. Each element is the same as `amp[i] * fast(λ[i], c[i])` added to
+/// `out[i]`. The slices must have equal lengths.
+pub(crate) fn accumulate_fast(
+    cosine: bool,
+    lambda: &[f64],
+    c: &[f64],
+    amp: &[f64],
+    out: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { accumulate_fast_avx2(cosine, lambda, c, amp, out) };
+    }
+    accumulate_fast_impl::<false>(cosine, lambda, c, amp, out);
+}
+
+/// [`accumulate_fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn accumulate_fast_avx2(cosine: bool, lambda: &[f64], c: &[f64], amp: &[f64], out: &mut [f64]) {
+    accumulate_fast_impl::<true>(cosine, lambda, c, amp, out);
+}
+
+#[inline(always)]
+fn accumulate_fast_impl<const FMA: bool>(
+    cosine: bool,
+    lambda: &[f64],
+    c: &[f64],
+    amp: &[f64],
+    out: &mut [f64],
+) {
+    debug_assert!(lambda.len() == out.len() && c.len() == out.len() && amp.len() == out.len());
+    for (((o, &l), &ci), &a) in out.iter_mut().zip(lambda).zip(c).zip(amp) {
+        *o += a * fast_impl::<FMA>(l, ci, cosine);
+    }
+}
+
 /// [`fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them,
 /// [`has_avx2_fma`]).
 #[cfg(target_arch = "x86_64")]
@@ -906,7 +995,7 @@ fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
             return v;
         }
     }
-    let l = log10_table(lambda);
+    let l = log10_table::<FMA>(lambda);
     if !(TABLE_L_MIN..TABLE_L_MAX).contains(&l) {
         let kernel = if cosine {
             Kernel::Cosine
@@ -916,8 +1005,8 @@ fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
         return exact(lambda, c, kernel);
     }
     let tables = fast_tables();
-    let fl = FastLambda::new(lambda);
-    let t = fl.sigmoid(c);
+    let fl = FastLambda::new_with::<FMA>(lambda);
+    let t = fl.sigmoid_with::<FMA>(c);
     let v = fl.v_of_c(c);
     let (table, pole, base) = if cosine {
         (&tables.hcos, fl.hcos_pole(), fl.base_hcos(c, t))
@@ -972,7 +1061,8 @@ mod tests {
         let mut worst: f64 = 0.0;
         let mut x = 1e-4;
         while x < 1e9 {
-            worst = worst.max((log10_table(x) - x.log10()).abs());
+            worst = worst.max((log10_table::<false>(x) - x.log10()).abs());
+            worst = worst.max((log10_table::<true>(x) - x.log10()).abs());
             x *= 1.000_37;
         }
         for &x in &[
@@ -984,11 +1074,11 @@ mod tests {
             0.999_999_999_999,
             7.0e7,
         ] {
-            worst = worst.max((log10_table(x) - f64::log10(x)).abs());
+            worst = worst.max((log10_table::<false>(x) - f64::log10(x)).abs());
         }
         assert!(worst < 4e-15, "{worst:e}");
         for x in [0.0, 1e-310, f64::INFINITY] {
-            let l = log10_table(x);
+            let l = log10_table::<false>(x);
             assert!(!(-3.0..8.0).contains(&l), "{x}: {l}");
         }
     }
@@ -999,19 +1089,20 @@ mod tests {
         let mut prev = -1.0;
         for i in 0..=4000 {
             let x = -8.0 + 16.0 * f64::from(i) / 4000.0;
-            let e = smooth_erf(x);
+            let e = smooth_erf::<false>(x);
             worst = worst.max((e - libm::erf(x)).abs());
-            assert_eq!(e, -smooth_erf(-x), "odd at {x}");
+            worst = worst.max((smooth_erf::<true>(x) - libm::erf(x)).abs());
+            assert_eq!(e, -smooth_erf::<false>(-x), "odd at {x}");
             assert!(e >= prev - 1e-14, "monotone (to rounding) at {x}");
             prev = e;
         }
         assert!(worst < 3e-7, "{worst:e}");
         // Near 0 it is ≈ 16 a₁ x, with no cancellation (1 − p^{−16} computed as a product).
         for x in [1e-300, 1e-100, 1e-12, 1e-6] {
-            let r = smooth_erf(x) / (16.0 * 0.070_523_078_4 * x);
+            let r = smooth_erf::<false>(x) / (16.0 * 0.070_523_078_4 * x);
             assert!((r - 1.0).abs() < 1e-5 * (1.0 + x / 1e-6), "{x}: {r}");
         }
-        assert_eq!(smooth_erf(1e6), 1.0);
-        assert_eq!(smooth_erf(f64::INFINITY), 1.0);
+        assert_eq!(smooth_erf::<false>(1e6), 1.0);
+        assert_eq!(smooth_erf::<false>(f64::INFINITY), 1.0);
     }
 }

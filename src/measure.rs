@@ -21,7 +21,7 @@ use std::sync::{Mutex, OnceLock};
 use glam::DVec3;
 
 use crate::error::{Error, Result};
-use crate::hemisphere::{hemisphere_cosine_integral, hemisphere_integral, Route};
+use crate::hemisphere::{accumulate_fast, hemisphere_cosine_integral, hemisphere_integral, Route};
 use crate::kernel::{Kernel, SeKernel};
 use crate::sg::SphericalGaussian;
 use crate::special::{integrate_panels, peak_breaks};
@@ -382,21 +382,34 @@ impl KernelEmbedding<SgMeasure> for SeKernel {
             // (THEORY §1.2, the forms of `SphericalGaussian::product` without cancellation).
             let (dl2, g2, sum) = ((lk - l) * (lk - l), lk * l, lk + l);
             let (lka, la) = (lk, l * a.z);
-            for (o, &x) in out.iter_mut().zip(xs) {
-                let lm = (dl2 + g2 * (x + a).length_squared()).sqrt();
-                let denom = lm + sum;
-                if denom == 0.0 {
-                    // Both constant.
-                    *o += mu * hemisphere_term(t.cosine, 0.0, 1.0, route);
-                    continue;
+            // Per chunk: the product lobes' sharpness, `c` and amplitude, then their hemisphere
+            // integrals (by the fast route in one batch: one CPU dispatch, the route inlined).
+            const CHUNK: usize = 64;
+            let (mut lam, mut cs, mut amps) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
+            for (xs, out) in xs.chunks(CHUNK).zip(out.chunks_mut(CHUNK)) {
+                let k = xs.len();
+                for (i, &x) in xs.iter().enumerate() {
+                    let lm = (dl2 + g2 * (x + a).length_squared()).sqrt();
+                    let denom = lm + sum;
+                    (lam[i], cs[i], amps[i]) = if denom == 0.0 {
+                        // Both constant.
+                        (0.0, 1.0, mu)
+                    } else {
+                        let amp = mu * (-(g2 * (x - a).length_squared()) / denom).exp();
+                        if lm > 0.0 {
+                            (lm, (lka * x.z + la) / lm, amp)
+                        } else {
+                            (0.0, 1.0, amp)
+                        }
+                    };
                 }
-                let amp = mu * (-(g2 * (x - a).length_squared()) / denom).exp();
-                let h = if lm > 0.0 {
-                    hemisphere_term(t.cosine, lm, (lka * x.z + la) / lm, route)
+                if route == Route::Fast {
+                    accumulate_fast(t.cosine, &lam[..k], &cs[..k], &amps[..k], out);
                 } else {
-                    hemisphere_term(t.cosine, 0.0, 1.0, route)
-                };
-                *o += amp * h;
+                    for (i, o) in out.iter_mut().enumerate() {
+                        *o += amps[i] * hemisphere_term(t.cosine, lam[i], cs[i], route);
+                    }
+                }
             }
         }
     }
