@@ -949,11 +949,235 @@ pub(crate) fn accumulate_fast(
     accumulate_fast_impl::<false>(cosine, lambda, c, amp, out);
 }
 
-/// [`accumulate_fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them).
+/// [`accumulate_fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them),
+/// four elements at a time by [`fast_x4`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn accumulate_fast_avx2(cosine: bool, lambda: &[f64], c: &[f64], amp: &[f64], out: &mut [f64]) {
-    accumulate_fast_impl::<true>(cosine, lambda, c, amp, out);
+    let n4 = out.len() / 4 * 4;
+    let (out4, rest) = out.split_at_mut(n4);
+    for (k, o) in out4.chunks_exact_mut(4).enumerate() {
+        let i = 4 * k;
+        let v = fast_x4(cosine, &lambda[i..i + 4], &c[i..i + 4]);
+        for ((o, &a), v) in o.iter_mut().zip(&amp[i..i + 4]).zip(v) {
+            *o += a * v;
+        }
+    }
+    accumulate_fast_impl::<true>(cosine, &lambda[n4..], &c[n4..], &amp[n4..], rest);
+}
+
+/// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): the
+/// common lanes — a table lane with `λ > 40` and `sT ≥ 6` (so `e^{−λ} − 1 = −1` and
+/// `E(sT) = 1`, no transcendental call), or a lobe clear of the horizon — are computed in 4-lane
+/// registers with the scalar route's operations in its order, up to the cell index; each table
+/// lane then sums its own cell ([`tensor_avx2`]); any other lane (NaN, λ ≤ 40, `sT < 6`, outside
+/// the table) calls `fast_impl::<true>`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code)]
+fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
+    use std::arch::x86_64::{
+        __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_andnot_pd, _mm256_blendv_pd,
+        _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_cvtepi32_pd,
+        _mm256_cvttpd_epi32, _mm256_div_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_max_pd,
+        _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_or_si256,
+        _mm256_set1_epi64x, _mm256_set1_pd, _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_srli_epi64,
+        _mm256_storeu_pd, _mm256_sub_pd, _mm_min_epi32, _mm_set1_epi32, _mm_storeu_si128,
+        _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ, _CMP_ORD_Q,
+    };
+    let load = |x: &[f64]| -> __m256d {
+        let q: &[f64; 4] = x[..4].try_into().expect("4 lanes");
+        // SAFETY: `q` is 4 readable f64; the load is unaligned.
+        unsafe { _mm256_loadu_pd(q.as_ptr()) }
+    };
+    let store = |v: __m256d| -> [f64; 4] {
+        let mut q = [0.0; 4];
+        // SAFETY: `q` is 4 writable f64; the store is unaligned.
+        unsafe { _mm256_storeu_pd(q.as_mut_ptr(), v) };
+        q
+    };
+    let k = _mm256_set1_pd;
+    let fma = |a, b, c| _mm256_fmadd_pd(a, b, c);
+    let (one, zero) = (k(1.0), _mm256_setzero_pd());
+    let lam = load(lambda);
+    let c_in = load(cs);
+    let c = _mm256_min_pd(_mm256_max_pd(c_in, k(-1.0)), one);
+    let ordered = _mm256_cmp_pd::<_CMP_ORD_Q>(lam, c_in);
+    // The closed forms above the horizon (`horizon_free`).
+    let lc2 = _mm256_mul_pd(_mm256_mul_pd(lam, c), c);
+    let mut free = _mm256_and_pd(
+        _mm256_and_pd(ordered, _mm256_cmp_pd::<_CMP_LT_OQ>(lam, k(f64::INFINITY))),
+        _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GT_OQ>(c, zero),
+            _mm256_cmp_pd::<_CMP_GE_OQ>(lc2, k(HORIZON_FREE_LC2)),
+        ),
+    );
+    let closed = if cosine {
+        free = _mm256_and_pd(free, _mm256_cmp_pd::<_CMP_GE_OQ>(c, k(HORIZON_FREE_MIN_C)));
+        _mm256_div_pd(
+            _mm256_mul_pd(_mm256_mul_pd(k(TAU), c), _mm256_sub_pd(lam, one)),
+            _mm256_mul_pd(lam, lam),
+        )
+    } else {
+        _mm256_div_pd(k(TAU), lam)
+    };
+    // log10_table::<true>: exponent and mantissa from the bits, the atanh series.
+    let bits = _mm256_castpd_si256(lam);
+    let mant = _mm256_castsi256_pd(_mm256_or_si256(
+        _mm256_castpd_si256(_mm256_and_pd(
+            lam,
+            _mm256_castsi256_pd(_mm256_set1_epi64x(0x000f_ffff_ffff_ffff)),
+        )),
+        _mm256_set1_epi64x(0x3ff0_0000_0000_0000),
+    ));
+    // The biased exponent (≤ 2047 for λ ≥ 0) as f64, exactly: OR it into 2^52's mantissa.
+    let two52 = k(4_503_599_627_370_496.0);
+    let ebiased = _mm256_sub_pd(
+        _mm256_castsi256_pd(_mm256_or_si256(
+            _mm256_srli_epi64::<52>(bits),
+            _mm256_castpd_si256(two52),
+        )),
+        two52,
+    );
+    let big = _mm256_cmp_pd::<_CMP_GT_OQ>(mant, k(std::f64::consts::SQRT_2));
+    let m = _mm256_blendv_pd(mant, _mm256_mul_pd(mant, k(0.5)), big);
+    let e = _mm256_add_pd(
+        _mm256_sub_pd(ebiased, k(1023.0)),
+        _mm256_and_pd(big, one),
+    );
+    let s = _mm256_div_pd(_mm256_sub_pd(m, one), _mm256_add_pd(m, one));
+    let s2 = _mm256_mul_pd(s, s);
+    let mut p = k(1.0 / 19.0);
+    for q in [17.0, 15.0, 13.0, 11.0, 9.0, 7.0, 5.0, 3.0] {
+        p = fma(s2, p, k(1.0 / q));
+    }
+    let two_s = _mm256_mul_pd(k(2.0), s);
+    let ln_m = fma(_mm256_mul_pd(two_s, s2), p, two_s);
+    let l = fma(
+        e,
+        k(std::f64::consts::LOG10_2),
+        _mm256_mul_pd(ln_m, k(std::f64::consts::LOG10_E)),
+    );
+    // tokuyoshi_scale for λ > 1.
+    let r = _mm256_div_pd(one, lam);
+    let st = _mm256_sqrt_pd(_mm256_div_pd(
+        _mm256_mul_pd(
+            _mm256_mul_pd(k(0.5), lam),
+            _mm256_add_pd(one, _mm256_mul_pd(k(2.0 * TOK_A), r)),
+        ),
+        _mm256_add_pd(
+            _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(k(TOK_C), r), k(TOK_B)), r),
+            one,
+        ),
+    ));
+    let table = _mm256_and_pd(
+        _mm256_and_pd(ordered, _mm256_cmp_pd::<_CMP_GT_OQ>(lam, k(40.0))),
+        _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GE_OQ>(st, k(ERF_SATURATED)),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(l, k(TABLE_L_MAX)),
+        ),
+    );
+    // The sigmoid with E(sT) = 1: t = ½ + ½ E(sT c), E = smooth_erf::<true>.
+    let x = _mm256_mul_pd(st, c);
+    let sign = k(-0.0);
+    let y = _mm256_andnot_pd(sign, x);
+    const A: [f64; 6] = [
+        0.070_523_078_4,
+        0.042_282_012_3,
+        0.009_270_527_2,
+        0.000_152_014_3,
+        0.000_276_567_2,
+        0.000_043_063_8,
+    ];
+    let mut h = fma(y, k(A[5]), k(A[4]));
+    for &a in A[..4].iter().rev() {
+        h = fma(y, h, k(a));
+    }
+    let q = _mm256_mul_pd(y, h);
+    let p1 = _mm256_add_pd(one, q);
+    let p2 = _mm256_mul_pd(p1, p1);
+    let p4 = _mm256_mul_pd(p2, p2);
+    let p8 = _mm256_mul_pd(p4, p4);
+    let erf_abs = _mm256_min_pd(
+        _mm256_mul_pd(
+            _mm256_mul_pd(
+                _mm256_mul_pd(q, _mm256_add_pd(p1, one)),
+                _mm256_add_pd(p2, one),
+            ),
+            _mm256_div_pd(
+                _mm256_mul_pd(_mm256_add_pd(p4, one), _mm256_add_pd(p8, one)),
+                _mm256_mul_pd(p8, p8),
+            ),
+        ),
+        one,
+    );
+    let erf_abs = _mm256_blendv_pd(one, erf_abs, _mm256_cmp_pd::<_CMP_LT_OQ>(p8, k(1e150)));
+    let erf = _mm256_or_pd(erf_abs, _mm256_and_pd(sign, x));
+    let t = _mm256_add_pd(k(0.5), _mm256_mul_pd(k(0.5), erf));
+    // v_of_c, the pole value and the base (e^{−λ} = 0).
+    let z = _mm256_mul_pd(st, c);
+    let v = _mm256_mul_pd(
+        c,
+        _mm256_sqrt_pd(_mm256_div_pd(
+            _mm256_add_pd(k(KAPPA), _mm256_mul_pd(st, st)),
+            _mm256_add_pd(_mm256_mul_pd(z, z), k(KAPPA)),
+        )),
+    );
+    let v = _mm256_min_pd(_mm256_max_pd(v, k(-1.0)), one);
+    let (pole, base) = if cosine {
+        (
+            _mm256_div_pd(
+                _mm256_mul_pd(k(TAU), _mm256_sub_pd(lam, one)),
+                _mm256_mul_pd(lam, lam),
+            ),
+            _mm256_add_pd(_mm256_mul_pd(c, t), zero),
+        )
+    } else {
+        (_mm256_div_pd(k(TAU), lam), t)
+    };
+    // The cells and local coordinates (`Table::lookup`).
+    let fl = _mm256_mul_pd(
+        _mm256_sub_pd(l, k(TABLE_L_MIN)),
+        k(CELLS_PER_DECADE as f64),
+    );
+    let fv = _mm256_mul_pd(_mm256_add_pd(v, one), k(0.5 * V_CELLS as f64));
+    let il = _mm_min_epi32(_mm256_cvttpd_epi32(fl), _mm_set1_epi32(L_CELLS as i32 - 1));
+    let iv = _mm_min_epi32(_mm256_cvttpd_epi32(fv), _mm_set1_epi32(V_CELLS as i32 - 1));
+    let xl = store(_mm256_sub_pd(
+        _mm256_mul_pd(k(2.0), _mm256_sub_pd(fl, _mm256_cvtepi32_pd(il))),
+        one,
+    ));
+    let xv = store(_mm256_sub_pd(
+        _mm256_mul_pd(k(2.0), _mm256_sub_pd(fv, _mm256_cvtepi32_pd(iv))),
+        one,
+    ));
+    let (mut ils, mut ivs) = ([0i32; 4], [0i32; 4]);
+    // SAFETY: each array is 4 writable i32 (16 bytes); the stores are unaligned.
+    unsafe {
+        _mm_storeu_si128(ils.as_mut_ptr().cast(), il);
+        _mm_storeu_si128(ivs.as_mut_ptr().cast(), iv);
+    }
+    let tables = fast_tables();
+    let tab = if cosine { &tables.hcos } else { &tables.h };
+    let (table, free) = (_mm256_movemask_pd(table), _mm256_movemask_pd(free));
+    let mut res = [0.0; 4];
+    for (lane, r) in res.iter_mut().enumerate() {
+        if (free | table) >> lane & 1 == 0 {
+            *r = fast_impl::<true>(lambda[lane], cs[lane], cosine);
+        } else if free >> lane & 1 == 0 {
+            let cell = tab.cell(ils[lane] as usize, ivs[lane] as usize);
+            *r = tensor_avx2(cell, xl[lane], xv[lane]);
+        }
+    }
+    // pole · clamp(base + residual, 0, 1) on the table lanes, the closed form on the free ones.
+    let sum = _mm256_add_pd(base, load(&res));
+    let val = _mm256_mul_pd(pole, _mm256_min_pd(_mm256_max_pd(sum, zero), one));
+    let lanes = |m: i32| {
+        let b = |i: i32| if m >> i & 1 == 1 { -1.0 } else { 0.0 };
+        load(&[b(0), b(1), b(2), b(3)])
+    };
+    let out = _mm256_blendv_pd(load(&res), val, lanes(table & !free));
+    store(_mm256_blendv_pd(out, closed, lanes(free)))
 }
 
 #[inline(always)]
@@ -1019,6 +1243,48 @@ fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::{log10_table, smooth_erf};
+
+    /// The 4-lane fast route equals the scalar AVX2/FMA one bit for bit (NaN for NaN), on every
+    /// branch: NaN, λ = 0, λ ≤ 40, `sT < 6`, table, closed forms, outside the table, `c` clamped.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn fast_x4_equals_scalar_fast_route() {
+        use super::{fast_impl, fast_x4, has_avx2_fma};
+        if !has_avx2_fma() {
+            return;
+        }
+        let mut lambdas = vec![0.0, 1e-4, 1e-3, 0.5, 1.0, 30.0, 40.0, 41.0, 71.0, 73.0, 1e8];
+        lambdas.extend([f64::INFINITY, f64::NAN, 9.99e7, 1.5e8]);
+        lambdas.extend((0..400).map(|i| 10f64.powf(-3.5 + 12.0 * f64::from(i) / 400.0)));
+        let mut cs = vec![-1.5, -1.0, -0.0, 0.0, 1.0, 1.5, f64::NAN, 1.0 / 16.0];
+        cs.extend((0..97).map(|i| -1.0 + 2.0 * f64::from(i) / 96.0));
+        let mut n = 0;
+        for cosine in [false, true] {
+            for (i, &l) in lambdas.iter().enumerate() {
+                for (j, &c) in cs.iter().enumerate() {
+                    // Four different (λ, c) per call.
+                    let ls = [l, lambdas[(i + 7) % lambdas.len()], l, lambdas[(i + 1) % lambdas.len()]];
+                    let cc = [c, c, cs[(j + 3) % cs.len()], cs[(j + 11) % cs.len()]];
+                    #[allow(unsafe_code)]
+                    // SAFETY: checked above.
+                    let v = unsafe { fast_x4(cosine, &ls, &cc) };
+                    for k in 0..4 {
+                        let w = fast_impl::<true>(ls[k], cc[k], cosine);
+                        assert!(
+                            v[k].to_bits() == w.to_bits() || (v[k].is_nan() && w.is_nan()),
+                            "λ = {:e}, c = {}, cosine {cosine}: {:e} vs {:e}",
+                            ls[k],
+                            cc[k],
+                            v[k],
+                            w
+                        );
+                        n += 1;
+                    }
+                }
+            }
+        }
+        assert!(n > 100_000);
+    }
 
     /// The AVX2/FMA tensor sum against the portable one on random cells and coordinates (where
     /// the CPU has them): equal to rounding, `≤ 4 ε Σ |C_ab T_a T_b|`.
