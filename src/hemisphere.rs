@@ -929,41 +929,116 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     fast_impl::<false>(lambda, c, cosine)
 }
 
-/// `out[i] += amp[i] · Hcos(λ[i], c[i])` (`H` if `!cosine`) by [`Route::Fast`] for a batch (the
-/// kernel means of view-dependent plans), with the CPU dispatch once per batch and the fast route
-/// inlined into the loop. Each element is the same as `amp[i] * fast(λ[i], c[i])` added to
-/// `out[i]`. The slices must have equal lengths.
+/// `out[i] += (mu e^{arg[i]}) · Hcos(λ[i], c[i])` (`H` if `!cosine`) by [`Route::Fast`] for a
+/// batch (the kernel means of view-dependent plans: `mu e^{arg}` is the product lobe's
+/// amplitude), with the CPU dispatch once per batch. The portable build computes each element
+/// as `(mu * arg.exp()) * fast(λ, c)`; the AVX2/FMA build four at a time, by [`exp_x4`] (within
+/// 2 ulp of libm's `exp`) and [`fast_x4`] (the scalar AVX2/FMA fast route's values). The slices
+/// must have equal lengths.
 pub(crate) fn accumulate_fast(
     cosine: bool,
+    mu: f64,
     lambda: &[f64],
     c: &[f64],
-    amp: &[f64],
+    arg: &[f64],
     out: &mut [f64],
 ) {
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA.
         #[allow(unsafe_code)]
-        return unsafe { accumulate_fast_avx2(cosine, lambda, c, amp, out) };
+        return unsafe { accumulate_fast_avx2(cosine, mu, lambda, c, arg, out) };
     }
-    accumulate_fast_impl::<false>(cosine, lambda, c, amp, out);
+    accumulate_fast_impl::<false>(cosine, mu, lambda, c, arg, out);
 }
 
 /// [`accumulate_fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them),
-/// four elements at a time by [`fast_x4`].
+/// four elements at a time by [`exp_x4`] and [`fast_x4`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn accumulate_fast_avx2(cosine: bool, lambda: &[f64], c: &[f64], amp: &[f64], out: &mut [f64]) {
+fn accumulate_fast_avx2(
+    cosine: bool,
+    mu: f64,
+    lambda: &[f64],
+    c: &[f64],
+    arg: &[f64],
+    out: &mut [f64],
+) {
     let n4 = out.len() / 4 * 4;
     let (out4, rest) = out.split_at_mut(n4);
     for (k, o) in out4.chunks_exact_mut(4).enumerate() {
         let i = 4 * k;
+        let e = exp_x4(&arg[i..i + 4]);
         let v = fast_x4(cosine, &lambda[i..i + 4], &c[i..i + 4]);
-        for ((o, &a), v) in o.iter_mut().zip(&amp[i..i + 4]).zip(v) {
-            *o += a * v;
+        for ((o, e), v) in o.iter_mut().zip(e).zip(v) {
+            *o += (mu * e) * v;
         }
     }
-    accumulate_fast_impl::<true>(cosine, &lambda[n4..], &c[n4..], &amp[n4..], rest);
+    accumulate_fast_impl::<true>(cosine, mu, &lambda[n4..], &c[n4..], &arg[n4..], rest);
+}
+
+/// `e^x` for four `x`, within 2 ulp of libm's `exp` for `|x| ≤ 708` (unit test): `x = n ln 2 + r`,
+/// `|r| ≤ ½ ln 2` (Cody–Waite, two-part `ln 2`), `e^r` by its Taylor series to `r¹³` (truncation
+/// < 1e-17 relative) in fused Horner steps, times `2^n` built from the bits. Other lanes (NaN,
+/// `|x| > 708`: overflow, subnormal results and underflow) take libm's `exp`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code)]
+fn exp_x4(x: &[f64]) -> [f64; 4] {
+    use std::arch::x86_64::{
+        _mm256_add_pd, _mm256_and_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_cmp_pd,
+        _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_movemask_pd, _mm256_mul_pd,
+        _mm256_round_pd, _mm256_set1_epi64x, _mm256_set1_pd, _mm256_slli_epi64, _mm256_storeu_pd,
+        _CMP_LE_OQ, _MM_FROUND_NO_EXC, _MM_FROUND_TO_NEAREST_INT,
+    };
+    // fdlibm's split of ln 2: LN2_HI has 32 significant bits (n · LN2_HI is exact).
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    let q: &[f64; 4] = x[..4].try_into().expect("4 lanes");
+    // SAFETY: `q` is 4 readable f64; the load is unaligned.
+    let xv = unsafe { _mm256_loadu_pd(q.as_ptr()) };
+    let k = _mm256_set1_pd;
+    let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
+        xv,
+        k(std::f64::consts::LOG2_E),
+    ));
+    let r = _mm256_fnmadd_pd(n, k(LN2_LO), _mm256_fnmadd_pd(n, k(LN2_HI), xv));
+    // 1/j! for j = 0…13 (the factorials are exact in f64).
+    const INV_FACT: [f64; 14] = {
+        let mut t = [1.0; 14];
+        let mut f = 1.0;
+        let mut j = 1;
+        while j < 14 {
+            f *= j as f64;
+            t[j] = 1.0 / f;
+            j += 1;
+        }
+        t
+    };
+    let mut p = k(INV_FACT[13]);
+    for &cj in INV_FACT[..13].iter().rev() {
+        p = _mm256_fmadd_pd(p, r, k(cj));
+    }
+    // 2^n from the bits: n + 1023 in the low mantissa bits of 2^52 + n + 1023, shifted into place.
+    let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_castpd_si256(_mm256_add_pd(
+        n,
+        k(4_503_599_627_370_496.0 + 1023.0),
+    ))));
+    let mut e = [0.0; 4];
+    // SAFETY: `e` is 4 writable f64; the store is unaligned.
+    unsafe { _mm256_storeu_pd(e.as_mut_ptr(), _mm256_mul_pd(p, scale)) };
+    let ok = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(
+        _mm256_and_pd(xv, _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX))),
+        k(708.0),
+    ));
+    if ok != 0b1111 {
+        for (lane, (e, &x)) in e.iter_mut().zip(q).enumerate() {
+            if ok >> lane & 1 == 0 {
+                *e = x.exp();
+            }
+        }
+    }
+    e
 }
 
 /// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): the
@@ -1041,10 +1116,7 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
     );
     let big = _mm256_cmp_pd::<_CMP_GT_OQ>(mant, k(std::f64::consts::SQRT_2));
     let m = _mm256_blendv_pd(mant, _mm256_mul_pd(mant, k(0.5)), big);
-    let e = _mm256_add_pd(
-        _mm256_sub_pd(ebiased, k(1023.0)),
-        _mm256_and_pd(big, one),
-    );
+    let e = _mm256_add_pd(_mm256_sub_pd(ebiased, k(1023.0)), _mm256_and_pd(big, one));
     let s = _mm256_div_pd(_mm256_sub_pd(m, one), _mm256_add_pd(m, one));
     let s2 = _mm256_mul_pd(s, s);
     let mut p = k(1.0 / 19.0);
@@ -1136,10 +1208,7 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
         (_mm256_div_pd(k(TAU), lam), t)
     };
     // The cells and local coordinates (`Table::lookup`).
-    let fl = _mm256_mul_pd(
-        _mm256_sub_pd(l, k(TABLE_L_MIN)),
-        k(CELLS_PER_DECADE as f64),
-    );
+    let fl = _mm256_mul_pd(_mm256_sub_pd(l, k(TABLE_L_MIN)), k(CELLS_PER_DECADE as f64));
     let fv = _mm256_mul_pd(_mm256_add_pd(v, one), k(0.5 * V_CELLS as f64));
     let il = _mm_min_epi32(_mm256_cvttpd_epi32(fl), _mm_set1_epi32(L_CELLS as i32 - 1));
     let iv = _mm_min_epi32(_mm256_cvttpd_epi32(fv), _mm_set1_epi32(V_CELLS as i32 - 1));
@@ -1183,14 +1252,15 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
 #[inline(always)]
 fn accumulate_fast_impl<const FMA: bool>(
     cosine: bool,
+    mu: f64,
     lambda: &[f64],
     c: &[f64],
-    amp: &[f64],
+    arg: &[f64],
     out: &mut [f64],
 ) {
-    debug_assert!(lambda.len() == out.len() && c.len() == out.len() && amp.len() == out.len());
-    for (((o, &l), &ci), &a) in out.iter_mut().zip(lambda).zip(c).zip(amp) {
-        *o += a * fast_impl::<FMA>(l, ci, cosine);
+    debug_assert!(lambda.len() == out.len() && c.len() == out.len() && arg.len() == out.len());
+    for (((o, &l), &ci), &x) in out.iter_mut().zip(lambda).zip(c).zip(arg) {
+        *o += (mu * x.exp()) * fast_impl::<FMA>(l, ci, cosine);
     }
 }
 
@@ -1244,6 +1314,44 @@ fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
 mod tests {
     use super::{log10_table, smooth_erf};
 
+    /// `exp_x4` against libm's `exp`: within 2 ulp where it computes (|x| ≤ 708), libm's value
+    /// (bit for bit) elsewhere, NaN for NaN.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn exp_x4_matches_libm() {
+        use super::{exp_x4, has_avx2_fma};
+        if !has_avx2_fma() {
+            return;
+        }
+        let mut xs: Vec<f64> = (0..200_000)
+            .map(|i| -750.0 + 1465.0 * f64::from(i) / 200_000.0)
+            .collect();
+        xs.extend((0..4000).map(|i| -1e-3 * f64::from(i) / 4000.0));
+        xs.extend([
+            0.0, -0.0, 708.0, -708.0, -708.5, -745.2, -800.0, 710.0, 1e300,
+        ]);
+        xs.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e-300, -1e-300]);
+        while !xs.len().is_multiple_of(4) {
+            xs.push(-1.0);
+        }
+        let mut worst: f64 = 0.0;
+        for q in xs.chunks_exact(4) {
+            #[allow(unsafe_code)]
+            // SAFETY: checked above.
+            let e = unsafe { exp_x4(q) };
+            for (&x, &e) in q.iter().zip(&e) {
+                let want = x.exp();
+                if x.abs() <= 708.0 {
+                    worst = worst.max((e - want).abs() / (want * f64::EPSILON));
+                } else {
+                    assert!(e.to_bits() == want.to_bits() || (e.is_nan() && want.is_nan()));
+                }
+            }
+        }
+        assert!(worst <= 2.0, "{worst} ulp");
+        eprintln!("exp_x4 vs libm exp: worst {worst:.2} ulp");
+    }
+
     /// The 4-lane fast route equals the scalar AVX2/FMA one bit for bit (NaN for NaN), on every
     /// branch: NaN, λ = 0, λ ≤ 40, `sT < 6`, table, closed forms, outside the table, `c` clamped.
     #[cfg(target_arch = "x86_64")]
@@ -1263,7 +1371,12 @@ mod tests {
             for (i, &l) in lambdas.iter().enumerate() {
                 for (j, &c) in cs.iter().enumerate() {
                     // Four different (λ, c) per call.
-                    let ls = [l, lambdas[(i + 7) % lambdas.len()], l, lambdas[(i + 1) % lambdas.len()]];
+                    let ls = [
+                        l,
+                        lambdas[(i + 7) % lambdas.len()],
+                        l,
+                        lambdas[(i + 1) % lambdas.len()],
+                    ];
                     let cc = [c, c, cs[(j + 3) % cs.len()], cs[(j + 11) % cs.len()]];
                     #[allow(unsafe_code)]
                     // SAFETY: checked above.

@@ -382,32 +382,33 @@ impl KernelEmbedding<SgMeasure> for SeKernel {
             // (THEORY §1.2, the forms of `SphericalGaussian::product` without cancellation).
             let (dl2, g2, sum) = ((lk - l) * (lk - l), lk * l, lk + l);
             let (lka, la) = (lk, l * a.z);
-            // Per chunk: the product lobes' sharpness, `c` and amplitude, then their hemisphere
-            // integrals (by the fast route in one batch: one CPU dispatch, the route inlined).
+            // Per chunk: the product lobes' sharpness, `c` and amplitude exponent, then their
+            // hemisphere integrals (by the fast route in one batch: one CPU dispatch).
             const CHUNK: usize = 64;
-            let (mut lam, mut cs, mut amps) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
+            let (mut lam, mut cs, mut args) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
             for (xs, out) in xs.chunks(CHUNK).zip(out.chunks_mut(CHUNK)) {
                 let k = xs.len();
                 for (i, &x) in xs.iter().enumerate() {
                     let lm = (dl2 + g2 * (x + a).length_squared()).sqrt();
                     let denom = lm + sum;
-                    (lam[i], cs[i], amps[i]) = if denom == 0.0 {
-                        // Both constant.
-                        (0.0, 1.0, mu)
+                    // Amplitude mu e^{arg}; both constant (denom = 0): e^0 = 1 exactly.
+                    (lam[i], cs[i], args[i]) = if denom == 0.0 {
+                        (0.0, 1.0, 0.0)
                     } else {
-                        let amp = mu * (-(g2 * (x - a).length_squared()) / denom).exp();
+                        let arg = -(g2 * (x - a).length_squared()) / denom;
                         if lm > 0.0 {
-                            (lm, (lka * x.z + la) / lm, amp)
+                            (lm, (lka * x.z + la) / lm, arg)
                         } else {
-                            (0.0, 1.0, amp)
+                            (0.0, 1.0, arg)
                         }
                     };
                 }
                 if route == Route::Fast {
-                    accumulate_fast(t.cosine, &lam[..k], &cs[..k], &amps[..k], out);
+                    accumulate_fast(t.cosine, mu, &lam[..k], &cs[..k], &args[..k], out);
                 } else {
                     for (i, o) in out.iter_mut().enumerate() {
-                        *o += amps[i] * hemisphere_term(t.cosine, lam[i], cs[i], route);
+                        let amp = mu * args[i].exp();
+                        *o += amp * hemisphere_term(t.cosine, lam[i], cs[i], route);
                     }
                 }
             }
