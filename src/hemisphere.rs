@@ -53,6 +53,8 @@
 use std::f64::consts::{FRAC_PI_4, PI, TAU};
 use std::sync::OnceLock;
 
+use glam::DVec3;
+
 use crate::special::{i0e, i1e_over_x, integrate_panels, peak_breaks};
 
 /// How the hemisphere integrals [`hemisphere_integral`] and [`hemisphere_cosine_integral`] are
@@ -929,52 +931,154 @@ fn fast(lambda: f64, c: f64, cosine: bool) -> f64 {
     fast_impl::<false>(lambda, c, cosine)
 }
 
-/// `out[i] += (mu e^{arg[i]}) · Hcos(λ[i], c[i])` (`H` if `!cosine`) by [`Route::Fast`] for a
-/// batch (the kernel means of view-dependent plans: `mu e^{arg}` is the product lobe's
-/// amplitude), with the CPU dispatch once per batch. The portable build computes each element
-/// as `(mu * arg.exp()) * fast(λ, c)`; the AVX2/FMA build four at a time, by [`exp_x4`] (within
-/// 2 ulp of libm's `exp`) and [`fast_x4`] (the scalar AVX2/FMA fast route's values). The slices
-/// must have equal lengths.
+/// The SG products `k(x, ·) · lobe` of one measure term in `KernelEmbedding::kernel_means`
+/// (kernel sharpness `λk`, lobe sharpness `λ` and unit axis `a`), with the per-term constants
+/// hoisted: `λm = |λk x + λ a| = √((λk − λ)² + λk λ |x + a|²)`, exponent
+/// `−λk λ |x − a|²/(λm + λk + λ)` (THEORY §1.2, the forms of `SphericalGaussian::product` without
+/// cancellation; sharpnesses ≤ 1e150, so that the squares cannot overflow).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct SectionProducts {
+    dl2: f64,
+    g2: f64,
+    sum: f64,
+    a: DVec3,
+    lk: f64,
+    la: f64,
+}
+
+impl SectionProducts {
+    pub(crate) fn new(lk: f64, l: f64, a: DVec3) -> Self {
+        Self {
+            dl2: (lk - l) * (lk - l),
+            g2: lk * l,
+            sum: lk + l,
+            a,
+            lk,
+            la: l * a.z,
+        }
+    }
+
+    /// The product lobe at the unit direction `x`: `(λm, c, arg)`, its sharpness, its axis' `z`
+    /// and the exponent of its amplitude (`e^{arg}` times the product of the amplitudes); both
+    /// constant (`λk = λ = 0`): `(0, 1, 0)`.
+    #[inline(always)]
+    pub(crate) fn at(&self, x: DVec3) -> (f64, f64, f64) {
+        let lm = (self.dl2 + self.g2 * (x + self.a).length_squared()).sqrt();
+        let denom = lm + self.sum;
+        if denom == 0.0 {
+            return (0.0, 1.0, 0.0);
+        }
+        let arg = -(self.g2 * (x - self.a).length_squared()) / denom;
+        if lm > 0.0 {
+            (lm, (self.lk * x.z + self.la) / lm, arg)
+        } else {
+            (0.0, 1.0, arg)
+        }
+    }
+}
+
+/// `out[i] += (mu e^{arg}) · Hcos(λm, c)` (`H` if `!cosine`) with `(λm, c, arg) =
+/// products.at(xs[i])`, by [`Route::Fast`] (the kernel means of view-dependent plans), with the
+/// CPU dispatch once per batch. The portable build computes each element as
+/// `(mu * arg.exp()) * fast(λm, c)`; the AVX2/FMA build four at a time, by [`products_x4`] (the
+/// same values as `at`), [`exp_x4`] (within 1 ulp of libm's `exp`) and [`fast_x4`] (the scalar
+/// AVX2/FMA fast route's values).
 pub(crate) fn accumulate_fast(
     cosine: bool,
     mu: f64,
-    lambda: &[f64],
-    c: &[f64],
-    arg: &[f64],
+    products: &SectionProducts,
+    xs: &[DVec3],
     out: &mut [f64],
 ) {
+    debug_assert_eq!(xs.len(), out.len());
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA.
         #[allow(unsafe_code)]
-        return unsafe { accumulate_fast_avx2(cosine, mu, lambda, c, arg, out) };
+        return unsafe { accumulate_fast_avx2(cosine, mu, products, xs, out) };
     }
-    accumulate_fast_impl::<false>(cosine, mu, lambda, c, arg, out);
+    for (o, &x) in out.iter_mut().zip(xs) {
+        let (l, c, arg) = products.at(x);
+        *o += (mu * arg.exp()) * fast_impl::<false>(l, c, cosine);
+    }
 }
 
-/// [`accumulate_fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them),
-/// four elements at a time by [`exp_x4`] and [`fast_x4`].
+/// [`accumulate_fast`] compiled for AVX2 and FMA (callable only where the CPU has them).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn accumulate_fast_avx2(
     cosine: bool,
     mu: f64,
-    lambda: &[f64],
-    c: &[f64],
-    arg: &[f64],
+    products: &SectionProducts,
+    xs: &[DVec3],
     out: &mut [f64],
 ) {
     let n4 = out.len() / 4 * 4;
     let (out4, rest) = out.split_at_mut(n4);
-    for (k, o) in out4.chunks_exact_mut(4).enumerate() {
-        let i = 4 * k;
-        let e = exp_x4(&arg[i..i + 4]);
-        let v = fast_x4(cosine, &lambda[i..i + 4], &c[i..i + 4]);
+    for (o, x) in out4.chunks_exact_mut(4).zip(xs.chunks_exact(4)) {
+        let (lam, cs, arg) = products_x4(products, x);
+        let e = exp_x4(&arg);
+        let v = fast_x4(cosine, &lam, &cs);
         for ((o, e), v) in o.iter_mut().zip(e).zip(v) {
             *o += (mu * e) * v;
         }
     }
-    accumulate_fast_impl::<true>(cosine, mu, &lambda[n4..], &c[n4..], &arg[n4..], rest);
+    for (o, &x) in rest.iter_mut().zip(&xs[n4..]) {
+        let (l, c, arg) = products.at(x);
+        *o += (mu * arg.exp()) * fast_impl::<true>(l, c, cosine);
+    }
+}
+
+/// [`SectionProducts::at`] for four directions in 4-lane registers, the same operations in the
+/// same order (no fused steps), so the same values bit for bit (unit test).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code)]
+fn products_x4(p: &SectionProducts, x: &[DVec3]) -> ([f64; 4], [f64; 4], [f64; 4]) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_cmp_pd, _mm256_div_pd,
+        _mm256_mul_pd, _mm256_set1_pd, _mm256_set_pd, _mm256_setzero_pd, _mm256_sqrt_pd,
+        _mm256_storeu_pd, _mm256_sub_pd, _mm256_xor_pd, _CMP_EQ_OQ, _CMP_GT_OQ,
+    };
+    let lane = |f: fn(&DVec3) -> f64| _mm256_set_pd(f(&x[3]), f(&x[2]), f(&x[1]), f(&x[0]));
+    let (xx, xy, xz) = (lane(|v| v.x), lane(|v| v.y), lane(|v| v.z));
+    let k = _mm256_set1_pd;
+    let len2 = |dx: __m256d, dy: __m256d, dz: __m256d| {
+        _mm256_add_pd(
+            _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+            _mm256_mul_pd(dz, dz),
+        )
+    };
+    let (ax, ay, az) = (k(p.a.x), k(p.a.y), k(p.a.z));
+    let plus = len2(
+        _mm256_add_pd(xx, ax),
+        _mm256_add_pd(xy, ay),
+        _mm256_add_pd(xz, az),
+    );
+    let minus = len2(
+        _mm256_sub_pd(xx, ax),
+        _mm256_sub_pd(xy, ay),
+        _mm256_sub_pd(xz, az),
+    );
+    let g2 = k(p.g2);
+    let lm = _mm256_sqrt_pd(_mm256_add_pd(k(p.dl2), _mm256_mul_pd(g2, plus)));
+    let denom = _mm256_add_pd(lm, k(p.sum));
+    let arg = _mm256_div_pd(_mm256_xor_pd(_mm256_mul_pd(g2, minus), k(-0.0)), denom);
+    let c = _mm256_div_pd(_mm256_add_pd(_mm256_mul_pd(k(p.lk), xz), k(p.la)), lm);
+    let zero = _mm256_setzero_pd();
+    let pos = _mm256_cmp_pd::<_CMP_GT_OQ>(lm, zero);
+    let constant = _mm256_cmp_pd::<_CMP_EQ_OQ>(denom, zero);
+    let store = |v: __m256d| {
+        let mut q = [0.0; 4];
+        // SAFETY: `q` is 4 writable f64; the store is unaligned.
+        unsafe { _mm256_storeu_pd(q.as_mut_ptr(), v) };
+        q
+    };
+    (
+        store(_mm256_and_pd(lm, pos)),
+        store(_mm256_blendv_pd(k(1.0), c, pos)),
+        store(_mm256_blendv_pd(arg, zero, constant)),
+    )
 }
 
 /// `e^x` for four `x`, within 2 ulp of libm's `exp` for `|x| ≤ 708` (unit test): `x = n ln 2 + r`,
@@ -1249,21 +1353,6 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
     store(_mm256_blendv_pd(out, closed, lanes(free)))
 }
 
-#[inline(always)]
-fn accumulate_fast_impl<const FMA: bool>(
-    cosine: bool,
-    mu: f64,
-    lambda: &[f64],
-    c: &[f64],
-    arg: &[f64],
-    out: &mut [f64],
-) {
-    debug_assert!(lambda.len() == out.len() && c.len() == out.len() && arg.len() == out.len());
-    for (((o, &l), &ci), &x) in out.iter_mut().zip(lambda).zip(c).zip(arg) {
-        *o += (mu * x.exp()) * fast_impl::<FMA>(l, ci, cosine);
-    }
-}
-
 /// [`fast_impl`] compiled for AVX2 and FMA (callable only where the CPU has them,
 /// [`has_avx2_fma`]).
 #[cfg(target_arch = "x86_64")]
@@ -1313,6 +1402,56 @@ fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::{log10_table, smooth_erf};
+
+    /// `products_x4` equals `SectionProducts::at` bit for bit (random directions, including
+    /// `x = −a` with `λk = λ`, where `λm = 0`, and two constant factors).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn products_x4_equal_scalar_products() {
+        use super::{has_avx2_fma, products_x4, SectionProducts};
+        use glam::DVec3;
+        if !has_avx2_fma() {
+            return;
+        }
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let a = DVec3::new(0.3, -0.2, 0.9).normalize();
+        for (lk, l) in [
+            (6.25, 100.0),
+            (2.0, 2.0),
+            (0.0, 0.0),
+            (1e3, 0.0),
+            (0.0, 40.0),
+            (1e6, 3e5),
+        ] {
+            let p = SectionProducts::new(lk, l, a);
+            for i in 0..500 {
+                let mut xs = [DVec3::ZERO; 4];
+                for x in &mut xs {
+                    *x = DVec3::new(next(), next(), next()).normalize_or(DVec3::Z);
+                }
+                if i == 0 {
+                    xs[1] = -a;
+                }
+                #[allow(unsafe_code)]
+                // SAFETY: checked above.
+                let (lam, c, arg) = unsafe { products_x4(&p, &xs) };
+                for (j, &x) in xs.iter().enumerate() {
+                    let (l1, c1, a1) = p.at(x);
+                    assert_eq!(
+                        (lam[j].to_bits(), c[j].to_bits(), arg[j].to_bits()),
+                        (l1.to_bits(), c1.to_bits(), a1.to_bits()),
+                        "λk {lk}, λ {l}, x {x}"
+                    );
+                }
+            }
+        }
+    }
 
     /// `exp_x4` against libm's `exp`: within 2 ulp where it computes (|x| ≤ 708), libm's value
     /// (bit for bit) elsewhere, NaN for NaN.

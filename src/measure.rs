@@ -21,7 +21,9 @@ use std::sync::{Mutex, OnceLock};
 use glam::DVec3;
 
 use crate::error::{Error, Result};
-use crate::hemisphere::{accumulate_fast, hemisphere_cosine_integral, hemisphere_integral, Route};
+use crate::hemisphere::{
+    accumulate_fast, hemisphere_cosine_integral, hemisphere_integral, Route, SectionProducts,
+};
 use crate::kernel::{Kernel, SeKernel};
 use crate::sg::SphericalGaussian;
 use crate::special::{integrate_panels, peak_breaks};
@@ -378,38 +380,14 @@ impl KernelEmbedding<SgMeasure> for SeKernel {
                 }
                 continue;
             }
-            // λm = |λk x + λ a| = √((λk − λ)² + λk λ |x + a|²), exponent −λk λ |x − a|²/(λm + λk + λ)
-            // (THEORY §1.2, the forms of `SphericalGaussian::product` without cancellation).
-            let (dl2, g2, sum) = ((lk - l) * (lk - l), lk * l, lk + l);
-            let (lka, la) = (lk, l * a.z);
-            // Per chunk: the product lobes' sharpness, `c` and amplitude exponent, then their
-            // hemisphere integrals (by the fast route in one batch: one CPU dispatch).
-            const CHUNK: usize = 64;
-            let (mut lam, mut cs, mut args) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
-            for (xs, out) in xs.chunks(CHUNK).zip(out.chunks_mut(CHUNK)) {
-                let k = xs.len();
-                for (i, &x) in xs.iter().enumerate() {
-                    let lm = (dl2 + g2 * (x + a).length_squared()).sqrt();
-                    let denom = lm + sum;
-                    // Amplitude mu e^{arg}; both constant (denom = 0): e^0 = 1 exactly.
-                    (lam[i], cs[i], args[i]) = if denom == 0.0 {
-                        (0.0, 1.0, 0.0)
-                    } else {
-                        let arg = -(g2 * (x - a).length_squared()) / denom;
-                        if lm > 0.0 {
-                            (lm, (lka * x.z + la) / lm, arg)
-                        } else {
-                            (0.0, 1.0, arg)
-                        }
-                    };
-                }
-                if route == Route::Fast {
-                    accumulate_fast(t.cosine, mu, &lam[..k], &cs[..k], &args[..k], out);
-                } else {
-                    for (i, o) in out.iter_mut().enumerate() {
-                        let amp = mu * args[i].exp();
-                        *o += amp * hemisphere_term(t.cosine, lam[i], cs[i], route);
-                    }
+            let products = SectionProducts::new(lk, l, a);
+            if route == Route::Fast {
+                // One batch: one CPU dispatch, the products and the fast route in one loop.
+                accumulate_fast(t.cosine, mu, &products, xs, out);
+            } else {
+                for (o, &x) in out.iter_mut().zip(xs) {
+                    let (lm, c, arg) = products.at(x);
+                    *o += (mu * arg.exp()) * hemisphere_term(t.cosine, lm, c, route);
                 }
             }
         }
