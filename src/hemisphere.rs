@@ -18,8 +18,9 @@
 //! * [`Route::Fast`] — a piecewise Chebyshev table (degree 11 × 11, f64) of the residual of
 //!   Tokuyoshi's (2022) closed-form approximation (THEORY §1.5), for render time. Error ≤ 1e-12
 //!   relative (measured worst 4.5e-13), with the closed full-sphere forms for lobes provably
-//!   clear of the horizon; ≈ 650 instructions per table call, ≈ 20 for the closed form, instead
-//!   of ≈ 66 000.
+//!   clear of the horizon; ≈ 650 instructions per table call (≈ 350 where the CPU has AVX2 and
+//!   FMA, ≈ 200 per lobe in the batched kernel means), ≈ 20 for the closed form, instead of
+//!   ≈ 66 000.
 //!
 //! Both routes accept any `λ ≥ 0` (including `0`, where the lobe is the constant 1, and `+∞`,
 //! where every integral is 0) and clamp `c` to `[−1, 1]`. Values never overflow; they underflow
@@ -94,7 +95,9 @@ pub enum Route {
     /// is < 4.7e-15 resp. < 7.6e-14 of the value; bound and test in `tests/sg_integrals.rs`).
     /// A table call costs one `log10` (one `expm1` for λ ≤ 40), a rational sigmoid, square roots
     /// and a 12 × 12 Chebyshev sum, without allocation: ≈ 650 instructions (callgrind, about
-    /// 100× fewer than the exact route).
+    /// 100× fewer than the exact route); where the CPU has AVX2 and FMA (detected at run time)
+    /// the sum runs in 4-lane registers with fused multiply-adds, ≈ 350, and the results may
+    /// differ from the portable build's in the last bits.
     ///
     /// **Method.** Both integrals are normalised by their closed-form pole values,
     /// `R = H/H(λ,1)` and `Rc = Hcos/Hcos(λ,1)`, and split into a base plus a tabulated residual:
