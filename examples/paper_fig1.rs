@@ -723,10 +723,27 @@ fn report_light_error(
     let counts: Vec<String> = (0..scene.materials.len())
         .map(|m| lights.clusters(m).len().to_string())
         .collect();
+    // The cut's cost per material (its points only).
+    let per_material: Vec<String> = (0..scene.materials.len())
+        .map(|m| {
+            let mine: Vec<_> = points
+                .iter()
+                .filter(|(_, s)| s.material_index == m)
+                .collect();
+            let t = Instant::now();
+            let sum: DVec3 = mine.iter().map(|(_, s)| lights.integral(scene, s)).sum();
+            std::hint::black_box(sum);
+            format!(
+                "{:.1}",
+                1e6 * t.elapsed().as_secs_f64() / mine.len().max(1) as f64
+            )
+        })
+        .collect();
     eprintln!(
-        "{name}: light clusters per material {} of {} nodes: {us_fast:.1} µs per point vs {us_exact:.1} µs exact; relMSE added {:.1e}, worst relative error of the light integral {worst:.1e} ({} points)",
+        "{name}: light clusters per material {} of {} nodes: {us_fast:.1} µs per point ({} by material) vs {us_exact:.1} µs exact; relMSE added {:.1e}, worst relative error of the light integral {worst:.1e} ({} points)",
         counts.join("/"),
         lights.split().nodes().len(),
+        per_material.join("/"),
         stats.relmse,
         points.len()
     );

@@ -156,6 +156,8 @@ struct Scratch {
     alpha: Vec<DVec3>,
     /// The mixture lobes that reach the pixel's hemisphere.
     active: Vec<usize>,
+    /// Those of them that reach the pixel's sample directions.
+    reach: Vec<usize>,
 }
 
 /// The (constant-mean, zero-mean) priors of one material.
@@ -506,6 +508,7 @@ pub fn render_with(
             residual,
             alpha,
             active,
+            reach,
         } = scratch;
         let pf = pixel_frame(sc.scene, s, k, sc.seed);
         let frame = match &pf {
@@ -566,14 +569,15 @@ pub fn render_with(
                         .with_route(Route::Fast)
                 }
             };
-            lobes.cull(s.normal, active);
+            let integral = lobes.prepare(&frame, &m, active);
+            lobes.reaching(active, world, reach);
             residual.extend(
                 values
                     .iter()
                     .zip(world.iter())
-                    .map(|(v, &wd)| *v - lobes.value(active, wd)),
+                    .map(|(v, &wd)| *v - lobes.value(reach, wd)),
             );
-            (lobes.integral_in(active, &frame, &m), Some(m))
+            (integral, Some(m))
         } else {
             (DVec3::ZERO, None)
         };
@@ -617,7 +621,7 @@ pub fn render_with(
                             bin.estimate_with(*cos, |e, plan| {
                                 let level = if values.len() > plans.n1 { 2 } else { 1 };
                                 let w = plan.weights(level)?;
-                                let m = plan.measure().mass();
+                                let m = bin.const_mass[e];
                                 Ok(gls_estimate(w, &gl[e][level - 1], m, values) / m)
                             })
                             .map(|e| e * mass)
@@ -628,13 +632,12 @@ pub fn render_with(
             }
             (PixelFrame::Glossy(..), Method::AqmcLobe) => {
                 let bin = lobe_bin.expect("lobe plans of a glossy material");
-                let material = sc.scene.material(s);
-                let r = s.mirror();
+                let material = sc.scene.material(s).at(s.normal, s.mirror());
                 let sum: DVec3 = values
                     .iter()
                     .zip(world.iter())
                     .zip(&bin.inv_pdf)
-                    .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
+                    .map(|((y, &wd), ip)| *y * (material.density(wd) * ip))
                     .sum();
                 Ok(sum / values.len() as f64)
             }
@@ -686,15 +689,14 @@ pub fn render_with(
                     .map(|e| mean_integral + e.mean)
             }
             (PixelFrame::Glossy(..), Method::Aqmc | Method::AqmcSgCv) => {
-                let material = sc.scene.material(s);
-                let r = s.mirror();
+                let material = sc.scene.material(s).at(s.normal, s.mirror());
                 let ys: &[DVec3] = if sg { residual } else { values };
                 let nn = ys.len() as f64;
                 let sum: DVec3 = ys
                     .iter()
                     .zip(world.iter())
                     .zip(&plans.inv_pdf)
-                    .map(|((y, &wd), ip)| *y * (material.density(s.normal, r, wd) * ip))
+                    .map(|((y, &wd), ip)| *y * (material.density(wd) * ip))
                     .sum();
                 Ok(mean_integral + sum / nn)
             }

@@ -37,6 +37,8 @@ pub struct LobeBin {
     pub theta: [f64; 2],
     /// Constant-mean BMC plans on these directions, for the measures at the two edges.
     pub bmc_const: [Arc<BmcQuadrature>; 2],
+    /// The masses `∫ p` of the constant-mean plans' measures (computed once, not per pixel).
+    pub const_mass: [f64; 2],
     /// Zero-mean BMC plans (residual of a prior mean), likewise.
     pub bmc_zero: [Arc<BmcQuadrature>; 2],
     /// The level-1 posterior mean of the zero-mean plans (both edges share directions and
@@ -160,11 +162,13 @@ impl LobePlans {
                         .map(Arc::new)
                 };
                 let bmc_zero = [build(&priors.1, theta[0])?, build(&priors.1, theta[1])?];
+                let bmc_const = [build(&priors.0, theta[0])?, build(&priors.0, theta[1])?];
                 Ok(LobeBin {
                     directions,
                     inv_pdf,
                     theta,
-                    bmc_const: [build(&priors.0, theta[0])?, build(&priors.0, theta[1])?],
+                    const_mass: [bmc_const[0].measure().mass(), bmc_const[1].measure().mass()],
+                    bmc_const,
                     posterior: PosteriorMean::new(&bmc_zero[0], n1)?,
                     bmc_zero,
                 })

@@ -34,7 +34,7 @@
 
 use super::envsampling::EnvSampler;
 use super::rng::hash_seed;
-use super::scene::MaterialKind;
+use super::scene::{MaterialKind, PointMaterial};
 use glam::DVec3;
 
 /// A light (environment) sampling strategy.
@@ -81,28 +81,24 @@ pub trait Lobe {
 /// A scene material at one shading point (normal `n`, mirror direction `r`) as a [`Lobe`]:
 /// cosine sampling for diffuse, the vMF lobe about r for glossy.
 #[derive(Clone, Copy, Debug)]
-pub struct MaterialLobe<'a> {
-    material: &'a MaterialKind,
-    n: DVec3,
-    r: DVec3,
-}
+pub struct MaterialLobe(PointMaterial);
 
-impl<'a> MaterialLobe<'a> {
+impl MaterialLobe {
     /// The lobe of `material` at normal `n` with mirror direction `r`.
-    pub fn new(material: &'a MaterialKind, n: DVec3, r: DVec3) -> Self {
-        Self { material, n, r }
+    pub fn new(material: &MaterialKind, n: DVec3, r: DVec3) -> Self {
+        Self(material.at(n, r))
     }
 }
 
-impl Lobe for MaterialLobe<'_> {
+impl Lobe for MaterialLobe {
     fn eval(&self, w: DVec3) -> f64 {
-        self.material.density(self.n, self.r, w)
+        self.0.density(w)
     }
     fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
-        self.material.sample(self.n, self.r, u)
+        self.0.sample(u)
     }
     fn pdf(&self, w: DVec3) -> f64 {
-        self.material.sample_pdf(self.n, self.r, w)
+        self.0.sample_pdf(w)
     }
 }
 

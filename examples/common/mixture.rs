@@ -1,13 +1,17 @@
-//! The SG-mixture prior mean at render time: per shading point, only the lobes that reach its
-//! upper hemisphere, each evaluated only where it is not negligible.
+//! The SG-mixture prior mean at render time: per shading point, only the lobes that reach it,
+//! each evaluated only where it is not negligible.
 //!
 //! A lobe `c · exp(λ (ω·a − 1))` is at most `c · exp(λ (√(1 − (a·n)²) − 1))` on the hemisphere
 //! of normal `n` when its axis is below the horizon (`a·n < 0`), and `c · exp(λ (ω·a − 1))` at a
 //! direction ω: a lobe (or a lobe's value at ω) whose exponent is below −[`CUTOFF`] is skipped,
-//! which changes the mean by less than `e^{−40} ≈ 4e-18` of that lobe's peak colour. The narrow
-//! lobes of a fitted mixture cover a small part of the sphere, so most of them are skipped at
-//! most samples; the value and integral are otherwise exactly [`SgMixture`]'s.
+//! which changes the mean by less than `e^{−40} ≈ 4e-18` of that lobe's peak colour. In the
+//! integral against a glossy measure, a lobe whose product with the BRDF's lobe is below that
+//! cutoff is skipped as well ([`MixtureLobes::prepare`]). The narrow lobes of a fitted mixture
+//! cover a small part of the sphere, so most of them are skipped at most samples (and, on a
+//! glossy sphere, in most pixels' integrals); the value and integral are otherwise
+//! [`SgMixture`]'s.
 
+use adaptive_bmc::hemisphere::{hemisphere_cosine_integral, hemisphere_integral};
 use adaptive_bmc::prelude::*;
 use glam::DVec3;
 
@@ -34,13 +38,82 @@ impl MixtureLobes {
         m
     }
 
-    /// The indices of the lobes that reach the upper hemisphere of unit normal `n` (above the
-    /// cutoff), into `active`.
-    pub fn cull(&self, n: DVec3, active: &mut Vec<usize>) {
+    /// Prepares the prior mean of one shading point with measure `measure` in the local frame
+    /// `frame` (normal `frame.normal()`): puts the lobes that reach its upper hemisphere (above
+    /// the cutoff) into `active`, for [`value`](Self::value), and returns their `∫ mixture · p`
+    /// in closed form (the route of `measure`).
+    ///
+    /// The integral leaves out every (lobe, measure term) pair whose SG product has an amplitude
+    /// below `e^{−CUTOFF}` of the two amplitudes' product (against a glossy measure: a narrow
+    /// lobe far from the BRDF's lobe), so the fast-route integral is not evaluated for it; such
+    /// a pair's integral is below `4π e^{−40} ≈ 5e-17` of that amplitude product. The products
+    /// are formed in the local frame directly (`s = λ_j a_j + λ_t b_t`, amplitude
+    /// `exp(−λ_j λ_t |a_j − b_t|² / (|s| + λ_j + λ_t))`, the stable form of
+    /// [`SphericalGaussian::product`]).
+    pub fn prepare(&self, frame: &Frame, measure: &SgMeasure, active: &mut Vec<usize>) -> DVec3 {
         active.clear();
-        active.extend((0..self.axis.len()).filter(|&j| {
-            let c = self.axis[j].dot(n);
-            c >= 0.0 || self.sharpness[j] * ((1.0 - c * c).max(0.0).sqrt() - 1.0) > -CUTOFF
+        let n = frame.normal();
+        let route = measure.route();
+        let mut total = DVec3::ZERO;
+        for j in 0..self.axis.len() {
+            let (aw, lj) = (self.axis[j], self.sharpness[j]);
+            let c = aw.dot(n);
+            if c < 0.0 && lj * ((1.0 - c * c).max(0.0).sqrt() - 1.0) <= -CUTOFF {
+                continue;
+            }
+            active.push(j);
+            let a = frame.to_local(aw);
+            let mut sum = 0.0;
+            for t in measure.terms() {
+                let (b, lt) = (t.lobe.axis(), t.lobe.sharpness());
+                let (lm, z, e) = if lt == 0.0 {
+                    (lj, a.z, 0.0)
+                } else {
+                    let s = a * lj + b * lt;
+                    let lm = s.length();
+                    let d = a - b;
+                    let e = -(lj * lt * d.dot(d)) / (lm + lj + lt);
+                    (lm, if lm > 0.0 { s.z / lm } else { 1.0 }, e)
+                };
+                if e <= -CUTOFF {
+                    continue;
+                }
+                let h = if t.cosine {
+                    hemisphere_cosine_integral(lm, z, route)
+                } else {
+                    hemisphere_integral(lm, z, route)
+                };
+                sum += t.lobe.amplitude() * e.exp() * h;
+            }
+            total += self.color[j] * sum;
+        }
+        total
+    }
+
+    /// The lobes of `active` that reach at least one of the unit world directions `dirs` above
+    /// the cutoff, into `out`: the directions lie in the cone about their mean direction `m`
+    /// with `cos θ = min_i m·ω_i`, and a lobe with `c = a·m < cos θ` is at most
+    /// `exp(λ (cos(ψ − θ) − 1))` there (`ψ = acos c`), so one skipped here would be skipped by
+    /// [`value`](Self::value) at every direction: the values are the same, bit for bit, at the
+    /// cost of one test per lobe instead of one per lobe and direction.
+    pub fn reaching(&self, active: &[usize], dirs: &[DVec3], out: &mut Vec<usize>) {
+        out.clear();
+        let Some(m) = dirs.iter().copied().sum::<DVec3>().try_normalize() else {
+            out.extend_from_slice(active);
+            return;
+        };
+        let cos_t = dirs
+            .iter()
+            .map(|w| m.dot(*w))
+            .fold(1.0f64, f64::min)
+            .clamp(-1.0, 1.0);
+        let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+        out.extend(active.iter().copied().filter(|&j| {
+            let c = self.axis[j].dot(m).clamp(-1.0, 1.0);
+            c >= cos_t || {
+                let best = c * cos_t + (1.0 - c * c).max(0.0).sqrt() * sin_t;
+                self.sharpness[j] * (best - 1.0) > -CUTOFF
+            }
         }));
     }
 
@@ -54,21 +127,5 @@ impl MixtureLobes {
             }
         }
         v
-    }
-
-    /// `∫ mixture · p` of the `active` lobes for the measure `measure` in the local frame
-    /// `frame` ([`SgMixture::integral_in`] on those lobes).
-    pub fn integral_in(&self, active: &[usize], frame: &Frame, measure: &SgMeasure) -> DVec3 {
-        active
-            .iter()
-            .map(|&j| {
-                let shape = SphericalGaussian::from_normalized(
-                    frame.to_local(self.axis[j]).normalize(),
-                    self.sharpness[j],
-                    1.0,
-                );
-                self.color[j] * measure.sg_integral(&shape)
-            })
-            .sum()
     }
 }

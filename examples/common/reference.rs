@@ -147,16 +147,15 @@ pub fn mis_replicate(
     n_mat: usize,
     rng: &mut PixelRng,
 ) -> (DVec3, DVec3) {
-    let n = shading.normal;
-    let r = shading.mirror();
+    let m = material.at(shading.normal, shading.mirror());
     let (ne, nm) = (n_env as f64, n_mat as f64);
     let (mut sum_e, mut sq_e) = (DVec3::ZERO, DVec3::ZERO);
     if n_env > 0 {
         for u in jittered_points(n_env, rng) {
             let (w, pe, (tu, tv)) = sampler.sample_with_uv(u);
-            let p = material.density(n, r, w);
+            let p = m.density(w);
             if p > 0.0 && pe > 0.0 {
-                let ratio = nm * material.sample_pdf(n, r, w) / (ne * pe);
+                let ratio = nm * m.sample_pdf(w) / (ne * pe);
                 let g = map.lookup_uv(tu, tv) * (p / pe / (1.0 + ratio * ratio));
                 sum_e += g;
                 sq_e += g * g;
@@ -166,8 +165,8 @@ pub fn mis_replicate(
     let (mut sum_m, mut sq_m) = (DVec3::ZERO, DVec3::ZERO);
     if n_mat > 0 {
         for u in jittered_points(n_mat, rng) {
-            let (w, pm) = material.sample(n, r, u);
-            let p = material.density(n, r, w);
+            let (w, pm) = m.sample(u);
+            let p = m.density(w);
             if p > 0.0 && pm > 0.0 {
                 let (tu, tv) = dir_to_uv(w);
                 let ratio = ne * sampler.pdf_uv(tu, tv) / (nm * pm);

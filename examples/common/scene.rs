@@ -69,13 +69,24 @@ pub fn vmf_pdf(r: DVec3, lambda: f64, w: DVec3) -> f64 {
 /// 2πu₁. Returns (ω, pdf w.r.t. solid angle).
 pub fn sample_lobe(r: DVec3, lambda: f64, u: [f64; 2]) -> (DVec3, f64) {
     assert!(lambda > 0.0, "vMF sharpness must be > 0");
-    let t = (-((1.0 - u[0]) * (-2.0 * lambda).exp_m1()).ln_1p() / lambda).clamp(0.0, 2.0);
+    sample_vmf(
+        r,
+        lambda,
+        (-2.0 * lambda).exp_m1(),
+        vmf_normalization(lambda),
+        u,
+    )
+}
+
+/// [`sample_lobe`] with `expm1(−2λ)` and the normalisation given.
+fn sample_vmf(r: DVec3, lambda: f64, expm1: f64, norm: f64, u: [f64; 2]) -> (DVec3, f64) {
+    let t = (-((1.0 - u[0]) * expm1).ln_1p() / lambda).clamp(0.0, 2.0);
     let cos = 1.0 - t;
     let sin = (t * (2.0 - t)).max(0.0).sqrt();
     let (t1, t2) = onb(r);
     let (sp, cp) = (TAU * u[1]).sin_cos();
     let w = (t1 * cp + t2 * sp) * sin + r * cos;
-    (w, vmf_normalization(lambda) * (-lambda * t).exp())
+    (w, norm * (-lambda * t).exp())
 }
 
 /// Cosine-weighted hemisphere sampling about unit `n`: (ω, cos θ/π).
@@ -113,34 +124,38 @@ pub enum MaterialKind {
 }
 
 impl MaterialKind {
-    /// p(ω) for unit normal `n`, mirror direction `r` and incident `w`.
+    /// The material at one shading point (unit normal `n`, mirror direction `r`), with the
+    /// constants of p and of its sampling density computed once: what a renderer evaluates per
+    /// sample.
+    pub fn at(&self, n: DVec3, r: DVec3) -> PointMaterial {
+        let lobe = match *self {
+            Self::Diffuse { albedo } => PointLobe::Cosine {
+                scale: albedo * FRAC_1_PI,
+            },
+            Self::Glossy { sharpness, albedo } => PointLobe::Vmf {
+                sharpness,
+                expm1: (-2.0 * sharpness).exp_m1(),
+                norm: vmf_normalization(sharpness),
+                albedo,
+            },
+        };
+        PointMaterial { n, r, lobe }
+    }
+
+    /// p(ω) for unit normal `n`, mirror direction `r` and incident `w`
+    /// ([`PointMaterial::density`]).
     pub fn density(&self, n: DVec3, r: DVec3, w: DVec3) -> f64 {
-        let cos = n.dot(w);
-        if cos <= 0.0 {
-            return 0.0;
-        }
-        match *self {
-            Self::Diffuse { albedo } => albedo * FRAC_1_PI * cos,
-            Self::Glossy { sharpness, albedo } => albedo * vmf_pdf(r, sharpness, w) * cos,
-        }
+        self.at(n, r).density(w)
     }
 
-    /// Draws ω from the material's sampling strategy (cosine for diffuse, the
-    /// vMF lobe about r for glossy); returns (ω, strategy pdf). Glossy samples
-    /// may fall below the surface, where `density` is 0.
+    /// Draws ω from the material's sampling strategy ([`PointMaterial::sample`]).
     pub fn sample(&self, n: DVec3, r: DVec3, u: [f64; 2]) -> (DVec3, f64) {
-        match *self {
-            Self::Diffuse { .. } => sample_cosine(n, u),
-            Self::Glossy { sharpness, .. } => sample_lobe(r, sharpness, u),
-        }
+        self.at(n, r).sample(u)
     }
 
-    /// Density of [`Self::sample`] at ω.
+    /// Density of [`Self::sample`] at ω ([`PointMaterial::sample_pdf`]).
     pub fn sample_pdf(&self, n: DVec3, r: DVec3, w: DVec3) -> f64 {
-        match *self {
-            Self::Diffuse { .. } => cosine_pdf(n, w),
-            Self::Glossy { sharpness, .. } => vmf_pdf(r, sharpness, w),
-        }
+        self.at(n, r).sample_pdf(w)
     }
 
     /// Albedo parameter.
@@ -163,6 +178,78 @@ impl MaterialKind {
         match *self {
             Self::Diffuse { .. } => "diffuse".to_owned(),
             Self::Glossy { sharpness, .. } => format!("glossy_l{sharpness}"),
+        }
+    }
+}
+
+/// A material at one shading point ([`MaterialKind::at`]): p(ω), its sampling strategy and the
+/// strategy's pdf, with the lobe's normalisation computed once instead of per evaluation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointMaterial {
+    n: DVec3,
+    r: DVec3,
+    lobe: PointLobe,
+}
+
+/// The lobe of a [`PointMaterial`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum PointLobe {
+    /// p = scale · max(0, n·ω) (scale = albedo/π).
+    Cosine { scale: f64 },
+    /// p = albedo · norm · exp(λ(ω·r − 1)) · max(0, n·ω) (norm: the vMF's normalisation).
+    Vmf {
+        sharpness: f64,
+        expm1: f64,
+        norm: f64,
+        albedo: f64,
+    },
+}
+
+impl PointMaterial {
+    /// p(ω) = BRDF × clamped cosine at incident unit `w` (0 below the surface).
+    #[inline]
+    pub fn density(&self, w: DVec3) -> f64 {
+        let cos = self.n.dot(w);
+        if cos <= 0.0 {
+            return 0.0;
+        }
+        match self.lobe {
+            PointLobe::Cosine { scale } => scale * cos,
+            PointLobe::Vmf {
+                sharpness,
+                norm,
+                albedo,
+                ..
+            } => albedo * (norm * (sharpness * (w.dot(self.r) - 1.0)).exp()) * cos,
+        }
+    }
+
+    /// Draws ω from the material's sampling strategy (cosine for diffuse, the vMF lobe about r
+    /// for glossy); returns (ω, strategy pdf). Glossy samples may fall below the surface, where
+    /// [`density`](Self::density) is 0.
+    pub fn sample(&self, u: [f64; 2]) -> (DVec3, f64) {
+        match self.lobe {
+            PointLobe::Cosine { .. } => sample_cosine(self.n, u),
+            PointLobe::Vmf {
+                sharpness,
+                expm1,
+                norm,
+                ..
+            } => {
+                assert!(sharpness > 0.0, "vMF sharpness must be > 0");
+                sample_vmf(self.r, sharpness, expm1, norm, u)
+            }
+        }
+    }
+
+    /// Density of [`sample`](Self::sample) at ω.
+    #[inline]
+    pub fn sample_pdf(&self, w: DVec3) -> f64 {
+        match self.lobe {
+            PointLobe::Cosine { .. } => cosine_pdf(self.n, w),
+            PointLobe::Vmf {
+                sharpness, norm, ..
+            } => norm * (sharpness * (w.dot(self.r) - 1.0)).exp(),
         }
     }
 }

@@ -12,8 +12,12 @@ use glam::DVec3;
 use super::scene::{MaterialKind, Scene, Shading};
 
 /// The relative error the cluster radius is chosen for (the library's rule
-/// [`cluster_radius`]); the error actually added is measured per map by `paper_fig1`.
-pub const CLUSTER_TOLERANCE: f64 = 1e-3;
+/// [`cluster_radius`]); the error actually added is measured per map by `paper_fig1`. The rule:
+/// the relMSE the clusters add must stay at least 100× below the lowest relMSE any compared row
+/// reaches on the shared maps (≈ 4e-3), on every map. At 1e-2 (since the seventh session; 1e-3
+/// before) it adds ≤ 1.2e-6 and costs about half the time per point of 1e-3, which added
+/// ≤ 6e-8 (docs/reproduction.md, "The lights' integral at render time").
+pub const CLUSTER_TOLERANCE: f64 = 1e-2;
 
 /// A glossy lobe's clusters are visited only inside the cone where the vMF lobe is above this
 /// fraction of its peak ([`vmf_cone`]); the measured effect is in `paper_fig1`'s log.
@@ -87,10 +91,10 @@ impl SceneLights {
         if self.is_empty() {
             return DVec3::ZERO;
         }
-        let m = scene.material(s);
         let r = s.mirror();
+        let m = scene.material(s).at(s.normal, r);
         let c = &self.clusters[s.material_index];
-        let p = |w| m.density(s.normal, r, w);
+        let p = |w| m.density(w);
         match self.cones[s.material_index] {
             cone if cone > -1.0 => c.integrate_in_cone(s.normal, r, cone, p),
             _ => c.integrate(s.normal, p),
@@ -102,8 +106,7 @@ impl SceneLights {
         if self.is_empty() {
             return DVec3::ZERO;
         }
-        let m = scene.material(s);
-        let r = s.mirror();
-        self.split.integrate(|w| m.density(s.normal, r, w))
+        let m = scene.material(s).at(s.normal, s.mirror());
+        self.split.integrate(|w| m.density(w))
     }
 }
