@@ -14,9 +14,9 @@ use super::scene::{MaterialKind, Scene, Shading};
 /// The relative error the cluster radius is chosen for (the library's rule
 /// [`cluster_radius`]); the error actually added is measured per map by `paper_fig1`. The rule:
 /// the relMSE the clusters add must stay at least 100× below the lowest relMSE any compared row
-/// reaches on the shared maps (≈ 4e-3), on every map. At 1e-2 (since the seventh session; 1e-3
-/// before) it adds ≤ 1.2e-6 and costs about half the time per point of 1e-3, which added
-/// ≤ 6e-8 (docs/reproduction.md, "The lights' integral at render time").
+/// reaches on the shared maps (≈ 4e-3). At 1e-2 (since the seventh session; 1e-3 before) it adds
+/// 1.5e-6 / 4.3e-6 / 1.9e-5 on st_fagans / studio / hotel (1e-3 added ≤ 6.1e-8) at about half
+/// the time per point (docs/reproduction.md, "Time per pass, seventh session").
 pub const CLUSTER_TOLERANCE: f64 = 1e-2;
 
 /// A glossy lobe's clusters are visited only inside the cone where the vMF lobe is above this
