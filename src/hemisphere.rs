@@ -1406,6 +1406,17 @@ fn fast_impl<const FMA: bool>(lambda: f64, c: f64, cosine: bool) -> f64 {
 mod tests {
     use super::{log10_table, smooth_erf};
 
+    /// A xorshift64 stream of uniforms in [−1, 1) (the SIMD tests' random inputs).
+    #[cfg(target_arch = "x86_64")]
+    fn uniform_stream(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+    }
+
     /// `products_x4` equals `SectionProducts::at` bit for bit (random directions, including
     /// `x = −a` with `λk = λ`, where `λm = 0`, and two constant factors).
     #[cfg(target_arch = "x86_64")]
@@ -1416,13 +1427,7 @@ mod tests {
         if !has_avx2_fma() {
             return;
         }
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut next = uniform_stream(0x2545_f491_4f6c_dd1d);
         let a = DVec3::new(0.3, -0.2, 0.9).normalize();
         for (lk, l) in [
             (6.25, 100.0),
@@ -1550,13 +1555,7 @@ mod tests {
         if !has_avx2_fma() {
             return;
         }
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut next = uniform_stream(0x9e37_79b9_7f4a_7c15);
         let mut worst: f64 = 0.0;
         for _ in 0..2000 {
             let mut cell: Cell = [0.0; CELL_LEN];
