@@ -53,10 +53,15 @@ pub fn reflect(v: DVec3, n: DVec3) -> DVec3 {
 
 /// Normalisation λ/(2π(1 − e^{−2λ})) of the vMF lobe exp(λ(ω·r − 1)).
 pub fn vmf_normalization(lambda: f64) -> f64 {
+    normalization_from(lambda, (-2.0 * lambda).exp_m1())
+}
+
+/// [`vmf_normalization`] with `expm1(−2λ)` given.
+fn normalization_from(lambda: f64, expm1: f64) -> f64 {
     if lambda < 1e-8 {
         return 1.0 / (4.0 * PI);
     }
-    lambda / (TAU * -(-2.0 * lambda).exp_m1())
+    lambda / (TAU * -expm1)
 }
 
 /// Normalised vMF density about unit `r` with concentration λ (∫ = 1 over S²).
@@ -69,13 +74,8 @@ pub fn vmf_pdf(r: DVec3, lambda: f64, w: DVec3) -> f64 {
 /// 2πu₁. Returns (ω, pdf w.r.t. solid angle).
 pub fn sample_lobe(r: DVec3, lambda: f64, u: [f64; 2]) -> (DVec3, f64) {
     assert!(lambda > 0.0, "vMF sharpness must be > 0");
-    sample_vmf(
-        r,
-        lambda,
-        (-2.0 * lambda).exp_m1(),
-        vmf_normalization(lambda),
-        u,
-    )
+    let expm1 = (-2.0 * lambda).exp_m1();
+    sample_vmf(r, lambda, expm1, normalization_from(lambda, expm1), u)
 }
 
 /// [`sample_lobe`] with `expm1(−2λ)` and the normalisation given.
@@ -132,12 +132,15 @@ impl MaterialKind {
             Self::Diffuse { albedo } => PointLobe::Cosine {
                 scale: albedo * FRAC_1_PI,
             },
-            Self::Glossy { sharpness, albedo } => PointLobe::Vmf {
-                sharpness,
-                expm1: (-2.0 * sharpness).exp_m1(),
-                norm: vmf_normalization(sharpness),
-                albedo,
-            },
+            Self::Glossy { sharpness, albedo } => {
+                let expm1 = (-2.0 * sharpness).exp_m1();
+                PointLobe::Vmf {
+                    sharpness,
+                    expm1,
+                    norm: normalization_from(sharpness, expm1),
+                    albedo,
+                }
+            }
         };
         PointMaterial { n, r, lobe }
     }
