@@ -879,7 +879,7 @@ fn chebyshev_values_fma(xl: f64, xv: f64) -> ([f64; NODES], [f64; NODES]) {
 /// Whether the CPU has AVX2 and FMA, detected once (then one relaxed load per call).
 #[cfg(target_arch = "x86_64")]
 #[inline]
-fn has_avx2_fma() -> bool {
+pub(crate) fn has_avx2_fma() -> bool {
     use std::sync::atomic::{AtomicU8, Ordering};
     // 0 = not yet detected, 1 = no, 2 = yes.
     static STATE: AtomicU8 = AtomicU8::new(0);

@@ -220,6 +220,172 @@ fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
     true
 }
 
+/// Rows of `Lᵀ` per panel of [`cholesky_panels`].
+const PANEL: usize = 4;
+
+/// The Cholesky factor of the symmetric row-major `a` in place, with the contract of
+/// [`cholesky_in_place`] (on success `L` row-major, zeros above the diagonal, every entry
+/// finite; `false` if a pivot is not positive and finite), but only the **upper** triangle
+/// read. Right-looking, on `U = Lᵀ` (row `i` of `U` is column `i` of `L`, contiguous): the
+/// [`PANEL`] rows of a panel are factored one after another, then every later row of the
+/// trailing triangle is updated by all of them in one contiguous pass, `PANEL` multiply-adds per
+/// load and store, so the `n³/6` multiply-adds run in long vectorised loops (AVX2/FMA where the
+/// CPU has them, detected once). This is the per-pixel factorisation of [`crate::visibility`]
+/// (`benches/visibility.rs` counts it). It is as accurate as `cholesky_in_place` (both are the
+/// textbook algorithm, backward stable) but not the same bits: another summation order, a
+/// reciprocal of the pivot instead of a division, and FMA. The deterministic builders (plans,
+/// the design tables that regenerate bit for bit) keep `cholesky_in_place`.
+pub(crate) fn cholesky_panels(a: &mut [f64], n: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if crate::hemisphere::has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { cholesky_panels_avx2(a, n) };
+    }
+    cholesky_panels_impl::<false>(a, n)
+}
+
+/// [`cholesky_panels_impl`] compiled for AVX2 and FMA (callable only where the CPU has them).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn cholesky_panels_avx2(a: &mut [f64], n: usize) -> bool {
+    cholesky_panels_impl::<true>(a, n)
+}
+
+/// `x ← x − Σ_k f_k y_k` over whole 4-lane chunks, in AVX2 registers with FMA (the same
+/// products, fused, in the same order as the portable loop of [`cholesky_panels_impl`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn rank4_update_fma(x: &mut [[f64; 4]], f: [f64; 4], y: [&[[f64; 4]]; 4]) {
+    use std::arch::x86_64::{_mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_storeu_pd};
+    let m = x.len();
+    let (y0, y1, y2, y3) = (&y[0][..m], &y[1][..m], &y[2][..m], &y[3][..m]);
+    let (f0, f1, f2, f3) = (
+        _mm256_set1_pd(f[0]),
+        _mm256_set1_pd(f[1]),
+        _mm256_set1_pd(f[2]),
+        _mm256_set1_pd(f[3]),
+    );
+    for k in 0..m {
+        // SAFETY: every operand is one `[f64; 4]` (32 readable or writable bytes); the loads and
+        // the store are unaligned.
+        #[allow(unsafe_code)]
+        unsafe {
+            let mut v = _mm256_loadu_pd(x[k].as_ptr());
+            v = _mm256_fnmadd_pd(f0, _mm256_loadu_pd(y0[k].as_ptr()), v);
+            v = _mm256_fnmadd_pd(f1, _mm256_loadu_pd(y1[k].as_ptr()), v);
+            v = _mm256_fnmadd_pd(f2, _mm256_loadu_pd(y2[k].as_ptr()), v);
+            v = _mm256_fnmadd_pd(f3, _mm256_loadu_pd(y3[k].as_ptr()), v);
+            _mm256_storeu_pd(x[k].as_mut_ptr(), v);
+        }
+    }
+}
+
+/// `acc − f x`, fused where `FMA` (only inside a function compiled with the `fma` feature:
+/// elsewhere `mul_add` is a libm call).
+#[inline(always)]
+fn mul_sub<const FMA: bool>(acc: f64, f: f64, x: f64) -> f64 {
+    if FMA {
+        (-f).mul_add(x, acc)
+    } else {
+        acc - f * x
+    }
+}
+
+/// The body of [`cholesky_panels`]. `U` is kept in a copy of `a` whose rows are padded to a
+/// multiple of four columns (zeros), as `[f64; 4]` chunks, and every row update runs over whole
+/// chunks from the one holding its first column: the entries it also touches left of that column
+/// lie in the lower triangle, which the algorithm never reads (the result's lower triangle is
+/// written from `U` at the end), so no update has a scalar remainder.
+#[inline(always)]
+fn cholesky_panels_impl<const FMA: bool>(a: &mut [f64], n: usize) -> bool {
+    debug_assert_eq!(a.len(), n * n);
+    let c = n.div_ceil(4);
+    let mut u = vec![[0.0f64; 4]; n * c];
+    for (row, src) in u.chunks_exact_mut(c).zip(a.chunks_exact(n)) {
+        row.as_flattened_mut()[..n].copy_from_slice(src);
+    }
+    let mut j0 = 0;
+    while j0 < n {
+        let b = PANEL.min(n - j0);
+        let first = j0 / 4;
+        // The panel's rows: pivot, scale, then update the panel's later rows.
+        for j in j0..j0 + b {
+            let (head, tail) = u.split_at_mut((j + 1) * c);
+            let uj = head[j * c..].as_flattened_mut();
+            let d = uj[j];
+            if !(d > 0.0 && d.is_finite()) {
+                return false;
+            }
+            let d = d.sqrt();
+            let r = 1.0 / d;
+            uj[j] = d;
+            let mut finite = true;
+            for v in &mut uj[j + 1..] {
+                *v *= r;
+                finite &= v.is_finite();
+            }
+            if !finite {
+                return false;
+            }
+            let uj = &head[j * c + first..];
+            for i in j + 1..j0 + b {
+                let f = uj[i / 4 - first][i % 4];
+                let ui = &mut tail[(i - j - 1) * c + first..(i - j) * c];
+                for (x, y) in ui.iter_mut().zip(uj) {
+                    for k in 0..4 {
+                        x[k] = mul_sub::<FMA>(x[k], f, y[k]);
+                    }
+                }
+            }
+        }
+        // The trailing rows by all four panel rows at once (a partial panel is the last one:
+        // nothing trails it).
+        if b == PANEL && j0 + b < n {
+            let (head, tail) = u.split_at_mut((j0 + b) * c);
+            let p = &head[j0 * c..];
+            let (p0, p1, p2, p3) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c], &p[3 * c..4 * c]);
+            for (t, ui) in tail.chunks_exact_mut(c).enumerate() {
+                let i = j0 + b + t;
+                let (q, l) = (i / 4, i % 4);
+                let f = [p0[q][l], p1[q][l], p2[q][l], p3[q][l]];
+                let y = [&p0[q..], &p1[q..], &p2[q..], &p3[q..]];
+                #[cfg(target_arch = "x86_64")]
+                if FMA {
+                    // SAFETY: `FMA` is only set by `cholesky_panels_avx2`, which runs only where
+                    // the CPU has AVX2 and FMA.
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        rank4_update_fma(&mut ui[q..], f, y);
+                    }
+                    continue;
+                }
+                for (k, x) in ui[q..].iter_mut().enumerate() {
+                    for lane in 0..4 {
+                        let v = mul_sub::<FMA>(x[lane], f[0], y[0][k][lane]);
+                        let v = mul_sub::<FMA>(v, f[1], y[1][k][lane]);
+                        let v = mul_sub::<FMA>(v, f[2], y[2][k][lane]);
+                        x[lane] = mul_sub::<FMA>(v, f[3], y[3][k][lane]);
+                    }
+                }
+            }
+        }
+        j0 += b;
+    }
+    // L = Uᵀ, zeros above the diagonal.
+    let u = u.as_flattened();
+    let stride = 4 * c;
+    for (i, row) in a.chunks_exact_mut(n).enumerate() {
+        let (lower, upper) = row.split_at_mut(i + 1);
+        for (j, l) in lower.iter_mut().enumerate() {
+            *l = u[j * stride + i];
+        }
+        upper.fill(0.0);
+    }
+    true
+}
+
 /// Rows factored together by [`cholesky_in_place`].
 const ROW_BLOCK: usize = 4;
 
@@ -281,6 +447,30 @@ impl LowerFactor {
         scale: f64,
         policy: &JitterPolicy,
     ) -> Result<(Self, f64)> {
+        Self::factor_by(gram, n, diag, scale, policy, cholesky_in_place)
+    }
+
+    /// [`factor`](Self::factor) by [`cholesky_panels`]: the render-time per-pixel factorisation
+    /// (faster, as accurate, not the same bits; `gram` must be symmetric, its upper triangle is
+    /// read).
+    pub(crate) fn factor_panels(
+        gram: &[f64],
+        n: usize,
+        diag: f64,
+        scale: f64,
+        policy: &JitterPolicy,
+    ) -> Result<(Self, f64)> {
+        Self::factor_by(gram, n, diag, scale, policy, cholesky_panels)
+    }
+
+    fn factor_by(
+        gram: &[f64],
+        n: usize,
+        diag: f64,
+        scale: f64,
+        policy: &JitterPolicy,
+        cholesky: fn(&mut [f64], usize) -> bool,
+    ) -> Result<(Self, f64)> {
         debug_assert_eq!(gram.len(), n * n);
         let mut extra = 0.0;
         let mut data = Vec::with_capacity(n * n);
@@ -290,7 +480,7 @@ impl LowerFactor {
             for i in 0..n {
                 data[i * n + i] += diag + extra;
             }
-            if cholesky_in_place(&mut data, n) {
+            if cholesky(&mut data, n) {
                 let inverse = std::sync::OnceLock::new();
                 return Ok((Self { n, data, inverse }, extra));
             }
@@ -433,12 +623,12 @@ impl InverseBlocks {
 }
 
 #[cfg(test)]
-mod inverse_blocks_tests {
+pub(crate) mod inverse_blocks_tests {
     use super::*;
 
     /// `n` directions on a golden-angle spiral over the upper hemisphere (the test matrices'
     /// points).
-    pub(super) fn spiral(n: usize) -> Vec<DVec3> {
+    pub(crate) fn spiral(n: usize) -> Vec<DVec3> {
         (0..n)
             .map(|i| {
                 let t = i as f64 * 2.399_963;
@@ -672,5 +862,66 @@ mod tests {
         assert!(!cholesky_in_place(&mut indefinite, 2));
         let mut nan = vec![f64::NAN];
         assert!(!cholesky_in_place(&mut nan, 1));
+    }
+
+    /// The panel factorisation, through the dispatch and through the portable body, against
+    /// nalgebra on kernel matrices of every residue of `n` mod the panel (and a near-singular
+    /// one: relative to `‖L‖`, scaled by the conditioning); a failed pivot and a NaN are
+    /// refused as by `cholesky_in_place`.
+    #[test]
+    fn panel_cholesky_matches_nalgebra() {
+        for (n, eta) in [
+            (1usize, 0.01),
+            (2, 0.01),
+            (3, 0.01),
+            (4, 0.01),
+            (5, 0.01),
+            (7, 0.01),
+            (8, 0.01),
+            (9, 0.01),
+            (13, 0.01),
+            (40, 0.01),
+            (81, 0.01),
+            (80, 1e-8),
+        ] {
+            let x = spiral(n);
+            let mut a = vec![0.0; n * n];
+            for i in 0..n {
+                for j in 0..n {
+                    a[i * n + j] =
+                        (4.0 * (x[i].dot(x[j]) - 1.0)).exp() + if i == j { eta } else { 0.0 };
+                }
+            }
+            let reference = nalgebra::DMatrix::from_row_slice(n, n, &a)
+                .cholesky()
+                .unwrap()
+                .l();
+            let tol = 1e-13 * (1.0 + 1.0 / eta).sqrt();
+            for path in [
+                cholesky_panels as fn(&mut [f64], usize) -> bool,
+                cholesky_panels_impl::<false>,
+            ] {
+                let mut l = a.clone();
+                assert!(path(&mut l, n));
+                for i in 0..n {
+                    for j in 0..n {
+                        let d = (l[i * n + j] - reference[(i, j)]).abs();
+                        assert!(d < tol, "n = {n}, η = {eta}: L[{i},{j}] off by {d}");
+                    }
+                }
+            }
+        }
+        for path in [
+            cholesky_panels as fn(&mut [f64], usize) -> bool,
+            cholesky_panels_impl::<false>,
+        ] {
+            let mut indefinite = vec![1.0, 2.0, 2.0, 1.0];
+            assert!(!path(&mut indefinite, 2));
+            let mut nan = vec![1.0, f64::NAN, f64::NAN, 1.0];
+            assert!(!path(&mut nan, 2));
+            // A pivot that underflows to a subnormal makes the next row overflow: refused.
+            let mut tiny = vec![1e-320, 1.0, 1.0, 2.0];
+            assert!(!path(&mut tiny, 2));
+        }
     }
 }

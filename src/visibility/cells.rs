@@ -316,7 +316,30 @@ impl Grid {
     /// skipped, and a lobe term is skipped in a cell where its exponent is below `−30` at every
     /// direction of the cone (the density treats such terms as 0 anyway, so the culling does
     /// not change the result).
+    ///
+    /// Compiled twice, for the baseline target and for AVX2, dispatched on the CPU (detected
+    /// once); the same operations in the same order, so both give the same bits.
     pub(super) fn local_cells(&self, frame: &Frame, measure: &SgMeasure) -> (DVec3, Vec<Cell>) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::hemisphere::has_avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA.
+            #[allow(unsafe_code)]
+            return unsafe { self.local_cells_avx2(frame, measure) };
+        }
+        self.local_cells_impl(frame, measure)
+    }
+
+    /// [`local_cells_impl`](Self::local_cells_impl) compiled for AVX2 (callable only where the
+    /// CPU has it).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn local_cells_avx2(&self, frame: &Frame, measure: &SgMeasure) -> (DVec3, Vec<Cell>) {
+        self.local_cells_impl(frame, measure)
+    }
+
+    /// The body of [`local_cells`](Self::local_cells).
+    #[inline(always)]
+    fn local_cells_impl(&self, frame: &Frame, measure: &SgMeasure) -> (DVec3, Vec<Cell>) {
         let n = frame.normal();
         let terms: Vec<(DVec3, f64, f64, bool)> = measure
             .terms()
@@ -334,6 +357,7 @@ impl Grid {
         let mut total = DVec3::ZERO;
         let mut cells = Vec::new();
         let mut active: Vec<(DVec3, f64, f64, bool)> = Vec::with_capacity(terms.len());
+        let (mut cos, mut rho): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
         for ((w, cone), mom) in self.offsets.windows(2).zip(&self.cones).zip(&self.moments) {
             if w[0] == w[1] || max_cos(n, cone) <= 0.0 {
                 continue;
@@ -374,21 +398,37 @@ impl Grid {
                 }
             }
             if !active.is_empty() {
-                for k in w[0]..w[1] {
-                    let (x, y, z) = (p.x[k], p.y[k], p.z[k]);
-                    let c = x * n.x + y * n.y + z * n.z;
+                // ρ of the cell's points, term by term (so the exponentials run in lanes),
+                // each point's terms summed in the order of `active`.
+                let (xs, ys, zs) = (&p.x[w[0]..w[1]], &p.y[w[0]..w[1]], &p.z[w[0]..w[1]]);
+                cos.clear();
+                cos.extend(
+                    xs.iter()
+                        .zip(ys)
+                        .zip(zs)
+                        .map(|((x, y), z)| x * n.x + y * n.y + z * n.z),
+                );
+                rho.clear();
+                rho.resize(cos.len(), 0.0);
+                for &(a, lam, amp, cosine) in &active {
+                    if lam == 0.0 {
+                        for (r, c) in rho.iter_mut().zip(&cos) {
+                            *r += if cosine { amp * c } else { amp };
+                        }
+                        continue;
+                    }
+                    for ((r, c), ((x, y), z)) in
+                        rho.iter_mut().zip(&cos).zip(xs.iter().zip(ys).zip(zs))
+                    {
+                        let g = amp * exp_masked(lam * (x * a.x + y * a.y + z * a.z - 1.0));
+                        *r += if cosine { g * c } else { g };
+                    }
+                }
+                for (k, (&c, &rho)) in (w[0]..w[1]).zip(cos.iter().zip(rho.iter())) {
                     if c <= 0.0 {
                         continue;
                     }
-                    let mut rho = 0.0;
-                    for &(a, lam, amp, cosine) in &active {
-                        let g = if lam == 0.0 {
-                            amp
-                        } else {
-                            amp * exp_masked(lam * (x * a.x + y * a.y + z * a.z - 1.0))
-                        };
-                        rho += if cosine { g * c } else { g };
-                    }
+                    let (x, y, z) = (p.x[k], p.y[k], p.z[k]);
                     let mu = p.power[k] * rho;
                     let s = mu.x + mu.y + mu.z;
                     sums[0] += mu.x;
@@ -440,7 +480,40 @@ impl Grid {
 /// `f32` lanes (eight independent accumulators, a branch-free exponential, terms below `e^−30`
 /// are 0), the cell sums in `f64`. Kernel values are exact to ~1e-6 relative, far below the
 /// Monte Carlo error of any renderer input.
+///
+/// Compiled twice: for the baseline target and for AVX2 (eight `f32` lanes to a register),
+/// dispatched on the CPU (detected once); the same operations in the same order, so both give
+/// the same bits.
 pub(super) fn cells_correction(
+    kernel: &SeKernel,
+    directions: &[DVec3],
+    w: &[f64],
+    cells: &[Cell],
+) -> DVec3 {
+    #[cfg(target_arch = "x86_64")]
+    if crate::hemisphere::has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { cells_correction_avx2(kernel, directions, w, cells) };
+    }
+    cells_correction_impl(kernel, directions, w, cells)
+}
+
+/// [`cells_correction_impl`] compiled for AVX2 (callable only where the CPU has it).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn cells_correction_avx2(
+    kernel: &SeKernel,
+    directions: &[DVec3],
+    w: &[f64],
+    cells: &[Cell],
+) -> DVec3 {
+    cells_correction_impl(kernel, directions, w, cells)
+}
+
+/// The body of [`cells_correction`].
+#[inline(always)]
+fn cells_correction_impl(
     kernel: &SeKernel,
     directions: &[DVec3],
     w: &[f64],
@@ -477,6 +550,7 @@ struct Lanes {
 const LANES: usize = 8;
 
 impl Lanes {
+    #[inline(always)]
     fn new(directions: &[DVec3], w: &[f64]) -> Self {
         let padded = directions.len().div_ceil(LANES) * LANES;
         let lane = |f: &dyn Fn(usize) -> f64| -> Vec<f32> {
@@ -526,6 +600,7 @@ struct PointMean {
 }
 
 impl PointMean {
+    #[inline(always)]
     fn new(lam: f64) -> Self {
         Self { lam: lam as f32 }
     }
@@ -559,6 +634,7 @@ struct VmfMean {
 }
 
 impl VmfMean {
+    #[inline(always)]
     fn new(lam: f64, kappa: f64) -> Self {
         Self {
             lam: lam as f32,
@@ -717,6 +793,57 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    #[test]
+    fn the_dispatched_kernels_give_the_portable_bits() {
+        // The AVX2 builds of the kernel matrix and of the cell pass (where the CPU has AVX2)
+        // against their portable bodies: the same operations in the same order, the same bits.
+        let points = scattered_points();
+        let dirs = crate::linalg::inverse_blocks_tests::spiral(37);
+        let w: Vec<f64> = (0..dirs.len()).map(|i| (i as f64 * 0.37).sin()).collect();
+        let frame = Frame::from_normal(DVec3::new(0.3, -0.2, 0.9).normalize()).unwrap();
+        let ggx = Brdf::microfacet(Distribution::Ggx, 0.2, 0.8).unwrap();
+        let m = ggx
+            .to_measure(DVec3::new(0.5, 0.1, 0.86).normalize())
+            .unwrap();
+        for ell in [0.15, 0.33, 0.5] {
+            let kernel = SeKernel::new(ell, 1.0).unwrap();
+            let a = super::super::unit_gram(&kernel, &dirs);
+            let b = super::super::unit_gram_impl(&kernel, &dirs);
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+            for cols in [0, 24] {
+                let grid = if cols == 0 {
+                    Grid::points(&points)
+                } else {
+                    Grid::lat_long(&points, cols)
+                };
+                let (total, cells) = grid.local_cells(&frame, &m);
+                let (total_p, cells_p) = grid.local_cells_impl(&frame, &m);
+                assert_eq!(
+                    total.to_array().map(f64::to_bits),
+                    total_p.to_array().map(f64::to_bits)
+                );
+                assert_eq!(cells.len(), cells_p.len());
+                for (a, b) in cells.iter().zip(&cells_p) {
+                    assert_eq!(
+                        a.weight.to_array().map(f64::to_bits),
+                        b.weight.to_array().map(f64::to_bits)
+                    );
+                    assert_eq!(
+                        a.axis.to_array().map(f64::to_bits),
+                        b.axis.to_array().map(f64::to_bits)
+                    );
+                    assert_eq!(a.kappa.to_bits(), b.kappa.to_bits());
+                }
+                let x = cells_correction(&kernel, &dirs, &w, &cells);
+                let y = cells_correction_impl(&kernel, &dirs, &w, &cells);
+                assert_eq!(
+                    x.to_array().map(f64::to_bits),
+                    y.to_array().map(f64::to_bits)
+                );
+            }
+        }
     }
 
     #[test]

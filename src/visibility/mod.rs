@@ -437,7 +437,8 @@ impl VisibilityQuadrature {
             for (d, r) in &informative {
                 let gram = unit_gram(&kernel, d);
                 for (t, &eta) in total.iter_mut().zip(etas) {
-                    let (factor, _) = LowerFactor::factor(&gram, d.len(), eta, 1.0, &self.jitter)?;
+                    let (factor, _) =
+                        LowerFactor::factor_panels(&gram, d.len(), eta, 1.0, &self.jitter)?;
                     *t += profiled_score(&factor, r);
                 }
             }
@@ -657,7 +658,7 @@ impl VisibilityQuadrature {
         type Best = Option<(f64, f64, f64, LowerFactor)>;
         let mut best: Best = None;
         let consider = |best: &mut Best, l: f64, eta: f64, gram: &[f64]| -> Result<()> {
-            let (factor, _) = LowerFactor::factor(gram, n, eta, 1.0, &self.jitter)?;
+            let (factor, _) = LowerFactor::factor_panels(gram, n, eta, 1.0, &self.jitter)?;
             let sc = score(&factor);
             if best.as_ref().is_none_or(|b| sc > b.0) {
                 *best = Some((sc, l, eta, factor));
@@ -821,36 +822,63 @@ fn exp_masked(x: f64) -> f64 {
     }
 }
 
-/// The kernel matrix of a unit-variance SE kernel, `exp(λ (x_i·x_j − 1))` (row-major), in lanes
+/// The kernel matrix of a unit-variance SE kernel, `exp(λ (x_i·x_j − 1))` (row-major, **upper
+/// triangle and diagonal only**, zeros below: all [`LowerFactor::factor_panels`] reads), in lanes
 /// of the branch-free exponential (1e-9 relative, 0 below `e^−30`; the crate's generic
 /// `gram_matrix` calls libm, which was a tenth of a BQ-over-the-visibility pixel).
+///
+/// Compiled twice, for the baseline target and for AVX2 (four `f64` lanes to a register),
+/// dispatched on the CPU (detected once); the same operations in the same order, so both give
+/// the same bits.
 fn unit_gram(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if crate::hemisphere::has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { unit_gram_avx2(kernel, directions) };
+    }
+    unit_gram_impl(kernel, directions)
+}
+
+/// [`unit_gram_impl`] compiled for AVX2 (callable only where the CPU has it).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn unit_gram_avx2(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
+    unit_gram_impl(kernel, directions)
+}
+
+/// The body of [`unit_gram`].
+#[inline(always)]
+fn unit_gram_impl(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
     const LANES: usize = 8;
     let n = directions.len();
     let lam = kernel.sharpness();
-    let padded = n.div_ceil(LANES) * LANES;
-    let lane = |f: &dyn Fn(DVec3) -> f64| -> Vec<f64> {
-        (0..padded)
-            .map(|i| directions.get(i).map_or(0.0, |d| f(*d)))
-            .collect()
+    // Lanes past the last direction (zeros) let every row's last chunk be a full one.
+    let lane = |f: fn(&DVec3) -> f64| -> Vec<f64> {
+        let mut v: Vec<f64> = directions.iter().map(f).collect();
+        v.resize(n + LANES, 0.0);
+        v
     };
-    let (xs, ys, zs) = (lane(&|d| d.x), lane(&|d| d.y), lane(&|d| d.z));
+    let (xs, ys, zs) = (lane(|d| d.x), lane(|d| d.y), lane(|d| d.z));
     let mut gram = vec![0.0; n * n];
-    for i in 0..n {
+    for (i, row) in gram.chunks_exact_mut(n).enumerate() {
         let xi = directions[i];
-        // Row i below the diagonal in lanes of `exp(λ (x_i·x_j − 1))`.
-        for o in (0..i).step_by(LANES) {
+        // Row i right of the diagonal in lanes of `exp(λ (x_i·x_j − 1))`.
+        for o in (i + 1..n).step_by(LANES) {
             let (x, y, z) = (&xs[o..o + LANES], &ys[o..o + LANES], &zs[o..o + LANES]);
             let e: [f64; LANES] = std::array::from_fn(|k| {
                 exp_masked(lam * (xi.x * x[k] + xi.y * y[k] + xi.z * z[k] - 1.0))
             });
-            let m = LANES.min(i - o);
-            gram[i * n + o..i * n + o + m].copy_from_slice(&e[..m]);
+            let m = LANES.min(n - o);
+            if m == LANES {
+                row[o..o + LANES].copy_from_slice(&e);
+            } else {
+                for (g, v) in row[o..n].iter_mut().zip(e) {
+                    *g = v;
+                }
+            }
         }
-        gram[i * n + i] = 1.0;
-        for j in 0..i {
-            gram[j * n + i] = gram[i * n + j];
-        }
+        row[i] = 1.0;
     }
     gram
 }

@@ -478,8 +478,8 @@ impl VisibilitySamples {
         // The direct part's residual: what the known radiance misses where the sample is
         // unoccluded.
         let resid_f = |s: &MisSample| {
-            self.direct_f(ig, s) * s.rho
-                - ig.light.known_value(s.world) * (m.density(s.local) * s.ray.vis)
+            let (f, known) = self.direct_and_known(ig, s);
+            f * s.rho - known * (m.density(s.local) * s.ray.vis)
         };
         let resid: DVec3 = self.mis.iter().map(|s| resid_f(s) * s.c).sum();
         let (indirect, indirect_std) = self.indirect(ig, sp, &m, share.as_ref());
@@ -498,13 +498,18 @@ impl VisibilitySamples {
         )
     }
 
-    /// The radiance the MIS samples estimate at `s` without the bounce: `R·V` (split) or `L·V`.
-    fn direct_f(&self, ig: &Integrand, s: &MisSample) -> DVec3 {
-        if self.split {
-            ig.light.remainder(s.world) * s.ray.vis
+    /// The radiance the MIS samples estimate at `s` without the bounce, `R·V` (split) or `L·V`,
+    /// and the known radiance there ([`Lighting::known_value`](super::lighting::Lighting::known_value),
+    /// the remainder `R`): one map lookup where they are the same map.
+    fn direct_and_known(&self, ig: &Integrand, s: &MisSample) -> (DVec3, DVec3) {
+        let known = ig.light.known_value(s.world);
+        let f = if self.split {
+            debug_assert_eq!(known, ig.light.remainder(s.world));
+            known
         } else {
-            ig.light.radiance(s.world) * s.ray.vis
-        }
+            ig.light.radiance(s.world)
+        };
+        (f * s.ray.vis, known)
     }
 
     /// The one-bounce term `∫ (1 − V) J ρ` (`J` the radiance reflected by the hit surface) as
