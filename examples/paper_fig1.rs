@@ -396,6 +396,9 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         t.elapsed().as_secs_f64(),
         cpu_seconds() - c
     );
+    // The fast route's table cells up front (≈ 1–2 s once per process), as the plans are: else
+    // the first pass that needs a cell pays for it (abmc_env's glossy SG products do).
+    adaptive_bmc::hemisphere::prepare_fast_route();
     let (t_render, c_render) = (Instant::now(), cpu_seconds());
     for (cfg, built) in configs.iter().zip(all_plans) {
         let (plans, split_plans) = built?;

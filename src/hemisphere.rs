@@ -243,6 +243,80 @@ pub fn hemisphere_cosine_integral(lambda: f64, c: f64, route: Route) -> f64 {
     }
 }
 
+/// [`hemisphere_integral`] (or, with `cosine`, [`hemisphere_cosine_integral`]) of many
+/// `(λ, c)` pairs at once: `out[i] = H(lambda[i], cs[i])` (`Hcos`). On [`Route::Fast`], where
+/// the CPU has AVX2 and FMA, four pairs at a time in 4-lane registers, with the same values as
+/// the scalar calls bit for bit (unit test); otherwise one scalar call per pair. The CPU
+/// dispatch is made once per batch, so a caller with many lobes per shading point (an
+/// SG-mixture prior against a measure: [`SgMeasure::sg_integrals`](crate::measure::SgMeasure::sg_integrals))
+/// pays it once.
+///
+/// # Panics
+///
+/// If `lambda`, `cs` and `out` differ in length.
+///
+/// # Example
+///
+/// ```
+/// use adaptive_bmc::hemisphere::{hemisphere_cosine_integral, hemisphere_integrals, Route};
+/// let (lambda, cs) = ([0.0, 3.0, 80.0, 500.0, 2.0], [1.0, 0.4, -0.05, 0.7, -1.0]);
+/// let mut out = [0.0; 5];
+/// hemisphere_integrals(true, &lambda, &cs, Route::Fast, &mut out);
+/// for i in 0..5 {
+///     assert_eq!(out[i], hemisphere_cosine_integral(lambda[i], cs[i], Route::Fast));
+/// }
+/// ```
+pub fn hemisphere_integrals(
+    cosine: bool,
+    lambda: &[f64],
+    cs: &[f64],
+    route: Route,
+    out: &mut [f64],
+) {
+    assert!(
+        lambda.len() == cs.len() && cs.len() == out.len(),
+        "hemisphere_integrals: slices of different lengths"
+    );
+    if route == Route::Fast {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA.
+            #[allow(unsafe_code)]
+            return unsafe { fast_batch_avx2(cosine, lambda, cs, out) };
+        }
+    }
+    let kernel = if cosine {
+        Kernel::Cosine
+    } else {
+        Kernel::Plain
+    };
+    for ((o, &l), &c) in out.iter_mut().zip(lambda).zip(cs) {
+        *o = match route {
+            Route::Exact => exact(l, c, kernel),
+            Route::Fast => fast_impl::<false>(l, c, cosine),
+        };
+    }
+}
+
+/// [`hemisphere_integrals`] on the fast route, compiled for AVX2 and FMA (callable only where
+/// the CPU has them): [`fast_x4`] on each full group of four, [`fast_impl`] on the rest.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fast_batch_avx2(cosine: bool, lambda: &[f64], cs: &[f64], out: &mut [f64]) {
+    let n4 = out.len() / 4 * 4;
+    let (out4, rest) = out.split_at_mut(n4);
+    for ((o, l), c) in out4
+        .chunks_exact_mut(4)
+        .zip(lambda.chunks_exact(4))
+        .zip(cs.chunks_exact(4))
+    {
+        o.copy_from_slice(&fast_x4(cosine, l, c));
+    }
+    for ((o, &l), &c) in rest.iter_mut().zip(&lambda[n4..]).zip(&cs[n4..]) {
+        *o = fast_impl::<true>(l, c, cosine);
+    }
+}
+
 /// Computes every cell of the [`Route::Fast`] tables now (≈ 1–2 s once per process in an
 /// optimised build, ≈ 20 s unoptimised) instead of on first use; later calls return at once.
 /// Thread-safe. Without it each cell (≈ 1–3 ms) is computed when a call first needs it, so
@@ -1032,6 +1106,173 @@ fn accumulate_fast_avx2(
     }
 }
 
+/// The SG product of a unit-amplitude lobe `(a, λj)` with a measure term's lobe `(b, λt)`:
+/// `(λm, c, arg)` with `λm = |λj a + λt b|`, `c` the product axis' `z` and the amplitude
+/// exponent `arg = −λj λt |a − b|²/(λm + λj + λt)` (the stable form of
+/// `SphericalGaussian::product`); a constant term (`λt = 0`) gives `(λj, a.z, 0)`.
+#[inline(always)]
+fn sg_term_product(a: DVec3, lj: f64, b: DVec3, lt: f64) -> (f64, f64, f64) {
+    if lt == 0.0 {
+        return (lj, a.z, 0.0);
+    }
+    let s = a * lj + b * lt;
+    let lm = s.length();
+    let d = a - b;
+    let arg = -(lj * lt * d.dot(d)) / (lm + lj + lt);
+    (lm, if lm > 0.0 { s.z / lm } else { 1.0 }, arg)
+}
+
+/// `out[j] += mu · e^{arg_j} · Hcos(λm_j, c_j)` (`H` if `!cosine`) for the products
+/// ([`sg_term_product`]) of the unit-amplitude lobes `(axes[j], sharpness[j])` with the term
+/// lobe `(b, lt)` of amplitude `mu`, by `route`; on the fast route with AVX2/FMA four lobes at a
+/// time ([`exp_x4`], [`fast_x4`]), the CPU dispatch once per batch.
+pub(crate) fn accumulate_sg_term(
+    cosine: bool,
+    route: Route,
+    (b, lt, mu): (DVec3, f64, f64),
+    axes: &[DVec3],
+    sharpness: &[f64],
+    out: &mut [f64],
+) {
+    debug_assert!(axes.len() == sharpness.len() && sharpness.len() == out.len());
+    #[cfg(target_arch = "x86_64")]
+    if route == Route::Fast && has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { accumulate_sg_term_avx2(cosine, (b, lt, mu), axes, sharpness, out) };
+    }
+    let kernel = if cosine {
+        Kernel::Cosine
+    } else {
+        Kernel::Plain
+    };
+    for ((o, &a), &lj) in out.iter_mut().zip(axes).zip(sharpness) {
+        let (lm, c, arg) = sg_term_product(a, lj, b, lt);
+        let h = match route {
+            Route::Exact => exact(lm, c, kernel),
+            Route::Fast => fast_impl::<false>(lm, c, cosine),
+        };
+        *o += (mu * arg.exp()) * h;
+    }
+}
+
+/// [`accumulate_sg_term`] on the fast route compiled for AVX2 and FMA (callable only where the
+/// CPU has them).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn accumulate_sg_term_avx2(
+    cosine: bool,
+    (b, lt, mu): (DVec3, f64, f64),
+    axes: &[DVec3],
+    sharpness: &[f64],
+    out: &mut [f64],
+) {
+    let n4 = out.len() / 4 * 4;
+    let (out4, rest) = out.split_at_mut(n4);
+    for ((o, a), l) in out4
+        .chunks_exact_mut(4)
+        .zip(axes.chunks_exact(4))
+        .zip(sharpness.chunks_exact(4))
+    {
+        let (mut lam, mut cs, mut arg) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        for i in 0..4 {
+            (lam[i], cs[i], arg[i]) = sg_term_product(a[i], l[i], b, lt);
+        }
+        let e = exp_x4(&arg);
+        let v = fast_x4(cosine, &lam, &cs);
+        for ((o, e), v) in o.iter_mut().zip(e).zip(v) {
+            *o += (mu * e) * v;
+        }
+    }
+    for ((o, &a), &lj) in rest.iter_mut().zip(&axes[n4..]).zip(&sharpness[n4..]) {
+        let (lm, c, arg) = sg_term_product(a, lj, b, lt);
+        *o += (mu * arg.exp()) * fast_impl::<true>(lm, c, cosine);
+    }
+}
+
+/// `Σ_j (r_j, g_j, b_j) · e^{t_j}`, `t_j = λ_j (w·a_j − 1)`, over the lobes `j` of the flat
+/// arrays (axis components `ax, ay, az`, sharpness `lam`, colour `r, g, b`, all of one length)
+/// whose `t_j > −cutoff`; with AVX2/FMA four lobes at a time in 4-lane registers (`exp` within
+/// 2 ulp of libm's; four partial sums added at the end), the CPU dispatch once per call.
+pub(crate) fn sg_rgb_sum(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { sg_rgb_sum_avx2(lanes, w, cutoff) };
+    }
+    sg_rgb_sum_scalar(lanes, 0, w, cutoff)
+}
+
+/// [`sg_rgb_sum`] one lobe at a time from lobe `from` on.
+#[inline(always)]
+fn sg_rgb_sum_scalar(lanes: [&[f64]; 7], from: usize, w: DVec3, cutoff: f64) -> DVec3 {
+    let [ax, ay, az, lam, r, g, b] = lanes;
+    let mut v = DVec3::ZERO;
+    for j in from..ax.len() {
+        let t = lam[j] * (w.x * ax[j] + w.y * ay[j] + w.z * az[j] - 1.0);
+        if t > -cutoff {
+            v += DVec3::new(r[j], g[j], b[j]) * t.exp();
+        }
+    }
+    v
+}
+
+/// [`sg_rgb_sum`] compiled for AVX2 and FMA (callable only where the CPU has them).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code)]
+fn sg_rgb_sum_avx2(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
+    use std::arch::x86_64::{
+        __m256d, _mm256_and_pd, _mm256_cmp_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_max_pd,
+        _mm256_movemask_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd,
+        _mm256_sub_pd, _CMP_GT_OQ,
+    };
+    let [ax, ay, az, lam, r, g, b] = lanes;
+    let n = ax.len();
+    debug_assert!(lanes.iter().all(|l| l.len() == n));
+    let n4 = n / 4 * 4;
+    let load = |x: &[f64], j: usize| -> __m256d {
+        let q: &[f64; 4] = x[j..j + 4].try_into().expect("4 lanes");
+        // SAFETY: `q` is 4 readable f64; the load is unaligned.
+        unsafe { _mm256_loadu_pd(q.as_ptr()) }
+    };
+    let k = _mm256_set1_pd;
+    let (wx, wy, wz) = (k(w.x), k(w.y), k(w.z));
+    let (one, low, neg_cut) = (k(1.0), k(-708.0), k(-cutoff));
+    let (mut sr, mut sg, mut sb) = (
+        _mm256_setzero_pd(),
+        _mm256_setzero_pd(),
+        _mm256_setzero_pd(),
+    );
+    let mut j = 0;
+    while j < n4 {
+        let dot = _mm256_fmadd_pd(
+            wz,
+            load(az, j),
+            _mm256_fmadd_pd(wy, load(ay, j), _mm256_mul_pd(wx, load(ax, j))),
+        );
+        let t = _mm256_mul_pd(load(lam, j), _mm256_sub_pd(dot, one));
+        let keep = _mm256_cmp_pd::<_CMP_GT_OQ>(t, neg_cut);
+        if _mm256_movemask_pd(keep) != 0 {
+            // The clamp keeps `exp_v` in range: a kept lane below −708 (cutoff > 708) adds
+            // e^{−708} ≈ 3e-308 of its colour instead of less.
+            let e = _mm256_and_pd(exp_v(_mm256_max_pd(t, low)), keep);
+            sr = _mm256_fmadd_pd(load(r, j), e, sr);
+            sg = _mm256_fmadd_pd(load(g, j), e, sg);
+            sb = _mm256_fmadd_pd(load(b, j), e, sb);
+        }
+        j += 4;
+    }
+    let sum = |v: __m256d| {
+        let mut q = [0.0; 4];
+        // SAFETY: `q` is 4 writable f64; the store is unaligned.
+        unsafe { _mm256_storeu_pd(q.as_mut_ptr(), v) };
+        (q[0] + q[1]) + (q[2] + q[3])
+    };
+    DVec3::new(sum(sr), sum(sg), sum(sb)) + sg_rgb_sum_scalar(lanes, n4, w, cutoff)
+}
+
 /// [`SectionProducts::at`] for four directions in 4-lane registers, the same operations in the
 /// same order (no fused steps), so the same values bit for bit (unit test).
 #[cfg(target_arch = "x86_64")]
@@ -1093,17 +1334,43 @@ fn products_x4(p: &SectionProducts, x: &[DVec3]) -> ([f64; 4], [f64; 4], [f64; 4
 #[allow(unsafe_code)]
 fn exp_x4(x: &[f64]) -> [f64; 4] {
     use std::arch::x86_64::{
-        _mm256_add_pd, _mm256_and_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_cmp_pd,
-        _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_movemask_pd, _mm256_mul_pd,
-        _mm256_round_pd, _mm256_set1_epi64x, _mm256_set1_pd, _mm256_slli_epi64, _mm256_storeu_pd,
-        _CMP_LE_OQ, _MM_FROUND_NO_EXC, _MM_FROUND_TO_NEAREST_INT,
+        _mm256_and_pd, _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_loadu_pd, _mm256_movemask_pd,
+        _mm256_set1_epi64x, _mm256_set1_pd, _mm256_storeu_pd, _CMP_LE_OQ,
+    };
+    let q: &[f64; 4] = x[..4].try_into().expect("4 lanes");
+    // SAFETY: `q` is 4 readable f64; the load is unaligned.
+    let xv = unsafe { _mm256_loadu_pd(q.as_ptr()) };
+    let mut e = [0.0; 4];
+    // SAFETY: `e` is 4 writable f64; the store is unaligned.
+    unsafe { _mm256_storeu_pd(e.as_mut_ptr(), exp_v(xv)) };
+    let ok = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(
+        _mm256_and_pd(xv, _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX))),
+        _mm256_set1_pd(708.0),
+    ));
+    if ok != 0b1111 {
+        for (lane, (e, &x)) in e.iter_mut().zip(q).enumerate() {
+            if ok >> lane & 1 == 0 {
+                *e = x.exp();
+            }
+        }
+    }
+    e
+}
+
+/// The 4-lane body of [`exp_x4`] on a register, valid (within 2 ulp of libm's `exp`) only for
+/// lanes with `|x| ≤ 708`; other lanes give meaningless values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn exp_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::{
+        _mm256_add_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd,
+        _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_slli_epi64, _MM_FROUND_NO_EXC,
+        _MM_FROUND_TO_NEAREST_INT,
     };
     // fdlibm's split of ln 2: LN2_HI has 32 significant bits (n · LN2_HI is exact).
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
     const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
-    let q: &[f64; 4] = x[..4].try_into().expect("4 lanes");
-    // SAFETY: `q` is 4 readable f64; the load is unaligned.
-    let xv = unsafe { _mm256_loadu_pd(q.as_ptr()) };
     let k = _mm256_set1_pd;
     let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
         xv,
@@ -1131,21 +1398,7 @@ fn exp_x4(x: &[f64]) -> [f64; 4] {
         n,
         k(4_503_599_627_370_496.0 + 1023.0),
     ))));
-    let mut e = [0.0; 4];
-    // SAFETY: `e` is 4 writable f64; the store is unaligned.
-    unsafe { _mm256_storeu_pd(e.as_mut_ptr(), _mm256_mul_pd(p, scale)) };
-    let ok = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(
-        _mm256_and_pd(xv, _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX))),
-        k(708.0),
-    ));
-    if ok != 0b1111 {
-        for (lane, (e, &x)) in e.iter_mut().zip(q).enumerate() {
-            if ok >> lane & 1 == 0 {
-                *e = x.exp();
-            }
-        }
-    }
-    e
+    _mm256_mul_pd(p, scale)
 }
 
 /// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): the

@@ -1627,6 +1627,131 @@ impl LightClusters {
         self.walk(&self.roots, normal, Some((axis, cos_cone)), p)
     }
 
+    /// [`integrate`](Self::integrate) (or, with a `cone` `(axis, cos_cone)`,
+    /// [`integrate_in_cone`](Self::integrate_in_cone)) with a horizon rule that stops splitting
+    /// the clusters the horizon of `normal` crosses once the error they may add fits a budget:
+    /// the added error (luminance) is at most `horizon_tolerance` times the luminance of the
+    /// clusters clear of the horizon, i.e. about `horizon_tolerance` relative to the result.
+    ///
+    /// `sup(c, r)` must bound `p` from above on the ball `{ω : |ω − c| ≤ r}` of unit directions
+    /// (every member node of a cluster with direction `c` and radius `r` lies in it). For
+    /// `p(ω) = g(ω) max(0, n·ω)` with a vMF lobe `g(ω) = s e^{κ(ω·a − 1)}`, for example,
+    /// `sup(c, r) = s e^{κ(min(1, a·c + r) − 1)} max(0, n·c + r)`, since `|u·ω − u·c| ≤ r` for
+    /// every unit `u`.
+    ///
+    /// **Rule.** The cut's clusters clear of the horizon (`|n·c| > r`) and its single nodes are
+    /// summed first (`A`, the same terms as [`integrate`](Self::integrate)). A cut cluster the
+    /// horizon crosses is not split while the sum of the bounds `Y(W) · sup(c, r)` of the ones
+    /// kept so far stays within `horizon_tolerance · |Y(A)|`; a kept cluster adds `W · p(c)`,
+    /// whose error against its members' sum is at most `Y(W) · sup(c, r)` for non-negative
+    /// weights (the light part is non-negative; the crate's cell rules have positive weights).
+    /// Every other one is split as [`integrate`](Self::integrate) does, its halves taking the same
+    /// test. A `horizon_tolerance` of 0 gives [`integrate`](Self::integrate)'s (or
+    /// [`integrate_in_cone`](Self::integrate_in_cone)'s) result up to the order of the sum.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a negative or non-finite `horizon_tolerance`.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let lamp = DVec3::new(0.9, 0.0, 0.1).normalize(); // near the horizon of +z
+    /// let map = LatLongMap::from_fn(256, 128, 1, |w| {
+    ///     DVec3::splat(if w.dot(lamp) > 0.995 { 1e4 } else { 0.5 })
+    /// })?;
+    /// let split = LightSplit::new(&map, &SplitOptions::default())?;
+    /// let clusters = split.clusters(0.2)?;
+    /// let n = DVec3::Z;
+    /// let p = |w: DVec3| w.dot(n).max(0.0) / std::f64::consts::PI;
+    /// let sup = |c: DVec3, r: f64| (c.dot(n) + r).max(0.0) / std::f64::consts::PI;
+    /// let full = clusters.integrate(n, p).x;
+    /// let budgeted = clusters.integrate_budgeted(n, None, 1e-3, p, sup)?.x;
+    /// assert!((budgeted - full).abs() <= 1e-3 * full);
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn integrate_budgeted(
+        &self,
+        normal: DVec3,
+        cone: Option<(DVec3, f64)>,
+        horizon_tolerance: f64,
+        p: impl Fn(DVec3) -> f64,
+        sup: impl Fn(DVec3, f64) -> f64,
+    ) -> Result<DVec3> {
+        if !(horizon_tolerance >= 0.0 && horizon_tolerance.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "horizon_tolerance",
+                value: horizon_tolerance,
+                reason: "must be finite and >= 0",
+            });
+        }
+        let start = if cone.is_some() {
+            &self.roots
+        } else {
+            &self.cut
+        };
+        let mut acc = DVec3::ZERO;
+        let mut stack = Vec::new();
+        let mut horizon = Vec::new();
+        // The cut above the horizon, as `walk`; the cut clusters the horizon crosses wait.
+        for &root in start {
+            stack.push(root);
+            while let Some(k) = stack.pop() {
+                let t = &self.tree[k];
+                if let Some((axis, cos_cone)) = cone {
+                    if t.node.direction.dot(axis) + t.radius < cos_cone {
+                        continue;
+                    }
+                }
+                match t.children {
+                    Some((a, b)) if t.radius > self.max_radius => {
+                        stack.push(a);
+                        stack.push(b);
+                    }
+                    Some(_) if t.node.direction.dot(normal).abs() <= t.radius => horizon.push(k),
+                    _ => {
+                        let v = p(t.node.direction);
+                        if v != 0.0 {
+                            acc += t.node.weight * v;
+                        }
+                    }
+                }
+            }
+        }
+        let mut budget = horizon_tolerance * lum(acc).abs();
+        while let Some(k) = horizon.pop() {
+            let t = &self.tree[k];
+            if let Some((axis, cos_cone)) = cone {
+                if t.node.direction.dot(axis) + t.radius < cos_cone {
+                    continue;
+                }
+            }
+            let keep = match t.children {
+                Some(_) if t.radius > self.max_radius => false,
+                Some(_) if t.node.direction.dot(normal).abs() <= t.radius => {
+                    let bound = lum(t.node.weight).abs() * sup(t.node.direction, t.radius);
+                    bound <= budget && {
+                        budget -= bound;
+                        true
+                    }
+                }
+                _ => true,
+            };
+            if keep {
+                let v = p(t.node.direction);
+                if v != 0.0 {
+                    acc += t.node.weight * v;
+                }
+            } else if let Some((a, b)) = t.children {
+                horizon.push(a);
+                horizon.push(b);
+            }
+        }
+        Ok(acc)
+    }
+
     /// Sums `weight · p(direction)` over the cut below each start node: a node is split while it
     /// is above the cut (radius > `max_radius`) or within its radius of the horizon of
     /// `normal`; with a `cone`, subtrees whose bounding ball misses it are skipped.

@@ -296,6 +296,59 @@ impl SgMeasure {
         self.terms.iter().map(|t| self.term_integral(t, g)).sum()
     }
 
+    /// [`sg_integral`](Self::sg_integral) of many unit-amplitude lobes at once:
+    /// `out[j] = ∫_H g_j p` for `g_j(ω) = exp(λ_j (ω·a_j − 1))` with unit axis `axes[j]` (in
+    /// this measure's local frame) and sharpness `sharpness[j] ≥ 0` — an SG-mixture prior's
+    /// integral against a BRDF measure, for example, is `Σ_j colour_j · out[j]`. The SG products
+    /// are formed in their stable form (`λm = |λ_j a_j + λ_t b_t|`, amplitude exponent
+    /// `−λ_j λ_t |a_j − b_t|²/(λm + λ_j + λ_t)`) and, on [`Route::Fast`] where the CPU has AVX2
+    /// and FMA, evaluated four lobes at a time (the 4-lane fast route; `exp` within 2 ulp of
+    /// libm's). The values equal [`sg_integral`](Self::sg_integral)'s up to rounding in the last
+    /// bits (example below: 1e-13 relative).
+    ///
+    /// # Panics
+    ///
+    /// If `axes`, `sharpness` and `out` differ in length.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::hemisphere::Route;
+    /// use adaptive_bmc::measure::SgMeasure;
+    /// use adaptive_bmc::sg::SphericalGaussian;
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let p = SgMeasure::glossy_normalized(DVec3::new(0.6, 0.0, 0.8), 150.0)?.with_route(Route::Fast);
+    /// let axes = [DVec3::Z, DVec3::new(0.0, 0.6, 0.8), DVec3::X, -DVec3::Z, DVec3::Y];
+    /// let sharpness = [0.0, 30.0, 300.0, 5.0, 1.0];
+    /// let mut out = [0.0; 5];
+    /// p.sg_integrals(&axes, &sharpness, &mut out);
+    /// for j in 0..5 {
+    ///     let g = SphericalGaussian::new(axes[j], sharpness[j], 1.0)?;
+    ///     let one = p.sg_integral(&g);
+    ///     assert!((out[j] - one).abs() <= 1e-13 * one.abs() + 1e-300);
+    /// }
+    /// # Ok(())
+    /// # }
+    /// ```
+    pub fn sg_integrals(&self, axes: &[DVec3], sharpness: &[f64], out: &mut [f64]) {
+        assert!(
+            axes.len() == sharpness.len() && sharpness.len() == out.len(),
+            "sg_integrals: slices of different lengths"
+        );
+        out.fill(0.0);
+        for t in &self.terms {
+            let l = &t.lobe;
+            crate::hemisphere::accumulate_sg_term(
+                t.cosine,
+                self.route,
+                (l.axis(), l.sharpness(), l.amplitude()),
+                axes,
+                sharpness,
+                out,
+            );
+        }
+    }
+
     /// `∫_H g · term` (one term of [`sg_integral`](Self::sg_integral)).
     fn term_integral(&self, t: &MeasureTerm, g: &SphericalGaussian) -> f64 {
         let m = g.product(&t.lobe);

@@ -391,3 +391,76 @@ impl SphericalGaussian {
         normal * (self.amplitude * hemisphere::hemisphere_cosine_integral_dc(self.sharpness, c))
     }
 }
+
+/// The lobes of an RGB mixture `Σ_j colour_j · exp(λ_j (ω·a_j − 1))` (unit amplitudes, the
+/// colours carrying the weights) in flat per-component arrays, for evaluating it at many
+/// directions ([`value`](Self::value)): a prior mean's value at a pixel's sample directions, for
+/// example. Build it once per shading point from the lobes that matter there
+/// ([`clear`](Self::clear) keeps the allocations).
+///
+/// # Example
+/// ```
+/// use adaptive_bmc::sg::{MixtureLanes, SphericalGaussian};
+/// use glam::DVec3;
+/// let axes = [DVec3::Z, DVec3::X, DVec3::Y, -DVec3::Z, DVec3::new(0.6, 0.0, 0.8)];
+/// let sharpness = [2.0, 10.0, 0.0, 300.0, 50.0];
+/// let colors = [DVec3::ONE, DVec3::X, DVec3::Y, DVec3::Z, DVec3::splat(0.5)];
+/// let mut lanes = MixtureLanes::default();
+/// for j in 0..5 {
+///     lanes.push(axes[j], sharpness[j], colors[j]);
+/// }
+/// let w = DVec3::new(0.0, 0.6, 0.8);
+/// let mut direct = DVec3::ZERO;
+/// for j in 0..5 {
+///     direct += colors[j] * SphericalGaussian::new(axes[j], sharpness[j], 1.0)?.eval(w);
+/// }
+/// let v = lanes.value(w, f64::INFINITY);
+/// assert!((v - direct).abs().max_element() <= 1e-14 * direct.max_element());
+/// # Ok::<(), adaptive_bmc::Error>(())
+/// ```
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MixtureLanes {
+    /// Axis x, y, z, sharpness, colour r, g, b.
+    lanes: [Vec<f64>; 7],
+}
+
+impl MixtureLanes {
+    /// Removes every lobe (the allocations stay).
+    pub fn clear(&mut self) {
+        for l in &mut self.lanes {
+            l.clear();
+        }
+    }
+
+    /// Adds the lobe `colour · exp(λ (ω·axis − 1))` (unit `axis`, `sharpness` λ ≥ 0).
+    pub fn push(&mut self, axis: DVec3, sharpness: f64, color: DVec3) {
+        let v = [axis.x, axis.y, axis.z, sharpness, color.x, color.y, color.z];
+        for (l, x) in self.lanes.iter_mut().zip(v) {
+            l.push(x);
+        }
+    }
+
+    /// The number of lobes.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.lanes[0].len()
+    }
+
+    /// Whether there are no lobes.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.lanes[0].is_empty()
+    }
+
+    /// The mixture's value at the unit direction `w`, leaving out the lobes whose exponent
+    /// `λ_j (w·a_j − 1)` is at most `−cutoff` (each adds at most `e^{−cutoff}` of its colour;
+    /// `f64::INFINITY` keeps every lobe). Where the CPU has AVX2 and FMA, four lobes at a time in
+    /// 4-lane registers (`exp` within 2 ulp of libm's, four partial sums added at the end; an
+    /// exponent below −708 counts as −708, i.e. ≤ 3e-308 of its colour), otherwise one at a time
+    /// by `f64::exp`; either way equal to the direct sum to rounding.
+    #[must_use]
+    pub fn value(&self, w: DVec3, cutoff: f64) -> DVec3 {
+        let [a, b, c, d, e, f, g] = &self.lanes;
+        hemisphere::sg_rgb_sum([a, b, c, d, e, f, g], w, cutoff)
+    }
+}

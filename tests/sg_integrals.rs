@@ -788,3 +788,110 @@ fn constructor_validates_parameters() {
         })
     ));
 }
+
+/// The batched forms against the one-lobe calls, on random lobes, measures and directions:
+/// `hemisphere_integrals` equals the scalar fast and exact routes bit for bit,
+/// `SgMeasure::sg_integrals` equals `sg_integral` to rounding (the products' forms differ in
+/// the last bits; measured worst printed), `sg::MixtureLanes::value` equals the per-lobe sum to rounding (4-lane `exp`).
+#[test]
+fn batched_forms_equal_the_single_calls() {
+    use adaptive_bmc::hemisphere::hemisphere_integrals;
+    use adaptive_bmc::measure::SgMeasure;
+    use adaptive_bmc::sg::MixtureLanes;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(8);
+    let n = 203; // not a multiple of 4: the scalar tail is exercised too
+    let lambda: Vec<f64> = (0..n)
+        .map(|i| {
+            if i % 17 == 0 {
+                0.0
+            } else {
+                10f64.powf(rng.random_range(-3.0..4.0))
+            }
+        })
+        .collect();
+    let cs: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    for cosine in [false, true] {
+        for route in [Route::Fast, Route::Exact] {
+            let mut out = vec![0.0; n];
+            hemisphere_integrals(cosine, &lambda, &cs, route, &mut out);
+            for i in 0..n {
+                let one = if cosine {
+                    hemisphere_cosine_integral(lambda[i], cs[i], route)
+                } else {
+                    hemisphere_integral(lambda[i], cs[i], route)
+                };
+                assert_eq!(
+                    out[i].to_bits(),
+                    one.to_bits(),
+                    "{route:?} λ {} c {}",
+                    lambda[i],
+                    cs[i]
+                );
+            }
+        }
+    }
+    let axes: Vec<DVec3> = (0..n).map(|_| random_unit(&mut rng)).collect();
+    let colors: Vec<DVec3> = (0..n)
+        .map(|_| DVec3::new(rng.random(), rng.random(), rng.random()))
+        .collect();
+    let mut worst = 0.0f64;
+    for &sharp in &[0.0, 20.0, 150.0, 1000.0] {
+        let measure = if sharp == 0.0 {
+            SgMeasure::diffuse(0.8).unwrap()
+        } else {
+            // A BRDF lobe's axis is above the horizon (below it, the normalisation blows up
+            // the fast route's error, which is bounded relative to S(λ), not to H).
+            let mut b = random_unit(&mut rng);
+            b.z = b.z.abs().max(0.3);
+            SgMeasure::glossy_normalized(b.normalize(), sharp).unwrap()
+        };
+        for route in [Route::Fast, Route::Exact] {
+            let m = measure.clone().with_route(route);
+            let mut out = vec![0.0; n];
+            m.sg_integrals(&axes, &lambda, &mut out);
+            let total: f64 = (0..n)
+                .map(|j| {
+                    m.sg_integral(&SphericalGaussian::from_normalized(axes[j], lambda[j], 1.0))
+                })
+                .map(f64::abs)
+                .sum();
+            for j in 0..n {
+                let one =
+                    m.sg_integral(&SphericalGaussian::from_normalized(axes[j], lambda[j], 1.0));
+                let err = (out[j] - one).abs() / one.abs().max(1e-300);
+                // Relative to the lobe itself, or negligible against the whole mixture.
+                assert!(
+                    err < 1e-12 || (out[j] - one).abs() < 1e-15 * total,
+                    "{route:?} κ {sharp} λ {}: {} vs {one}",
+                    lambda[j],
+                    out[j]
+                );
+                if one.abs() > 1e-9 * total {
+                    worst = worst.max(err);
+                }
+            }
+        }
+    }
+    println!("sg_integrals vs sg_integral: worst relative error {worst:.1e} (lobes above 1e-9 of the sum)");
+    let mut lanes = MixtureLanes::default();
+    for j in 0..n {
+        lanes.push(axes[j], lambda[j], colors[j]);
+    }
+    assert_eq!(lanes.len(), n);
+    for _ in 0..50 {
+        let w = random_unit(&mut rng);
+        for cutoff in [f64::INFINITY, 40.0] {
+            let v = lanes.value(w, cutoff);
+            let mut direct = DVec3::ZERO;
+            let mut scale = DVec3::ZERO;
+            for j in 0..n {
+                let t = lambda[j] * (w.dot(axes[j]) - 1.0);
+                if t > -cutoff {
+                    direct += colors[j] * t.exp();
+                    scale += colors[j] * t.exp();
+                }
+            }
+            assert!((v - direct).abs().max_element() <= 1e-15 * scale.max_element() + 1e-300);
+        }
+    }
+}

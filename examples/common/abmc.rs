@@ -20,12 +20,13 @@ use super::hdrimage::HdrImage;
 use super::hybrid::{self, PosteriorMean};
 use super::lobe::{LobeBin, LobePlans};
 use super::mis;
-use super::mixture::MixtureLobes;
+use super::mixture::{MixtureLobes, PrepareScratch};
 use super::reference::mis_estimate;
 use super::render::{par_pixels, par_pixels_with};
 use super::rng::pixel_rng;
 use super::scene::{Frame as Pixels, MaterialKind, Pixel, Scene, Shading};
 use super::split_lights::SceneLights;
+use adaptive_bmc::sg::MixtureLanes;
 
 /// What the estimators see of one map and scene.
 pub struct Scenario<'a> {
@@ -158,6 +159,10 @@ struct Scratch {
     active: Vec<usize>,
     /// Those of them that reach the pixel's sample directions.
     reach: Vec<usize>,
+    /// The buffers of the prior's integral.
+    prepare: PrepareScratch,
+    /// The `reach` lobes in flat arrays.
+    gathered: MixtureLanes,
 }
 
 /// The (constant-mean, zero-mean) priors of one material.
@@ -509,6 +514,8 @@ pub fn render_with(
             alpha,
             active,
             reach,
+            prepare,
+            gathered,
         } = scratch;
         let pf = pixel_frame(sc.scene, s, k, sc.seed);
         let frame = match &pf {
@@ -569,13 +576,14 @@ pub fn render_with(
                         .with_route(Route::Fast)
                 }
             };
-            let integral = lobes.prepare(&frame, &m, active);
+            let integral = lobes.prepare(&frame, &m, active, prepare);
             lobes.reaching(active, world, reach);
+            lobes.gather(reach, gathered);
             residual.extend(
                 values
                     .iter()
                     .zip(world.iter())
-                    .map(|(v, &wd)| *v - lobes.value(reach, wd)),
+                    .map(|(v, &wd)| *v - MixtureLobes::value_of(gathered, wd)),
             );
             (integral, Some(m))
         } else {

@@ -11,12 +11,21 @@
 //! glossy sphere, in most pixels' integrals); the value and integral are otherwise
 //! [`SgMixture`]'s.
 
-use adaptive_bmc::hemisphere::{hemisphere_cosine_integral, hemisphere_integral};
 use adaptive_bmc::prelude::*;
+use adaptive_bmc::sg::MixtureLanes;
 use glam::DVec3;
 
 /// The exponent below which a lobe's contribution is dropped (`e^{−40} ≈ 4e-18` of its peak).
 pub const CUTOFF: f64 = 40.0;
+
+/// Per-row buffers of [`MixtureLobes::prepare`].
+#[derive(Clone, Debug, Default)]
+pub struct PrepareScratch {
+    axes: Vec<DVec3>,
+    sharpness: Vec<f64>,
+    integrals: Vec<f64>,
+    lobes: Vec<usize>,
+}
 
 /// A mixture's lobes in flat arrays: axis, sharpness, colour × amplitude.
 #[derive(Clone, Debug, Default)]
@@ -41,20 +50,33 @@ impl MixtureLobes {
     /// Prepares the prior mean of one shading point with measure `measure` in the local frame
     /// `frame` (normal `frame.normal()`): puts the lobes that reach its upper hemisphere (above
     /// the cutoff) into `active`, for [`value`](Self::value), and returns their `∫ mixture · p`
-    /// in closed form (the route of `measure`).
+    /// in closed form (the route of `measure`), by the library's batched
+    /// [`SgMeasure::sg_integrals`] (4 lobes at a time on the fast route).
     ///
-    /// The integral leaves out every (lobe, measure term) pair whose SG product has an amplitude
-    /// below `e^{−CUTOFF}` of the two amplitudes' product (against a glossy measure: a narrow
-    /// lobe far from the BRDF's lobe), so the fast-route integral is not evaluated for it; such
-    /// a pair's integral is below `4π e^{−40} ≈ 5e-17` of that amplitude product. The products
-    /// are formed in the local frame directly (`s = λ_j a_j + λ_t b_t`, amplitude
-    /// `exp(−λ_j λ_t |a_j − b_t|² / (|s| + λ_j + λ_t))`, the stable form of
-    /// [`SphericalGaussian::product`]).
-    pub fn prepare(&self, frame: &Frame, measure: &SgMeasure, active: &mut Vec<usize>) -> DVec3 {
+    /// The integral leaves out every lobe whose SG products with the measure's terms all have
+    /// an amplitude below `e^{−CUTOFF}` of the two amplitudes' product (against a glossy
+    /// measure: a narrow lobe far from the BRDF's lobe); such a lobe's integral is below
+    /// `4π e^{−40} ≈ 5e-17` of that amplitude product per term. The test forms the products'
+    /// exponents in the local frame (`−λ_j λ_t |a_j − b_t|² / (|λ_j a_j + λ_t b_t| + λ_j + λ_t)`,
+    /// the stable form of [`SphericalGaussian::product`]).
+    pub fn prepare(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        active: &mut Vec<usize>,
+        scratch: &mut PrepareScratch,
+    ) -> DVec3 {
         active.clear();
+        let PrepareScratch {
+            axes,
+            sharpness,
+            integrals,
+            lobes,
+        } = scratch;
+        axes.clear();
+        sharpness.clear();
+        lobes.clear();
         let n = frame.normal();
-        let route = measure.route();
-        let mut total = DVec3::ZERO;
         for j in 0..self.axis.len() {
             let (aw, lj) = (self.axis[j], self.sharpness[j]);
             let c = aw.dot(n);
@@ -63,31 +85,41 @@ impl MixtureLobes {
             }
             active.push(j);
             let a = frame.to_local(aw);
-            let mut sum = 0.0;
-            for t in measure.terms() {
+            let reaches = measure.terms().iter().any(|t| {
                 let (b, lt) = (t.lobe.axis(), t.lobe.sharpness());
-                let (lm, z, e) = if lt == 0.0 {
-                    (lj, a.z, 0.0)
-                } else {
+                lt == 0.0 || {
                     let s = a * lj + b * lt;
-                    let lm = s.length();
                     let d = a - b;
-                    let e = -(lj * lt * d.dot(d)) / (lm + lj + lt);
-                    (lm, if lm > 0.0 { s.z / lm } else { 1.0 }, e)
-                };
-                if e <= -CUTOFF {
-                    continue;
+                    -(lj * lt * d.dot(d)) / (s.length() + lj + lt) > -CUTOFF
                 }
-                let h = if t.cosine {
-                    hemisphere_cosine_integral(lm, z, route)
-                } else {
-                    hemisphere_integral(lm, z, route)
-                };
-                sum += t.lobe.amplitude() * e.exp() * h;
+            });
+            if reaches {
+                lobes.push(j);
+                axes.push(a);
+                sharpness.push(lj);
             }
-            total += self.color[j] * sum;
         }
-        total
+        integrals.resize(lobes.len(), 0.0);
+        measure.sg_integrals(axes, sharpness, integrals);
+        lobes
+            .iter()
+            .zip(integrals.iter())
+            .fold(DVec3::ZERO, |total, (&j, &h)| total + self.color[j] * h)
+    }
+
+    /// Gathers the lobes `reach` (indices) into `out`, for [`value_of`](Self::value_of).
+    pub fn gather(&self, reach: &[usize], out: &mut MixtureLanes) {
+        out.clear();
+        for &j in reach {
+            out.push(self.axis[j], self.sharpness[j], self.color[j]);
+        }
+    }
+
+    /// The mixture's value at unit world direction `w` from the gathered lobes: the same terms
+    /// as [`value`](Self::value) of those lobes, by the library's [`MixtureLanes::value`]
+    /// (4 lobes at a time; equal to rounding).
+    pub fn value_of(g: &MixtureLanes, w: DVec3) -> DVec3 {
+        g.value(w, CUTOFF)
     }
 
     /// The lobes of `active` that reach at least one of the unit world directions `dirs` above

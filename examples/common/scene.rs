@@ -227,6 +227,29 @@ impl PointMaterial {
         }
     }
 
+    /// An upper bound of [`density`](Self::density) on the ball `{ω : |ω − c| ≤ r}` of unit
+    /// directions (`|u·ω − u·c| ≤ r` for every unit `u`): `max(0, n·c + r)` times the lobe at
+    /// `min(1, r_mirror·c + r)` (for `LightClusters::integrate_budgeted`).
+    #[inline]
+    pub fn sup_in_ball(&self, c: DVec3, r: f64) -> f64 {
+        let cos = self.n.dot(c) + r;
+        if cos <= 0.0 {
+            return 0.0;
+        }
+        match self.lobe {
+            PointLobe::Cosine { scale } => scale * cos.min(1.0),
+            PointLobe::Vmf {
+                sharpness,
+                norm,
+                albedo,
+                ..
+            } => {
+                let t = (c.dot(self.r) + r).min(1.0);
+                albedo * (norm * (sharpness * (t - 1.0)).exp()) * cos.min(1.0)
+            }
+        }
+    }
+
     /// Draws ω from the material's sampling strategy (cosine for diffuse, the vMF lobe about r
     /// for glossy); returns (ω, strategy pdf). Glossy samples may fall below the surface, where
     /// [`density`](Self::density) is 0.

@@ -19,6 +19,15 @@ use super::scene::{MaterialKind, Scene, Shading};
 /// the time per point (docs/reproduction.md, "Time per pass, seventh session").
 pub const CLUSTER_TOLERANCE: f64 = 1e-2;
 
+/// The horizon rule's tolerance (`LightClusters::integrate_budgeted`): a cluster the shading
+/// point's horizon crosses is no longer split down to single nodes once the sum of the bounds on
+/// the error of the ones kept whole is within this fraction of the light integral. The rule: the
+/// bound holds per pixel, so the relMSE it can add is at most its square (1e-6 at 1e-3), ≥ 100×
+/// below the lowest relMSE of any compared row (≈ 4e-3) even at the bound; the error actually
+/// added is measured per map by `paper_fig1` (docs/reproduction.md, "Time per pass, eighth
+/// session").
+pub const HORIZON_TOLERANCE: f64 = 1e-3;
+
 /// A glossy lobe's clusters are visited only inside the cone where the vMF lobe is above this
 /// fraction of its peak ([`vmf_cone`]); the measured effect is in `paper_fig1`'s log.
 pub const CONE_DELTA: f64 = 1e-9;
@@ -30,6 +39,8 @@ pub struct SceneLights {
     clusters: Vec<LightClusters>,
     /// Per material: the cosine of the cone its lobe lives in (−1 for diffuse: everywhere).
     cones: Vec<f64>,
+    /// The horizon rule's tolerance ([`HORIZON_TOLERANCE`] unless set).
+    horizon_tolerance: f64,
 }
 
 impl SceneLights {
@@ -62,7 +73,15 @@ impl SceneLights {
             split,
             clusters,
             cones,
+            horizon_tolerance: HORIZON_TOLERANCE,
         })
+    }
+
+    /// The same lights with another horizon tolerance (0: clusters the horizon crosses are
+    /// split down to single nodes, the rule before the eighth session).
+    pub fn with_horizon_tolerance(mut self, tolerance: f64) -> Self {
+        self.horizon_tolerance = tolerance;
+        self
     }
 
     /// The split itself.
@@ -94,11 +113,18 @@ impl SceneLights {
         let r = s.mirror();
         let m = scene.material(s).at(s.normal, r);
         let c = &self.clusters[s.material_index];
-        let p = |w| m.density(w);
-        match self.cones[s.material_index] {
-            cone if cone > -1.0 => c.integrate_in_cone(s.normal, r, cone, p),
-            _ => c.integrate(s.normal, p),
-        }
+        let cone = match self.cones[s.material_index] {
+            cone if cone > -1.0 => Some((r, cone)),
+            _ => None,
+        };
+        c.integrate_budgeted(
+            s.normal,
+            cone,
+            self.horizon_tolerance,
+            |w| m.density(w),
+            |w, radius| m.sup_in_ball(w, radius),
+        )
+        .expect("a finite horizon tolerance")
     }
 
     /// The same integral by the exact texel quadrature (for measuring the clusters' error).
