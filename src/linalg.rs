@@ -302,10 +302,14 @@ fn mul_sub<const FMA: bool>(acc: f64, f: f64, x: f64) -> f64 {
 fn cholesky_panels_impl<const FMA: bool>(a: &mut [f64], n: usize) -> bool {
     debug_assert_eq!(a.len(), n * n);
     let c = n.div_ceil(4);
-    let mut u = vec![[0.0f64; 4]; n * c];
-    for (row, src) in u.chunks_exact_mut(c).zip(a.chunks_exact(n)) {
-        row.as_flattened_mut()[..n].copy_from_slice(src);
+    // Each row of `a`, then zeros to the chunk boundary (no zero-filled allocation to copy over).
+    let mut flat: Vec<f64> = Vec::with_capacity(4 * n * c);
+    for src in a.chunks_exact(n) {
+        flat.extend_from_slice(src);
+        flat.resize(flat.len() + 4 * c - n, 0.0);
     }
+    let (chunks, _) = flat.as_chunks_mut::<4>();
+    let u = chunks;
     let mut j0 = 0;
     while j0 < n {
         let b = PANEL.min(n - j0);

@@ -850,33 +850,17 @@ fn unit_gram_avx2(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
 /// The body of [`unit_gram`].
 #[inline(always)]
 fn unit_gram_impl(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
-    const LANES: usize = 8;
     let n = directions.len();
     let lam = kernel.sharpness();
-    // Lanes past the last direction (zeros) let every row's last chunk be a full one.
-    let lane = |f: fn(&DVec3) -> f64| -> Vec<f64> {
-        let mut v: Vec<f64> = directions.iter().map(f).collect();
-        v.resize(n + LANES, 0.0);
-        v
-    };
+    let lane = |f: fn(&DVec3) -> f64| -> Vec<f64> { directions.iter().map(f).collect() };
     let (xs, ys, zs) = (lane(|d| d.x), lane(|d| d.y), lane(|d| d.z));
     let mut gram = vec![0.0; n * n];
     for (i, row) in gram.chunks_exact_mut(n).enumerate() {
         let xi = directions[i];
-        // Row i right of the diagonal in lanes of `exp(λ (x_i·x_j − 1))`.
-        for o in (i + 1..n).step_by(LANES) {
-            let (x, y, z) = (&xs[o..o + LANES], &ys[o..o + LANES], &zs[o..o + LANES]);
-            let e: [f64; LANES] = std::array::from_fn(|k| {
-                exp_masked(lam * (xi.x * x[k] + xi.y * y[k] + xi.z * z[k] - 1.0))
-            });
-            let m = LANES.min(n - o);
-            if m == LANES {
-                row[o..o + LANES].copy_from_slice(&e);
-            } else {
-                for (g, v) in row[o..n].iter_mut().zip(e) {
-                    *g = v;
-                }
-            }
+        // Row i right of the diagonal, one vectorised loop of `exp(λ (x_i·x_j − 1))`.
+        let (x, y, z) = (&xs[i + 1..], &ys[i + 1..], &zs[i + 1..]);
+        for (((g, x), y), z) in row[i + 1..].iter_mut().zip(x).zip(y).zip(z) {
+            *g = exp_masked(lam * (xi.x * x + xi.y * y + xi.z * z - 1.0));
         }
         row[i] = 1.0;
     }
