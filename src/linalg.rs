@@ -451,23 +451,13 @@ impl LowerFactor {
         scale: f64,
         policy: &JitterPolicy,
     ) -> Result<(Self, f64)> {
-        Self::factor_by(gram, n, diag, scale, policy, cholesky_in_place)
+        Self::factor_with(gram, n, diag, scale, policy, cholesky_in_place)
     }
 
-    /// [`factor`](Self::factor) by [`cholesky_panels`]: the render-time per-pixel factorisation
-    /// (faster, as accurate, not the same bits; `gram` must be symmetric, its upper triangle is
-    /// read).
-    pub(crate) fn factor_panels(
-        gram: &[f64],
-        n: usize,
-        diag: f64,
-        scale: f64,
-        policy: &JitterPolicy,
-    ) -> Result<(Self, f64)> {
-        Self::factor_by(gram, n, diag, scale, policy, cholesky_panels)
-    }
-
-    fn factor_by(
+    /// [`factor`](Self::factor) by a given in-place Cholesky: [`cholesky_in_place`] (reads the
+    /// lower triangle) or [`cholesky_panels`] (the render-time per-pixel factorisation: faster,
+    /// as accurate, not the same bits; reads the upper triangle).
+    pub(crate) fn factor_with(
         gram: &[f64],
         n: usize,
         diag: f64,

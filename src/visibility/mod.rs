@@ -58,7 +58,7 @@ use glam::DVec3;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::kernel::SeKernel;
-use crate::linalg::{JitterPolicy, LowerFactor};
+use crate::linalg::{cholesky_panels, JitterPolicy, LowerFactor};
 use crate::measure::SgMeasure;
 use crate::prior::SgMixture;
 use crate::sg::SphericalGaussian;
@@ -437,8 +437,14 @@ impl VisibilityQuadrature {
             for (d, r) in &informative {
                 let gram = unit_gram(&kernel, d);
                 for (t, &eta) in total.iter_mut().zip(etas) {
-                    let (factor, _) =
-                        LowerFactor::factor_panels(&gram, d.len(), eta, 1.0, &self.jitter)?;
+                    let (factor, _) = LowerFactor::factor_with(
+                        &gram,
+                        d.len(),
+                        eta,
+                        1.0,
+                        &self.jitter,
+                        cholesky_panels,
+                    )?;
                     *t += profiled_score(&factor, r);
                 }
             }
@@ -658,7 +664,8 @@ impl VisibilityQuadrature {
         type Best = Option<(f64, f64, f64, LowerFactor)>;
         let mut best: Best = None;
         let consider = |best: &mut Best, l: f64, eta: f64, gram: &[f64]| -> Result<()> {
-            let (factor, _) = LowerFactor::factor_panels(gram, n, eta, 1.0, &self.jitter)?;
+            let (factor, _) =
+                LowerFactor::factor_with(gram, n, eta, 1.0, &self.jitter, cholesky_panels)?;
             let sc = score(&factor);
             if best.as_ref().is_none_or(|b| sc > b.0) {
                 *best = Some((sc, l, eta, factor));
@@ -823,7 +830,7 @@ fn exp_masked(x: f64) -> f64 {
 }
 
 /// The kernel matrix of a unit-variance SE kernel, `exp(λ (x_i·x_j − 1))` (row-major, **upper
-/// triangle and diagonal only**, zeros below: all [`LowerFactor::factor_panels`] reads), in lanes
+/// triangle and diagonal only**, zeros below: all [`cholesky_panels`] reads), in lanes
 /// of the branch-free exponential (1e-9 relative, 0 below `e^−30`; the crate's generic
 /// `gram_matrix` calls libm, which was a tenth of a BQ-over-the-visibility pixel).
 ///
