@@ -27,9 +27,10 @@ use adaptive_bmc::hyper::{
 };
 use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
 use adaptive_bmc::prelude::*;
+use adaptive_bmc::refine::LevelInfo;
 use clap::Parser;
 use common::abmc::{
-    auto_threshold, render_mis, render_mis_pbrt, render_with, Gls, Method, Plans, Scenario,
+    auto_threshold_on, render_mis, render_mis_pbrt, render_with, Gls, Method, Plans, Scenario,
     VmfMaterial,
 };
 use common::csvout::{print_table, write_csv, ResultRow};
@@ -152,6 +153,23 @@ struct Args {
     /// variances, one double integral per view bin (minutes per map on a loaded 2-core machine).
     #[arg(long)]
     error_map: bool,
+    /// The excess rule of the constant-mean BMC rows `abmc` and `abmc_lobe`: `qmc` (the
+    /// default) splits each sample at the light split's clamp level like the map (colour kept),
+    /// BMC integrates the clamped values with hyperparameters fitted on the split's remainder
+    /// and the excess is integrated with the QMC weights of the same samples, so a sample that
+    /// hits a sun or a lamp weighs what it weighs in `aqmc`; `none` is the paper's estimator on
+    /// the values as they are. No effect on a map with an empty split.
+    #[arg(long, value_enum, default_value_t = ExcessArg::Qmc)]
+    excess: ExcessArg,
+}
+
+/// `--excess`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ExcessArg {
+    /// The excess above the clamp level by the QMC weights, BMC on the rest.
+    Qmc,
+    /// BMC on the values as they are.
+    None,
 }
 
 /// `--prior-mean`.
@@ -179,6 +197,9 @@ enum FitLevelsArg {
     Every,
     /// The union of the levels only.
     Union,
+    /// Each training hemisphere at the level the colour-entropy criterion gives it (level 1
+    /// for those below the threshold, the union for the others), as the renderer uses them.
+    Criterion,
 }
 
 /// `--lobe-fit`.
@@ -416,8 +437,16 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             // The lobe-adapted rows sample other directions: they take the paper rows' sample
             // allocation (as the MIS rows do), so every row has the same samples per pixel.
             let allocation = method.lobe_adapted().then_some(mask.as_slice());
+            // The excess rule: the constant-mean BMC rows on the split's remainder plans.
+            let excess = args.excess == ExcessArg::Qmc
+                && matches!(method, Method::Abmc | Method::AbmcLobe)
+                && !ctx.split.split.split().is_empty();
+            let (sc, method_plans) = match excess {
+                true => (ctx.excess_scenario(args.seed), split_plans),
+                false => (ctx.scenario(args.seed), &plans),
+            };
             let t = Instant::now();
-            let (img, refined) = render_with(&ctx.scenario(args.seed), &plans, method, allocation);
+            let (img, refined) = render_with(&sc, method_plans, method, allocation);
             let seconds = t.elapsed().as_secs_f64();
             if method == Method::Abmc {
                 mask = refined;
@@ -764,6 +793,17 @@ impl MapContext {
             residual_light: None,
             seed,
             lights: None,
+            clamp: None,
+        }
+    }
+
+    /// [`MapContext::scenario`] with the excess rule of the constant-mean rows at the light
+    /// split's clamp level (`--excess qmc`; `None` for an empty split).
+    fn excess_scenario(&self, seed: u64) -> Scenario<'_> {
+        let split = self.split.split.split();
+        Scenario {
+            clamp: (!split.is_empty()).then(|| split.clamp_level()),
+            ..self.scenario(seed)
         }
     }
 
@@ -779,6 +819,7 @@ impl MapContext {
             residual_light: Some(&self.split.residual_light),
             seed,
             lights: Some(&self.split.split),
+            clamp: None,
         }
     }
 }
@@ -791,6 +832,7 @@ impl MapContext {
 fn fit(
     args: &Args,
     levels: &[usize],
+    hemisphere_levels: &[usize],
     training: &TrainingSet,
     measure: &SgMeasure,
     mean: MeanModel,
@@ -809,8 +851,12 @@ fn fit(
             mean,
             measure: measure.clone(),
             levels: match scored {
-                FitLevelsArg::Every => levels.to_vec(),
+                FitLevelsArg::Every | FitLevelsArg::Criterion => levels.to_vec(),
                 FitLevelsArg::Union => Vec::new(),
+            },
+            hemisphere_levels: match scored {
+                FitLevelsArg::Criterion => hemisphere_levels.to_vec(),
+                _ => Vec::new(),
             },
             ..FitOptions::default()
         },
@@ -831,10 +877,11 @@ fn fit_priors(
     ctx: &MapContext,
     cfg: &Config,
     env: &Environment,
+    hemisphere_levels: &[usize],
 ) -> AnyResult<(Vec<common::abmc::PriorPair>, String)> {
     let union = cfg.levels[0].concat(&cfg.levels[1])?;
     let f = |d: DVec3| env.map.lookup(d);
-    let normals = fibonacci_sphere(256, 0.5);
+    let normals = training_normals();
     // The held-out rule scores integrals of a measure: by default the diffuse one, and the
     // fitted prior is shared by every sphere (the GP models the radiance, not the BRDF); with
     // --fit-per-material each material is fitted with its own measure (a glossy lobe 45° off
@@ -855,7 +902,14 @@ fn fit_priors(
                 continue;
             }
         }
-        let (pair, text) = fit_pair(args, &cfg.level_sizes(), samples.clone(), &measure, env)?;
+        let (pair, text) = fit_pair(
+            args,
+            &cfg.level_sizes(),
+            hemisphere_levels,
+            samples.clone(),
+            &measure,
+            env,
+        )?;
         priors.push(pair);
         fitted.push(format!(
             "{} {text}",
@@ -874,6 +928,7 @@ fn fit_priors(
 fn fit_pair(
     args: &Args,
     levels: &[usize],
+    hemisphere_levels: &[usize],
     samples: TrainingSet,
     measure: &SgMeasure,
     env: &Environment,
@@ -885,11 +940,21 @@ fn fit_pair(
         PriorMeanArg::Gls => MeanModel::Gls,
     };
     let (h_const, h_mix) = rayon::join(
-        || fit(args, levels, &training, measure, const_mean),
         || {
             fit(
                 args,
                 levels,
+                hemisphere_levels,
+                &training,
+                measure,
+                const_mean,
+            )
+        },
+        || {
+            fit(
+                args,
+                levels,
+                hemisphere_levels,
                 &training,
                 measure,
                 MeanModel::Mixture(env.mixture.clone()),
@@ -921,11 +986,12 @@ fn fit_lobe_priors(
     cfg: &Config,
     env: &Environment,
     shared: &[common::abmc::PriorPair],
+    hemisphere_levels: &[usize],
 ) -> AnyResult<(Vec<common::abmc::PriorPair>, String)> {
     if args.lobe_fit == LobeFitArg::Shared {
         return Ok((shared.to_vec(), "as above".to_owned()));
     }
-    let normals = fibonacci_sphere(256, 0.5);
+    let normals = training_normals();
     // One independent fit per glossy material, in parallel; results in material order.
     let per_material: Vec<std::result::Result<_, String>> = ctx
         .scene
@@ -936,9 +1002,17 @@ fn fit_lobe_priors(
             let MaterialKind::Glossy { sharpness, albedo } = *m else {
                 return Ok((shared_pair.clone(), None));
             };
-            lobe_pair(args, cfg, env, &normals, sharpness, albedo)
-                .map(|(pair, text)| (pair, Some(format!("{} {text}", m.label()))))
-                .map_err(|e| e.to_string())
+            lobe_pair(
+                args,
+                cfg,
+                env,
+                &normals,
+                hemisphere_levels,
+                sharpness,
+                albedo,
+            )
+            .map(|(pair, text)| (pair, Some(format!("{} {text}", m.label()))))
+            .map_err(|e| e.to_string())
         })
         .collect();
     let mut priors = Vec::new();
@@ -958,6 +1032,7 @@ fn lobe_pair(
     cfg: &Config,
     env: &Environment,
     normals: &[DVec3],
+    hemisphere_levels: &[usize],
     sharpness: f64,
     albedo: f64,
 ) -> AnyResult<(common::abmc::PriorPair, String)> {
@@ -973,7 +1048,39 @@ fn lobe_pair(
     let union = PointSet::from_directions(dirs, SampleDensity::Unknown)?;
     let measure = VmfMaterial { sharpness, albedo }.measure(cos)?;
     let samples = TrainingSet::from_fn(&union, normals, f)?;
-    fit_pair(args, &cfg.level_sizes(), samples, &measure, env)
+    fit_pair(
+        args,
+        &cfg.level_sizes(),
+        hemisphere_levels,
+        samples,
+        &measure,
+        env,
+    )
+}
+
+/// The training normals of every hyperparameter fit.
+fn training_normals() -> Vec<DVec3> {
+    fibonacci_sphere(256, 0.5)
+}
+
+/// The level index (0: level 1 only, 1: both levels) the colour-entropy criterion at
+/// `threshold` gives each training hemisphere: from the whole map's values at the paper's
+/// level-1 directions about its normal, as the renderer decides per pixel (the lobe rows take
+/// the paper rows' allocation, and the split rows too).
+fn criterion_levels(ctx: &MapContext, cfg: &Config, threshold: f64) -> AnyResult<Vec<usize>> {
+    let criterion = ColorEntropy::new(threshold)?;
+    let level1 = TrainingSet::from_fn(&cfg.levels[0], &training_normals(), |d| ctx.map.lookup(d))?;
+    Ok((0..level1.len())
+        .map(|h| {
+            let refine = criterion.should_refine(&LevelInfo {
+                level: 1,
+                values: level1.values(h),
+                estimate: Estimate::new(DVec3::ZERO, DVec3::ZERO),
+                scaled_std: None,
+            });
+            usize::from(refine)
+        })
+        .collect())
 }
 
 /// The plans of one configuration: on the whole map (the paper's rows) and on the remainder of
@@ -991,12 +1098,26 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans,
         mixture: &ctx.split.env_fit.mixture,
         average: ctx.split.env_fit.average,
     };
+    // The colour-entropy threshold does not depend on the hyperparameters (the contrast of the
+    // level-1 values): it comes first, so the rule can score each training hemisphere at the
+    // level the criterion gives it (`--fit-levels criterion`).
+    let threshold = match args.threshold {
+        Some(t) => ColorEntropy::new(t)?.threshold(),
+        None => auto_threshold_on(
+            &ctx.scenario(args.seed),
+            cfg.levels[0].directions(),
+            args.oversample,
+        ),
+    };
+    let hemisphere_levels = criterion_levels(ctx, cfg, threshold)?;
     // The fits on the whole map and on the remainder are independent (the defaults' run time
     // is mostly these fits, which are single-threaded inside the crate): run them side by side.
     let fit_env = |env: &Environment| -> std::result::Result<_, String> {
-        let (priors, fitted) = fit_priors(args, ctx, cfg, env).map_err(|e| e.to_string())?;
+        let (priors, fitted) =
+            fit_priors(args, ctx, cfg, env, &hemisphere_levels).map_err(|e| e.to_string())?;
         let (lobe_priors, lobe_fitted) =
-            fit_lobe_priors(args, ctx, cfg, env, &priors).map_err(|e| e.to_string())?;
+            fit_lobe_priors(args, ctx, cfg, env, &priors, &hemisphere_levels)
+                .map_err(|e| e.to_string())?;
         Ok((priors, fitted, lobe_priors, lobe_fitted))
     };
     let (whole_fit, split) = rayon::join(
@@ -1019,10 +1140,7 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans,
     );
     let fit_seconds = t.elapsed().as_secs_f64();
     let mut plans = Plans::with_lobe_priors(&ctx.scene, &cfg.levels, &priors, &lobe_priors)?;
-    plans.threshold = match args.threshold {
-        Some(t) => ColorEntropy::new(t)?.threshold(),
-        None => auto_threshold(&ctx.scenario(args.seed), &plans, args.oversample),
-    };
+    plans.threshold = threshold;
     if args.prior_mean == PriorMeanArg::Gls {
         plans.gls = Some(Gls::new(&plans, cfg.levels.len())?);
     }

@@ -420,6 +420,14 @@ pub struct FitOptions {
     /// THEORY §4.4), pooled, because a renderer uses every level's weights. Empty (the
     /// default): the whole set as one level.
     pub levels: Vec<usize>,
+    /// The level each training hemisphere is scored at (an index into `levels`, one entry per
+    /// hemisphere of the training set), when a renderer's refinement criterion decides per
+    /// pixel how many levels it takes: scoring a hemisphere only at the level the criterion
+    /// would give it fits the level-1 weights to the pixels that stop at level 1 (the
+    /// low-contrast ones) and the union's to those that are refined, instead of pooling every
+    /// hemisphere at every level. Empty (the default): every hemisphere at every level. Used by
+    /// the held-out rules only.
+    pub hemisphere_levels: Vec<usize>,
 }
 
 impl Default for FitOptions {
@@ -436,6 +444,7 @@ impl Default for FitOptions {
             channels: Channels::Luminance,
             measure: SgMeasure::diffuse(1.0).expect("albedo 1 is valid"),
             levels: Vec::new(),
+            hemisphere_levels: Vec::new(),
         }
     }
 }
@@ -790,23 +799,56 @@ fn held_out_estimate(ho: &HeldOut, w: &[f64], h: usize) -> DVec3 {
 }
 
 /// Every held-out estimate of the candidate — per level (prefix size in `levels`), per
-/// hemisphere — with the reference it is scored against; `None` if a level's weights fail.
+/// hemisphere scored at that level (every one if `hemisphere_levels` is empty, else those whose
+/// entry is the level's index) — with the reference it is scored against; `None` if a level's
+/// weights fail.
 fn held_out_pairs(
     points: &[DVec3],
     levels: &[usize],
+    hemisphere_levels: &[usize],
     ho: &HeldOut,
     c: &Cand,
     ell: f64,
     gls: bool,
 ) -> Option<Vec<(DVec3, DVec3)>> {
     let mut pairs = Vec::with_capacity(levels.len() * ho.refs.len());
-    for &m in levels {
+    for (li, &m) in levels.iter().enumerate() {
+        let scored = |h: usize| hemisphere_levels.get(h).is_none_or(|&l| l == li);
+        if !(0..ho.refs.len()).any(scored) {
+            continue;
+        }
         let w = weights_for(points, m, c, ell, &ho.measure, gls)?;
-        for h in 0..ho.refs.len() {
+        for h in (0..ho.refs.len()).filter(|&h| scored(h)) {
             pairs.push((held_out_estimate(ho, &w, h), ho.refs[h]));
         }
     }
     Some(pairs)
+}
+
+/// Checks `FitOptions::hemisphere_levels` against the training set and the scored levels.
+fn check_hemisphere_levels(
+    hemisphere_levels: &[usize],
+    hemispheres: usize,
+    levels: usize,
+) -> Result<()> {
+    if hemisphere_levels.is_empty() {
+        return Ok(());
+    }
+    if hemisphere_levels.len() != hemispheres {
+        return Err(Error::LengthMismatch {
+            what: "hemisphere_levels (one level index per training hemisphere)",
+            expected: hemispheres,
+            found: hemisphere_levels.len(),
+        });
+    }
+    if let Some(&bad) = hemisphere_levels.iter().find(|&&l| l >= levels) {
+        return Err(Error::InvalidParameter {
+            name: "hemisphere_levels",
+            value: bad as f64,
+            reason: "a hemisphere's level index must be below the number of scored levels",
+        });
+    }
+    Ok(())
 }
 
 /// The level prefixes a held-out rule scores: `FitOptions::levels`, or the whole set.
@@ -881,7 +923,10 @@ pub const RELMSE_EPS_FACTOR: f64 = 1e-2;
 /// # Errors
 /// * [`Error::Empty`] if the training set has fewer than 2 sample directions or no hemisphere with
 ///   varying residuals;
-/// * [`Error::InvalidParameter`] for bad bounds, grid size or noise ratios;
+/// * [`Error::InvalidParameter`] for bad bounds, grid size, noise ratios, level sizes or a
+///   hemisphere level index beyond the scored levels;
+/// * [`Error::LengthMismatch`] if `hemisphere_levels` is neither empty nor one entry per
+///   training hemisphere;
 /// * [`Error::Missing`] for [`Rule::HeldOutIntegral`] or [`Rule::HeldOutRelative`] without
 ///   references;
 /// * [`Error::NotPositiveDefinite`] if no candidate factors.
@@ -928,6 +973,7 @@ pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> 
     }
     let gls = matches!(options.mean, MeanModel::Gls);
     let levels = scored_levels(&options.levels, pts.len())?;
+    check_hemisphere_levels(&options.hemisphere_levels, training.len(), levels.len())?;
     let prepared = prepare(training, &options.mean, options.channels);
     let held_out = if options.rule.needs_references() {
         Some(prepare_held_out(training, &options.mean, &options.measure)?)
@@ -948,7 +994,8 @@ pub fn fit(training: &TrainingSet, options: &FitOptions) -> Result<FittedHyper> 
                 Rule::LeaveOneOut => score_loo(&prepared, &c, gls),
                 rule => {
                     let ho = held_out.as_ref().expect("prepared");
-                    match held_out_pairs(pts, &levels, ho, &c, ell, gls) {
+                    match held_out_pairs(pts, &levels, &options.hemisphere_levels, ho, &c, ell, gls)
+                    {
                         None => f64::NEG_INFINITY,
                         Some(pairs) => match rule {
                             Rule::HeldOutIntegral => score_held_out(&pairs),

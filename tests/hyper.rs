@@ -555,6 +555,21 @@ fn glossy_references_are_importance_sampled() {
     }
 }
 
+/// `−ln(relMSE · median²)` of (estimate, reference) luminance pairs, ε = 1e-2 · mean(r)²
+/// (an even number of pairs).
+fn balanced_score(pairs: &[(f64, f64)]) -> f64 {
+    let mean = pairs.iter().map(|p| p.1).sum::<f64>() / pairs.len() as f64;
+    let eps = 1e-2 * mean * mean;
+    let mut e: Vec<f64> = pairs
+        .iter()
+        .map(|(x, r)| (x - r) * (x - r) / (r * r + eps))
+        .collect();
+    let relmse = e.iter().sum::<f64>() / e.len() as f64;
+    e.sort_by(f64::total_cmp);
+    let median2 = 0.5 * (e[e.len() / 2 - 1] + e[e.len() / 2]);
+    -(relmse.ln() + median2.ln())
+}
+
 /// The balanced held-out rule with two levels: its score is −ln(relMSE · median²) of the
 /// estimates at *both* levels of a two-level plan (level 1 on the first points, level 2 on all),
 /// pooled, computed here independently with the plan's own weights and the GLS estimate.
@@ -599,16 +614,7 @@ fn balanced_held_out_score_pools_every_level_of_the_plan() {
             pairs.push((y(est), y(*r)));
         }
     }
-    let mean = pairs.iter().map(|p| p.1).sum::<f64>() / pairs.len() as f64;
-    let eps = 1e-2 * mean * mean;
-    let mut e: Vec<f64> = pairs
-        .iter()
-        .map(|(x, r)| (x - r) * (x - r) / (r * r + eps))
-        .collect();
-    let relmse = e.iter().sum::<f64>() / e.len() as f64;
-    e.sort_by(f64::total_cmp);
-    let median2 = 0.5 * (e[e.len() / 2 - 1] + e[e.len() / 2]);
-    let expected = -(relmse.ln() + median2.ln());
+    let expected = balanced_score(&pairs);
     assert!(
         (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
         "expected {expected} vs score {}",
@@ -628,4 +634,95 @@ fn balanced_held_out_score_pools_every_level_of_the_plan() {
             Err(Error::InvalidParameter { name: "levels", .. })
         ));
     }
+}
+
+/// `FitOptions::hemisphere_levels`: each training hemisphere is scored at its own level only
+/// (here level 1 for even hemispheres, both levels for odd ones), checked against the score
+/// computed independently with the plan's own GLS weights; the entries are validated.
+#[test]
+fn hemisphere_levels_score_each_hemisphere_at_its_own_level() {
+    let env = SgMixture::random(11, 8, (1.0, 30.0));
+    let measure = SgMeasure::diffuse(1.0).unwrap();
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
+    let union = levels[0].concat(&levels[1]).unwrap();
+    let normals = fibonacci_sphere(40, 0.2);
+    let t = TrainingSet::from_fn(&union, &normals, |d| env.value(d))
+        .unwrap()
+        .with_references(&measure, 1024, Some(&env), |d| env.value(d))
+        .unwrap();
+    let per_hemisphere: Vec<usize> = (0..normals.len()).map(|h| h % 2).collect();
+    let options = FitOptions {
+        rule: Rule::HeldOutBalanced,
+        mean: MeanModel::Gls,
+        levels: vec![12, 24],
+        hemisphere_levels: per_hemisphere.clone(),
+        ..FitOptions::default()
+    };
+    let fit = hyper::fit(&t, &options).unwrap();
+    let pooled = hyper::fit(
+        &t,
+        &FitOptions {
+            hemisphere_levels: Vec::new(),
+            ..options.clone()
+        },
+    )
+    .unwrap();
+    let plan = BmcQuadrature::builder(fit.prior(ConstantMean::ZERO).unwrap(), measure.clone())
+        .levels(levels.iter().cloned())
+        .with_variance(false)
+        .build()
+        .unwrap();
+    let refs = t.references().unwrap();
+    let mut pairs = Vec::new();
+    for (level, m) in [(1, 12), (2, 24)] {
+        let w = hyper::gls_weights(&plan, level).unwrap();
+        for (h, r) in refs.iter().enumerate() {
+            if per_hemisphere[h] != level - 1 {
+                continue;
+            }
+            let est: DVec3 = w
+                .iter()
+                .zip(&t.values(h)[..m])
+                .map(|(wi, v)| *v * *wi)
+                .sum();
+            pairs.push((hyper::luminance(est), hyper::luminance(*r)));
+        }
+    }
+    let expected = balanced_score(&pairs);
+    assert!(
+        (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
+        "expected {expected} vs score {}",
+        fit.score
+    );
+    // Scoring half the pairs is a different objective from pooling all of them.
+    assert!(
+        (fit.score - pooled.score).abs() > 1e-3,
+        "{} vs {}",
+        fit.score,
+        pooled.score
+    );
+    // One entry per hemisphere, each an index into `levels`.
+    assert!(matches!(
+        hyper::fit(
+            &t,
+            &FitOptions {
+                hemisphere_levels: vec![0; normals.len() - 1],
+                ..options.clone()
+            },
+        ),
+        Err(Error::LengthMismatch { .. })
+    ));
+    assert!(matches!(
+        hyper::fit(
+            &t,
+            &FitOptions {
+                hemisphere_levels: vec![2; normals.len()],
+                ..options
+            },
+        ),
+        Err(Error::InvalidParameter {
+            name: "hemisphere_levels",
+            ..
+        })
+    ));
 }

@@ -77,6 +77,7 @@ fn abmc_and_aqmc_land_near_the_exact_radiance() {
         residual_light: None,
         seed: 3,
         lights: None,
+        clamp: None,
     };
     let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
     let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
@@ -227,6 +228,7 @@ fn split_rows_agree_with_the_whole_map() {
         residual_light: None,
         seed: 9,
         lights: None,
+        clamp: None,
     };
     let sc = Scenario {
         map: &rest,
@@ -234,6 +236,7 @@ fn split_rows_agree_with_the_whole_map() {
         light: &rl,
         mixture: &mix,
         lights: Some(&lights),
+        clamp: None,
         ..whole
     };
     let all = vec![true; pixels.pixels.len()];
@@ -281,6 +284,7 @@ fn gls_rows_integrate_constants_exactly() {
         residual_light: None,
         seed: 5,
         lights: None,
+        clamp: None,
     };
     let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
     let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), mean);
@@ -320,4 +324,76 @@ fn gls_rows_integrate_constants_exactly() {
     assert!(gls < 1e-6, "{gls}");
     assert!(gls_lobe < 1e-6, "{gls_lobe}");
     assert!(fixed > 100.0 * gls, "{fixed} vs {gls}");
+}
+
+/// The excess rule ([`Scenario::clamp`]) is a split of each sample between two linear
+/// estimators of the same samples, so its limits are the two rows: at a clamp level of 0 every
+/// sample is excess and `abmc` / `abmc_lobe` equal `aqmc` / `aqmc_lobe` (to rounding); at a level
+/// above every sample's luminance nothing is excess and they equal the plain BMC rows bit for
+/// bit.
+#[test]
+fn the_excess_rule_interpolates_between_bmc_and_qmc() {
+    let (map, scene, mix) = setup();
+    let pixels = scene.trace();
+    let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
+    let plain = Scenario {
+        map: &map,
+        sampler: &sampler,
+        light: &light,
+        scene: &scene,
+        pixels: &pixels,
+        mixture: &mix,
+        residual_light: None,
+        seed: 7,
+        lights: None,
+        clamp: None,
+    };
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
+    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
+    let priors = vec![(prior(ConstantMean::grey(0.5)), prior(ConstantMean::ZERO)); 4];
+    let mut plans = Plans::new(&scene, &levels, &priors).unwrap();
+    plans.threshold = auto_threshold(&plain, &plans, 0.5);
+    plans.gls = Some(common::abmc::Gls::new(&plans, 2).unwrap());
+    let (_, mask) = render(&plain, &plans, Method::Abmc);
+    let run = |sc: &Scenario, method: Method| {
+        common::abmc::render_with(sc, &plans, method, Some(&mask)).0
+    };
+    let max_rel = |a: &common::hdrimage::HdrImage, b: &common::hdrimage::HdrImage| {
+        a.pixels
+            .iter()
+            .zip(&b.pixels)
+            .map(|(x, y)| ((*x - *y).abs() / y.abs().max(DVec3::splat(1e-12))).max_element())
+            .fold(0.0f64, f64::max)
+    };
+    let all_excess = Scenario {
+        clamp: Some(0.0),
+        ..plain
+    };
+    let none_excess = Scenario {
+        clamp: Some(1e30),
+        ..plain
+    };
+    for (bmc, qmc) in [
+        (Method::Abmc, Method::Aqmc),
+        (Method::AbmcLobe, Method::AqmcLobe),
+    ] {
+        let q = run(&plain, qmc);
+        let b = run(&plain, bmc);
+        let at_zero = max_rel(&run(&all_excess, bmc), &q);
+        assert!(
+            at_zero < 1e-12,
+            "{bmc:?} at clamp 0 vs {qmc:?}: {at_zero:e}"
+        );
+        assert!(
+            max_rel(&b, &q) > 1e-3,
+            "{bmc:?} and {qmc:?} must differ here"
+        );
+        assert_eq!(
+            run(&none_excess, bmc).pixels,
+            b.pixels,
+            "{bmc:?} above every sample: the plain row"
+        );
+        // The QMC rows ignore the clamp.
+        assert_eq!(run(&all_excess, qmc).pixels, q.pixels);
+    }
 }

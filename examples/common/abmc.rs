@@ -55,6 +55,13 @@ pub struct Scenario<'a> {
     /// cluster cut, [`SceneLights::integral`]), which costs no samples here (no visibility).
     /// `None`: `map` is the whole environment.
     pub lights: Option<&'a SceneLights>,
+    /// The excess rule of the constant-mean BMC rows (`abmc`, `abmc_lobe`; THEORY §11.3 applied
+    /// to the samples): a sample whose luminance `Y` exceeds this level `t` (the light split's
+    /// clamp level) is split like the map, `y = y·min(1, t/Y) + excess`; BMC integrates the
+    /// clamped values (with plans fitted on the split's remainder) and the excess is integrated
+    /// with the QMC weights of the same samples, `(1/N) Σ excess_i p_i / pdf_i`. A sample's
+    /// value alone decides, so the radiance stays unknown; `None`: BMC on the values as they are.
+    pub clamp: Option<f64>,
 }
 
 impl Scenario<'_> {
@@ -69,6 +76,51 @@ impl Scenario<'_> {
 /// [`SceneLights::integral`]); 0 without a split.
 pub fn light_integral(sc: &Scenario, s: &Shading) -> DVec3 {
     sc.lights.map_or(DVec3::ZERO, |l| l.integral(sc.scene, s))
+}
+
+/// Splits `values` in place at the luminance level `t` (colour kept, as the light split does
+/// with texels): `values[i]` becomes `y·min(1, t/Y(y))` and `excess[i]` the rest.
+fn split_excess(values: &mut [DVec3], t: f64, excess: &mut Vec<DVec3>) {
+    excess.clear();
+    excess.extend(values.iter_mut().map(|y| {
+        let l = hyper::luminance(*y);
+        if l > t {
+            let kept = *y * (t / l);
+            let rest = *y - kept;
+            *y = kept;
+            rest
+        } else {
+            DVec3::ZERO
+        }
+    }));
+}
+
+/// The QMC estimate `(1/N) Σ y_i p(ω_i) / pdf(ω_i)` of `ys` sampled at the pixel's directions
+/// `world` (the first `ys.len()`): the diffuse plan's weights, or the glossy material's density
+/// over the pdf of the directions (the lobe bin's warp, or the paper's cosine set).
+fn qmc_estimate(
+    sc: &Scenario,
+    plans: &Plans,
+    s: &Shading,
+    pf: &PixelFrame,
+    lobe_bin: Option<&LobeBin>,
+    world: &[DVec3],
+    ys: &[DVec3],
+) -> adaptive_bmc::Result<DVec3> {
+    match pf {
+        PixelFrame::Diffuse(..) => plans.qmc.estimate_rgb(ys).map(|e| e.mean),
+        PixelFrame::Glossy(..) => {
+            let material = sc.scene.material(s).at(s.normal, s.mirror());
+            let inv_pdf = lobe_bin.map_or(&plans.inv_pdf, |b| &b.inv_pdf);
+            let sum: DVec3 = ys
+                .iter()
+                .zip(world)
+                .zip(inv_pdf)
+                .map(|((y, &wd), ip)| *y * (material.density(wd) * ip))
+                .sum();
+            Ok(sum / ys.len() as f64)
+        }
+    }
 }
 
 /// The example's glossy BRDF × cos as the library's view-dependent measure: in the canonical
@@ -154,6 +206,8 @@ struct Scratch {
     world: Vec<DVec3>,
     values: Vec<DVec3>,
     residual: Vec<DVec3>,
+    /// The excess of the samples above the clamp level ([`Scenario::clamp`]).
+    excess: Vec<DVec3>,
     alpha: Vec<DVec3>,
     /// The mixture lobes that reach the pixel's hemisphere.
     active: Vec<usize>,
@@ -457,7 +511,11 @@ pub fn pixel_frame(scene: &Scene, s: &Shading, k: usize, seed: u64) -> PixelFram
 
 /// The (1 − f) quantile of the level-1 colour contrast over the surface pixels.
 pub fn auto_threshold(sc: &Scenario, plans: &Plans, fraction: f64) -> f64 {
-    let dirs = &plans.bmc_const.directions()[..plans.n1];
+    auto_threshold_on(sc, &plans.bmc_const.directions()[..plans.n1], fraction)
+}
+
+/// [`auto_threshold`] for the level-1 directions `dirs` (before any plan is built).
+pub fn auto_threshold_on(sc: &Scenario, dirs: &[DVec3], fraction: f64) -> f64 {
     let mut c: Vec<f64> = sc
         .pixels
         .pixels
@@ -511,6 +569,7 @@ pub fn render_with(
             world,
             values,
             residual,
+            excess,
             alpha,
             active,
             reach,
@@ -555,6 +614,14 @@ pub fn render_with(
                 world.push(wd);
                 values.push(sc.map.lookup(wd));
             }
+        }
+        // The excess rule of the constant-mean BMC rows ([`Scenario::clamp`]).
+        let clamp = sc
+            .clamp
+            .filter(|_| matches!(method, Method::Abmc | Method::AbmcLobe));
+        match clamp {
+            Some(t) => split_excess(values, t, excess),
+            None => excess.clear(),
         }
         let sg = matches!(
             method,
@@ -638,17 +705,6 @@ pub fn render_with(
                     None => bin.estimate(false, *cos, values),
                 }
             }
-            (PixelFrame::Glossy(..), Method::AqmcLobe) => {
-                let bin = lobe_bin.expect("lobe plans of a glossy material");
-                let material = sc.scene.material(s).at(s.normal, s.mirror());
-                let sum: DVec3 = values
-                    .iter()
-                    .zip(world.iter())
-                    .zip(&bin.inv_pdf)
-                    .map(|((y, &wd), ip)| *y * (material.density(wd) * ip))
-                    .sum();
-                Ok(sum / values.len() as f64)
-            }
             (PixelFrame::Diffuse(..), Method::Abmc | Method::AbmcLobe) => match &plans.gls {
                 Some(g) => {
                     let level = if values.len() > plans.n1 { 2 } else { 1 };
@@ -658,18 +714,11 @@ pub fn render_with(
                 }
                 None => plans.bmc_const.estimate_rgb(values).map(|e| e.mean),
             },
-            (PixelFrame::Diffuse(..), Method::Aqmc | Method::AqmcLobe) => {
-                plans.qmc.estimate_rgb(values).map(|e| e.mean)
-            }
             (
                 PixelFrame::Diffuse(..),
                 Method::AbmcSgPrior | Method::AbmcEnv | Method::AbmcEnvHybrid,
             ) => plans
                 .bmc_zero
-                .estimate_rgb(residual)
-                .map(|e| mean_integral + e.mean),
-            (PixelFrame::Diffuse(..), Method::AqmcSgCv) => plans
-                .qmc
                 .estimate_rgb(residual)
                 .map(|e| mean_integral + e.mean),
             (PixelFrame::Glossy(_, cos, mi), Method::Abmc) => {
@@ -696,18 +745,17 @@ pub fn render_with(
                 p.estimate_local(GlossyMode::Tabulated, *cos, residual)
                     .map(|e| mean_integral + e.mean)
             }
-            (PixelFrame::Glossy(..), Method::Aqmc | Method::AqmcSgCv) => {
-                let material = sc.scene.material(s).at(s.normal, s.mirror());
+            (_, Method::Aqmc | Method::AqmcLobe | Method::AqmcSgCv) => {
                 let ys: &[DVec3] = if sg { residual } else { values };
-                let nn = ys.len() as f64;
-                let sum: DVec3 = ys
-                    .iter()
-                    .zip(world.iter())
-                    .zip(&plans.inv_pdf)
-                    .map(|((y, &wd), ip)| *y * (material.density(wd) * ip))
-                    .sum();
-                Ok(mean_integral + sum / nn)
+                qmc_estimate(sc, plans, s, &pf, lobe_bin, world, ys).map(|e| mean_integral + e)
             }
+        };
+        // The clamped-off excess by the QMC weights of the same samples.
+        let est = match clamp {
+            Some(_) => est.and_then(|e| {
+                qmc_estimate(sc, plans, s, &pf, lobe_bin, world, excess).map(|x| e + x)
+            }),
+            None => est,
         };
         (est.expect("finite samples") + light_integral(sc, s), refine)
     });
