@@ -555,6 +555,21 @@ fn glossy_references_are_importance_sampled() {
     }
 }
 
+/// 12 + 12 cosine-Sobol levels, and the training set of their union on 40 Fibonacci normals
+/// under a random SG-mixture environment (`seed`), with diffuse references.
+fn two_level_training(seed: u64) -> (Vec<PointSet>, TrainingSet, SgMeasure) {
+    let env = SgMixture::random(seed, 8, (1.0, 30.0));
+    let measure = SgMeasure::diffuse(1.0).unwrap();
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
+    let union = levels[0].concat(&levels[1]).unwrap();
+    let normals = fibonacci_sphere(40, 0.2);
+    let t = TrainingSet::from_fn(&union, &normals, |d| env.value(d))
+        .unwrap()
+        .with_references(&measure, 1024, Some(&env), |d| env.value(d))
+        .unwrap();
+    (levels, t, measure)
+}
+
 /// `−ln(relMSE · median²)` of (estimate, reference) luminance pairs, ε = 1e-2 · mean(r)²
 /// (an even number of pairs).
 fn balanced_score(pairs: &[(f64, f64)]) -> f64 {
@@ -570,21 +585,48 @@ fn balanced_score(pairs: &[(f64, f64)]) -> f64 {
     -(relmse.ln() + median2.ln())
 }
 
+/// Asserts that `fit.score` is the balanced score of the GLS estimates, with a plan built from
+/// the fitted prior on `levels`, of the training hemispheres `h` at the levels
+/// `level` ∈ {1, 2} where `scored(h, level)`.
+fn assert_score_of_pairs(
+    fit: &hyper::FittedHyper,
+    levels: &[PointSet],
+    t: &TrainingSet,
+    measure: &SgMeasure,
+    scored: impl Fn(usize, usize) -> bool,
+) {
+    let plan = BmcQuadrature::builder(fit.prior(ConstantMean::ZERO).unwrap(), measure.clone())
+        .levels(levels.iter().cloned())
+        .with_variance(false)
+        .build()
+        .unwrap();
+    let refs = t.references().unwrap();
+    let mut pairs = Vec::new();
+    for (level, m) in [(1, 12), (2, 24)] {
+        let w = hyper::gls_weights(&plan, level).unwrap();
+        for (h, r) in refs.iter().enumerate().filter(|(h, _)| scored(*h, level)) {
+            let est: DVec3 = w
+                .iter()
+                .zip(&t.values(h)[..m])
+                .map(|(wi, v)| *v * *wi)
+                .sum();
+            pairs.push((hyper::luminance(est), hyper::luminance(*r)));
+        }
+    }
+    let expected = balanced_score(&pairs);
+    assert!(
+        (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
+        "expected {expected} vs score {}",
+        fit.score
+    );
+}
+
 /// The balanced held-out rule with two levels: its score is −ln(relMSE · median²) of the
 /// estimates at *both* levels of a two-level plan (level 1 on the first points, level 2 on all),
 /// pooled, computed here independently with the plan's own weights and the GLS estimate.
 #[test]
 fn balanced_held_out_score_pools_every_level_of_the_plan() {
-    let env = SgMixture::random(9, 8, (1.0, 30.0));
-    let measure = SgMeasure::diffuse(1.0).unwrap();
-    let sobol = Sobol::new(HemisphereMap::Cosine);
-    let levels = sobol.levels(&[12, 12]).unwrap();
-    let union = levels[0].concat(&levels[1]).unwrap();
-    let normals = fibonacci_sphere(40, 0.2);
-    let t = TrainingSet::from_fn(&union, &normals, |d| env.value(d))
-        .unwrap()
-        .with_references(&measure, 1024, Some(&env), |d| env.value(d))
-        .unwrap();
+    let (levels, t, measure) = two_level_training(9);
     let fit = hyper::fit(
         &t,
         &FitOptions {
@@ -595,31 +637,7 @@ fn balanced_held_out_score_pools_every_level_of_the_plan() {
         },
     )
     .unwrap();
-    let plan = BmcQuadrature::builder(fit.prior(ConstantMean::ZERO).unwrap(), measure.clone())
-        .levels(levels.iter().cloned())
-        .with_variance(false)
-        .build()
-        .unwrap();
-    let y = |c: DVec3| hyper::luminance(c);
-    let refs = t.references().unwrap();
-    let mut pairs = Vec::new();
-    for (level, m) in [(1, 12), (2, 24)] {
-        let w = hyper::gls_weights(&plan, level).unwrap();
-        for (h, r) in refs.iter().enumerate() {
-            let est: DVec3 = w
-                .iter()
-                .zip(&t.values(h)[..m])
-                .map(|(wi, v)| *v * *wi)
-                .sum();
-            pairs.push((y(est), y(*r)));
-        }
-    }
-    let expected = balanced_score(&pairs);
-    assert!(
-        (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
-        "expected {expected} vs score {}",
-        fit.score
-    );
+    assert_score_of_pairs(&fit, &levels, &t, &measure, |_, _| true);
     // Level sizes must increase and fit the training set.
     for bad in [vec![12, 12], vec![0, 24], vec![12, 25]] {
         assert!(matches!(
@@ -641,16 +659,8 @@ fn balanced_held_out_score_pools_every_level_of_the_plan() {
 /// computed independently with the plan's own GLS weights; the entries are validated.
 #[test]
 fn hemisphere_levels_score_each_hemisphere_at_its_own_level() {
-    let env = SgMixture::random(11, 8, (1.0, 30.0));
-    let measure = SgMeasure::diffuse(1.0).unwrap();
-    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
-    let union = levels[0].concat(&levels[1]).unwrap();
-    let normals = fibonacci_sphere(40, 0.2);
-    let t = TrainingSet::from_fn(&union, &normals, |d| env.value(d))
-        .unwrap()
-        .with_references(&measure, 1024, Some(&env), |d| env.value(d))
-        .unwrap();
-    let per_hemisphere: Vec<usize> = (0..normals.len()).map(|h| h % 2).collect();
+    let (levels, t, measure) = two_level_training(11);
+    let per_hemisphere: Vec<usize> = (0..t.len()).map(|h| h % 2).collect();
     let options = FitOptions {
         rule: Rule::HeldOutBalanced,
         mean: MeanModel::Gls,
@@ -667,33 +677,9 @@ fn hemisphere_levels_score_each_hemisphere_at_its_own_level() {
         },
     )
     .unwrap();
-    let plan = BmcQuadrature::builder(fit.prior(ConstantMean::ZERO).unwrap(), measure.clone())
-        .levels(levels.iter().cloned())
-        .with_variance(false)
-        .build()
-        .unwrap();
-    let refs = t.references().unwrap();
-    let mut pairs = Vec::new();
-    for (level, m) in [(1, 12), (2, 24)] {
-        let w = hyper::gls_weights(&plan, level).unwrap();
-        for (h, r) in refs.iter().enumerate() {
-            if per_hemisphere[h] != level - 1 {
-                continue;
-            }
-            let est: DVec3 = w
-                .iter()
-                .zip(&t.values(h)[..m])
-                .map(|(wi, v)| *v * *wi)
-                .sum();
-            pairs.push((hyper::luminance(est), hyper::luminance(*r)));
-        }
-    }
-    let expected = balanced_score(&pairs);
-    assert!(
-        (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
-        "expected {expected} vs score {}",
-        fit.score
-    );
+    assert_score_of_pairs(&fit, &levels, &t, &measure, |h, level| {
+        per_hemisphere[h] == level - 1
+    });
     // Scoring half the pairs is a different objective from pooling all of them.
     assert!(
         (fit.score - pooled.score).abs() > 1e-3,
@@ -706,7 +692,7 @@ fn hemisphere_levels_score_each_hemisphere_at_its_own_level() {
         hyper::fit(
             &t,
             &FitOptions {
-                hemisphere_levels: vec![0; normals.len() - 1],
+                hemisphere_levels: vec![0; t.len() - 1],
                 ..options.clone()
             },
         ),
@@ -716,7 +702,7 @@ fn hemisphere_levels_score_each_hemisphere_at_its_own_level() {
         hyper::fit(
             &t,
             &FitOptions {
-                hemisphere_levels: vec![2; normals.len()],
+                hemisphere_levels: vec![2; t.len()],
                 ..options
             },
         ),

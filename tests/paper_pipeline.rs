@@ -37,6 +37,55 @@ fn setup() -> (EnvMap, Scene, SgMixture) {
     (map, scene, mix)
 }
 
+/// A map with its two samplers (the `mis_basic` and the compensated `mis` densities).
+struct Lit {
+    map: EnvMap,
+    sampler: EnvSampler,
+    light: EnvSampler,
+}
+
+impl Lit {
+    fn new(map: EnvMap) -> Lit {
+        let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
+        Lit {
+            map,
+            sampler,
+            light,
+        }
+    }
+
+    /// The whole-map scenario (no split, no excess rule).
+    fn scenario<'a>(
+        &'a self,
+        scene: &'a Scene,
+        pixels: &'a common::scene::Frame,
+        mixture: &'a SgMixture,
+        seed: u64,
+    ) -> Scenario<'a> {
+        Scenario {
+            map: &self.map,
+            sampler: &self.sampler,
+            light: &self.light,
+            scene,
+            pixels,
+            mixture,
+            residual_light: None,
+            seed,
+            lights: None,
+            clamp: None,
+        }
+    }
+}
+
+/// Plans on cosine-Sobol levels of `sizes`, every material with the prior pair
+/// (SE kernel of length `ell`, constant mean `c`; zero mean).
+fn constant_plans(scene: &Scene, sizes: &[usize], ell: f64, c: f64) -> Plans {
+    let levels = Sobol::new(HemisphereMap::Cosine).levels(sizes).unwrap();
+    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(ell, 1.0).unwrap(), mean);
+    let pair = (prior(ConstantMean::grey(c)), prior(ConstantMean::ZERO));
+    Plans::new(scene, &levels, &vec![pair; scene.materials.len()]).unwrap()
+}
+
 /// The exact pixel radiance: the mixture moved into the pixel's frame, integrated in closed form.
 fn exact(scene: &Scene, pixels: &common::scene::Frame, mix: &SgMixture) -> Vec<Option<DVec3>> {
     pixels
@@ -65,25 +114,9 @@ fn exact(scene: &Scene, pixels: &common::scene::Frame, mix: &SgMixture) -> Vec<O
 fn abmc_and_aqmc_land_near_the_exact_radiance() {
     let (map, scene, mix) = setup();
     let pixels = scene.trace();
-    let sampler = EnvSampler::new(&map);
-    let light = EnvSampler::compensated(&map);
-    let sc = Scenario {
-        map: &map,
-        sampler: &sampler,
-        light: &light,
-        scene: &scene,
-        pixels: &pixels,
-        mixture: &mix,
-        residual_light: None,
-        seed: 3,
-        lights: None,
-        clamp: None,
-    };
-    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
-    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
-    let pair = (prior(ConstantMean::grey(0.5)), prior(ConstantMean::ZERO));
-    let priors = vec![pair; scene.materials.len()];
-    let mut plans = Plans::new(&scene, &levels, &priors).unwrap();
+    let lit = Lit::new(map);
+    let sc = lit.scenario(&scene, &pixels, &mix, 3);
+    let mut plans = constant_plans(&scene, &[20, 20], 0.35, 0.5);
     // The renderer's documented rule: oversample the half of the pixels with the most contrast.
     plans.threshold = auto_threshold(&sc, &plans, 0.5);
     let want = exact(&scene, &pixels, &mix);
@@ -216,28 +249,11 @@ fn split_rows_agree_with_the_whole_map() {
         texels: split.remainder().texels().to_vec(),
     };
     let lights = common::split_lights::SceneLights::new(split, &scene).unwrap();
-    let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
-    let (rs, rl) = (EnvSampler::new(&rest), EnvSampler::compensated(&rest));
-    let whole = Scenario {
-        map: &map,
-        sampler: &sampler,
-        light: &light,
-        scene: &scene,
-        pixels: &pixels,
-        mixture: &mix,
-        residual_light: None,
-        seed: 9,
-        lights: None,
-        clamp: None,
-    };
+    let (lit, rest) = (Lit::new(map), Lit::new(rest));
+    let whole = lit.scenario(&scene, &pixels, &mix, 9);
     let sc = Scenario {
-        map: &rest,
-        sampler: &rs,
-        light: &rl,
-        mixture: &mix,
         lights: Some(&lights),
-        clamp: None,
-        ..whole
+        ..rest.scenario(&scene, &pixels, &mix, 9)
     };
     let all = vec![true; pixels.pixels.len()];
     let reference = common::abmc::render_mis_pbrt(&whole, &all, 4096, 4096);
@@ -247,10 +263,7 @@ fn split_rows_agree_with_the_whole_map() {
     };
     let mis = rel(&common::abmc::render_mis_pbrt(&whole, &all, 40, 40));
     let mis_split = rel(&common::abmc::render_mis_pbrt(&sc, &all, 40, 40));
-    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[20, 20]).unwrap();
-    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
-    let priors = vec![(prior(ConstantMean::grey(0.5)), prior(ConstantMean::ZERO)); 4];
-    let plans = Plans::new(&scene, &levels, &priors).unwrap();
+    let plans = constant_plans(&scene, &[20, 20], 0.35, 0.5);
     let (env, _) = common::abmc::render_with(&sc, &plans, Method::AbmcEnv, Some(&all));
     let abmc_env = rel(&env);
     println!(
@@ -273,23 +286,9 @@ fn gls_rows_integrate_constants_exactly() {
     let c = DVec3::new(0.3, 0.5, 0.7);
     let map = EnvMap::from_dir_fn(64, 32, |_| c);
     let pixels = scene.trace();
-    let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
-    let sc = Scenario {
-        map: &map,
-        sampler: &sampler,
-        light: &light,
-        scene: &scene,
-        pixels: &pixels,
-        mixture: &mix,
-        residual_light: None,
-        seed: 5,
-        lights: None,
-        clamp: None,
-    };
-    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
-    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.4, 1.0).unwrap(), mean);
-    let priors = vec![(prior(ConstantMean::grey(2.0)), prior(ConstantMean::ZERO)); 4];
-    let mut plans = Plans::new(&scene, &levels, &priors).unwrap();
+    let lit = Lit::new(map);
+    let sc = lit.scenario(&scene, &pixels, &mix, 5);
+    let mut plans = constant_plans(&scene, &[12, 12], 0.4, 2.0);
     let all = vec![true; pixels.pixels.len()];
     let worst = |plans: &Plans, method: Method| {
         let (img, _) = common::abmc::render_with(&sc, plans, method, Some(&all));
@@ -335,23 +334,9 @@ fn gls_rows_integrate_constants_exactly() {
 fn the_excess_rule_interpolates_between_bmc_and_qmc() {
     let (map, scene, mix) = setup();
     let pixels = scene.trace();
-    let (sampler, light) = (EnvSampler::new(&map), EnvSampler::compensated(&map));
-    let plain = Scenario {
-        map: &map,
-        sampler: &sampler,
-        light: &light,
-        scene: &scene,
-        pixels: &pixels,
-        mixture: &mix,
-        residual_light: None,
-        seed: 7,
-        lights: None,
-        clamp: None,
-    };
-    let levels = Sobol::new(HemisphereMap::Cosine).levels(&[12, 12]).unwrap();
-    let prior = |mean: ConstantMean| GpPrior::new(SeKernel::new(0.35, 1.0).unwrap(), mean);
-    let priors = vec![(prior(ConstantMean::grey(0.5)), prior(ConstantMean::ZERO)); 4];
-    let mut plans = Plans::new(&scene, &levels, &priors).unwrap();
+    let lit = Lit::new(map);
+    let plain = lit.scenario(&scene, &pixels, &mix, 7);
+    let mut plans = constant_plans(&scene, &[12, 12], 0.35, 0.5);
     plans.threshold = auto_threshold(&plain, &plans, 0.5);
     plans.gls = Some(common::abmc::Gls::new(&plans, 2).unwrap());
     let (_, mask) = render(&plain, &plans, Method::Abmc);
