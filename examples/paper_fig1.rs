@@ -909,6 +909,7 @@ fn fit_priors(
             samples.clone(),
             &measure,
             env,
+            None,
         )?;
         priors.push(pair);
         fitted.push(format!(
@@ -932,9 +933,14 @@ fn fit_pair(
     samples: TrainingSet,
     measure: &SgMeasure,
     env: &Environment,
+    qmc_ratios: Option<&[f64]>,
 ) -> AnyResult<(common::abmc::PriorPair, String)> {
     let f = |d: DVec3| env.map.lookup(d);
     let training = samples.with_references(measure, 4096, Some(env.mixture), f)?;
+    // QMC's held-out score on the same training hemispheres and levels, beside the fit's.
+    let qmc_score = qmc_ratios
+        .map(|r| qmc_held_out_score(&training, levels, r))
+        .transpose()?;
     let const_mean = match args.prior_mean {
         PriorMeanArg::Average => MeanModel::Constant(env.average),
         PriorMeanArg::Gls => MeanModel::Gls,
@@ -968,10 +974,38 @@ fn fit_pair(
             h_mix.prior(ConstantMean::ZERO)?,
         ),
         format!(
-            "ℓ {:.3}/{:.3} η {:.0e}/{:.0e}",
-            h_const.length_scale, h_mix.length_scale, h_const.noise_ratio, h_mix.noise_ratio
+            "ℓ {:.3}/{:.3} η {:.0e}/{:.0e}{}",
+            h_const.length_scale,
+            h_mix.length_scale,
+            h_const.noise_ratio,
+            h_mix.noise_ratio,
+            qmc_score.map_or_else(String::new, |q| format!(
+                " (held-out score {:.2}, QMC {q:.2})",
+                h_const.score
+            ))
         ),
     ))
+}
+
+/// The balanced held-out score ([`hyper::balanced_score`]) of QMC on the training hemispheres,
+/// at every level of `levels` (prefix sizes): `(1/m) Σ_{i<m} r_i y_i` with `r_i = p(x_i) /
+/// pdf(x_i)` of the training directions (the same in every hemisphere's local frame).
+fn qmc_held_out_score(training: &TrainingSet, levels: &[usize], ratios: &[f64]) -> AnyResult<f64> {
+    let refs = training
+        .references()
+        .expect("the training set was given references");
+    let mut pairs = Vec::with_capacity(levels.len() * refs.len());
+    for &m in levels {
+        for (h, r) in refs.iter().enumerate() {
+            let sum: DVec3 = training.values(h)[..m]
+                .iter()
+                .zip(ratios)
+                .map(|(y, q)| *y * *q)
+                .sum();
+            pairs.push((sum / m as f64, *r));
+        }
+    }
+    Ok(hyper::balanced_score(&pairs)?)
 }
 
 /// The priors of the lobe-adapted rows (`--lobe-fit warped`, the default): per glossy material,
@@ -1041,9 +1075,14 @@ fn lobe_pair(
     let mirror = DVec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
     let warp = adaptive_bmc::warp::LobeWarp::vmf(mirror, sharpness)?;
     let mut dirs = Vec::new();
+    let mut ratios = Vec::new();
     for level in &cfg.levels {
-        let (set, _) = warp.warp_set(level, common::lobe::base_map(level))?;
+        let (set, pdf) = warp.warp_set(level, common::lobe::base_map(level))?;
         dirs.extend_from_slice(set.directions());
+        // p / pdf of each direction (QMC's weights up to 1/N), p = albedo · vMF · cos.
+        ratios.extend(set.directions().iter().zip(&pdf).map(|(w, q)| {
+            albedo * common::scene::vmf_pdf(mirror, sharpness, *w) * w.z.max(0.0) / q
+        }));
     }
     let union = PointSet::from_directions(dirs, SampleDensity::Unknown)?;
     let measure = VmfMaterial { sharpness, albedo }.measure(cos)?;
@@ -1055,6 +1094,7 @@ fn lobe_pair(
         samples,
         &measure,
         env,
+        Some(&ratios),
     )
 }
 

@@ -914,6 +914,22 @@ fn score_held_out_balanced(pairs: &[(DVec3, DVec3)]) -> f64 {
     -(relmse.max(1e-300).ln() + median2.max(1e-300).ln())
 }
 
+/// The score [`Rule::HeldOutBalanced`] gives a set of (estimate, reference) pairs,
+/// `−ln(relMSE · median²)` on luminance with `ε = RELMSE_EPS_FACTOR · mean(r)²` (higher is
+/// better): the same number [`fit`] maximises, for estimates of any estimator — e.g. QMC on the
+/// training hemispheres, to see whether the fitted BMC weights beat the sampling's own.
+///
+/// # Errors
+/// [`Error::Empty`] for no pairs.
+pub fn balanced_score(pairs: &[(DVec3, DVec3)]) -> Result<f64> {
+    if pairs.is_empty() {
+        return Err(Error::Empty {
+            what: "held-out (estimate, reference) pairs",
+        });
+    }
+    Ok(score_held_out_balanced(pairs))
+}
+
 /// `ε` of the relative held-out score as a multiple of the squared mean reference luminance
 /// ([`Rule::HeldOutRelative`]).
 pub const RELMSE_EPS_FACTOR: f64 = 1e-2;

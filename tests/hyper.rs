@@ -601,7 +601,7 @@ fn assert_score_of_pairs(
         .build()
         .unwrap();
     let refs = t.references().unwrap();
-    let mut pairs = Vec::new();
+    let (mut pairs, mut rgb) = (Vec::new(), Vec::new());
     for (level, m) in [(1, 12), (2, 24)] {
         let w = hyper::gls_weights(&plan, level).unwrap();
         for (h, r) in refs.iter().enumerate().filter(|(h, _)| scored(*h, level)) {
@@ -611,14 +611,22 @@ fn assert_score_of_pairs(
                 .map(|(wi, v)| *v * *wi)
                 .sum();
             pairs.push((hyper::luminance(est), hyper::luminance(*r)));
+            rgb.push((est, *r));
         }
     }
     let expected = balanced_score(&pairs);
-    assert!(
-        (expected - fit.score).abs() <= 1e-6 * expected.abs().max(1.0),
-        "expected {expected} vs score {}",
-        fit.score
-    );
+    // The public score of any estimator's pairs is the number the fit maximised.
+    let public = hyper::balanced_score(&rgb).unwrap();
+    for score in [fit.score, public] {
+        assert!(
+            (expected - score).abs() <= 1e-6 * expected.abs().max(1.0),
+            "expected {expected} vs score {score}"
+        );
+    }
+    assert!(matches!(
+        hyper::balanced_score(&[]),
+        Err(Error::Empty { .. })
+    ));
 }
 
 /// The balanced held-out rule with two levels: its score is −ln(relMSE · median²) of the
