@@ -590,10 +590,10 @@ fn tiny_reference_render_runs_is_deterministic_and_caches() {
         name.starts_with("reference_potsdamer_platz_1k_ds4_16x16_64spp_s"),
         "{name}"
     );
-    for (x, y) in r1.radiance.pixels.iter().zip(&r2.radiance.pixels) {
-        assert!(close(*x, *y, 1e-6 * x.max_element().max(1e-3)));
-    }
-    assert!((r1.rms_stderr(None) - r2.rms_stderr(None)).abs() < 1e-6);
+    // The rendered reference is the one the cache holds (f32), so a run that renders it and a
+    // run that reads it back compute the same metrics to the last digit.
+    assert_eq!(r1.radiance.pixels, r2.radiance.pixels);
+    assert_eq!(r1.stderr.pixels, r2.stderr.pixels);
     // a different spp is a different cache entry
     let p3 = ReferenceParams { spp: 32, ..params };
     let (r3, _) = reference::load_or_render(&dir, &scene, &frame, &map, &p3).unwrap();

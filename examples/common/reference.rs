@@ -332,7 +332,14 @@ pub fn load_or_render(
     if let Ok(Some(r)) = read_cache(&path, key, frame.width, frame.height, params.spp) {
         return Ok((r, path));
     }
-    let r = render_reference(scene, frame, map, params, Some("reference"));
+    let mut r = render_reference(scene, frame, map, params, Some("reference"));
+    // The run uses the reference as the cache stores it (f32), so a run that renders it and a
+    // run that reads it back compute the same metrics to the last digit.
+    for img in [&mut r.radiance, &mut r.stderr] {
+        for p in &mut img.pixels {
+            *p = p.as_vec3().as_dvec3();
+        }
+    }
     std::fs::create_dir_all(out_dir)?;
     write_cache(&path, key, &r)?;
     Ok((r, path))
