@@ -1125,7 +1125,8 @@ fn sg_term_product(a: DVec3, lj: f64, b: DVec3, lt: f64) -> (f64, f64, f64) {
 /// `out[j] += mu · e^{arg_j} · Hcos(λm_j, c_j)` (`H` if `!cosine`) for the products
 /// ([`sg_term_product`]) of the unit-amplitude lobes `(axes[j], sharpness[j])` with the term
 /// lobe `(b, lt)` of amplitude `mu`, by `route`; on the fast route with AVX2/FMA four lobes at a
-/// time ([`exp_x4`], [`fast_x4`]), the CPU dispatch once per batch.
+/// time ([`exp_x4`], [`fast_x4`]; the last 1–3 lobes padded to four), the CPU dispatch once per
+/// batch.
 pub(crate) fn accumulate_sg_term(
     cosine: bool,
     route: Route,
@@ -1184,16 +1185,26 @@ fn accumulate_sg_term_avx2(
             *o += (mu * e) * v;
         }
     }
-    for ((o, &a), &lj) in rest.iter_mut().zip(&axes[n4..]).zip(&sharpness[n4..]) {
-        let (lm, c, arg) = sg_term_product(a, lj, b, lt);
-        *o += (mu * arg.exp()) * fast_impl::<true>(lm, c, cosine);
+    if !rest.is_empty() {
+        // The last 1–3 lobes as one more group of four, the other lanes the constant lobe
+        // (λ = 0, whose route returns at once); their results are dropped.
+        let (mut lam, mut cs, mut arg) = ([0.0; 4], [1.0; 4], [0.0; 4]);
+        for (i, (&a, &lj)) in axes[n4..].iter().zip(&sharpness[n4..]).enumerate() {
+            (lam[i], cs[i], arg[i]) = sg_term_product(a, lj, b, lt);
+        }
+        let e = exp_x4(&arg);
+        let v = fast_x4(cosine, &lam, &cs);
+        for ((o, e), v) in rest.iter_mut().zip(e).zip(v) {
+            *o += (mu * e) * v;
+        }
     }
 }
 
 /// `Σ_j (r_j, g_j, b_j) · e^{t_j}`, `t_j = λ_j (w·a_j − 1)`, over the lobes `j` of the flat
 /// arrays (axis components `ax, ay, az`, sharpness `lam`, colour `r, g, b`, all of one length)
 /// whose `t_j > −cutoff`; with AVX2/FMA four lobes at a time in 4-lane registers (`exp` within
-/// 2 ulp of libm's; four partial sums added at the end), the CPU dispatch once per call.
+/// 2 ulp of libm's; the last 1–3 lobes by masked loads as one more group; four partial sums
+/// added at the end), the CPU dispatch once per call.
 pub(crate) fn sg_rgb_sum(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
@@ -1201,15 +1212,15 @@ pub(crate) fn sg_rgb_sum(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
         #[allow(unsafe_code)]
         return unsafe { sg_rgb_sum_avx2(lanes, w, cutoff) };
     }
-    sg_rgb_sum_scalar(lanes, 0, w, cutoff)
+    sg_rgb_sum_scalar(lanes, w, cutoff)
 }
 
-/// [`sg_rgb_sum`] one lobe at a time from lobe `from` on.
+/// [`sg_rgb_sum`] one lobe at a time.
 #[inline(always)]
-fn sg_rgb_sum_scalar(lanes: [&[f64]; 7], from: usize, w: DVec3, cutoff: f64) -> DVec3 {
+fn sg_rgb_sum_scalar(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
     let [ax, ay, az, lam, r, g, b] = lanes;
     let mut v = DVec3::ZERO;
-    for j in from..ax.len() {
+    for j in 0..ax.len() {
         let t = lam[j] * (w.x * ax[j] + w.y * ay[j] + w.z * az[j] - 1.0);
         if t > -cutoff {
             v += DVec3::new(r[j], g[j], b[j]) * t.exp();
@@ -1224,19 +1235,17 @@ fn sg_rgb_sum_scalar(lanes: [&[f64]; 7], from: usize, w: DVec3, cutoff: f64) -> 
 #[allow(unsafe_code)]
 fn sg_rgb_sum_avx2(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
     use std::arch::x86_64::{
-        __m256d, _mm256_and_pd, _mm256_cmp_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_max_pd,
-        _mm256_movemask_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd,
+        __m256d, __m256i, _mm256_and_pd, _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_fmadd_pd,
+        _mm256_loadu_pd, _mm256_loadu_si256, _mm256_maskload_pd, _mm256_max_pd, _mm256_movemask_pd,
+        _mm256_mul_pd, _mm256_set1_epi64x, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd,
         _mm256_sub_pd, _CMP_GT_OQ,
     };
     let [ax, ay, az, lam, r, g, b] = lanes;
     let n = ax.len();
-    debug_assert!(lanes.iter().all(|l| l.len() == n));
-    let n4 = n / 4 * 4;
-    let load = |x: &[f64], j: usize| -> __m256d {
-        let q: &[f64; 4] = x[j..j + 4].try_into().expect("4 lanes");
-        // SAFETY: `q` is 4 readable f64; the load is unaligned.
-        unsafe { _mm256_loadu_pd(q.as_ptr()) }
-    };
+    assert!(
+        lanes.iter().all(|l| l.len() == n),
+        "sg_rgb_sum: arrays of different lengths"
+    );
     let k = _mm256_set1_pd;
     let (wx, wy, wz) = (k(w.x), k(w.y), k(w.z));
     let (one, low, neg_cut) = (k(1.0), k(-708.0), k(-cutoff));
@@ -1245,24 +1254,77 @@ fn sg_rgb_sum_avx2(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
         _mm256_setzero_pd(),
         _mm256_setzero_pd(),
     );
-    let mut j = 0;
-    while j < n4 {
-        let dot = _mm256_fmadd_pd(
-            wz,
-            load(az, j),
-            _mm256_fmadd_pd(wy, load(ay, j), _mm256_mul_pd(wx, load(ax, j))),
-        );
-        let t = _mm256_mul_pd(load(lam, j), _mm256_sub_pd(dot, one));
-        let keep = _mm256_cmp_pd::<_CMP_GT_OQ>(t, neg_cut);
+    // One group of four lobes (`v`: axis x, y, z, sharpness, colour r, g, b); only the lanes
+    // set in `lane_mask` count.
+    let mut group = |v: [__m256d; 7], lane_mask: __m256d| {
+        let [x, y, z, l, cr, cg, cb] = v;
+        let dot = _mm256_fmadd_pd(wz, z, _mm256_fmadd_pd(wy, y, _mm256_mul_pd(wx, x)));
+        let t = _mm256_mul_pd(l, _mm256_sub_pd(dot, one));
+        let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(t, neg_cut), lane_mask);
         if _mm256_movemask_pd(keep) != 0 {
             // The clamp keeps `exp_v` in range: a kept lane below −708 (cutoff > 708) adds
             // e^{−708} ≈ 3e-308 of its colour instead of less.
             let e = _mm256_and_pd(exp_v(_mm256_max_pd(t, low)), keep);
-            sr = _mm256_fmadd_pd(load(r, j), e, sr);
-            sg = _mm256_fmadd_pd(load(g, j), e, sg);
-            sb = _mm256_fmadd_pd(load(b, j), e, sb);
+            sr = _mm256_fmadd_pd(cr, e, sr);
+            sg = _mm256_fmadd_pd(cg, e, sg);
+            sb = _mm256_fmadd_pd(cb, e, sb);
         }
-        j += 4;
+    };
+    // Full groups: the seven arrays zipped in chunks of four (no bounds check per load).
+    let load = |x: &[f64]| -> __m256d {
+        debug_assert_eq!(x.len(), 4);
+        // SAFETY: `x` is a `chunks_exact(4)` chunk, 4 readable f64; the load is unaligned.
+        unsafe { _mm256_loadu_pd(x.as_ptr()) }
+    };
+    let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+    for ((((((x, y), z), l), cr), cg), cb) in ax
+        .chunks_exact(4)
+        .zip(ay.chunks_exact(4))
+        .zip(az.chunks_exact(4))
+        .zip(lam.chunks_exact(4))
+        .zip(r.chunks_exact(4))
+        .zip(g.chunks_exact(4))
+        .zip(b.chunks_exact(4))
+    {
+        group(
+            [
+                load(x),
+                load(y),
+                load(z),
+                load(l),
+                load(cr),
+                load(cg),
+                load(cb),
+            ],
+            all,
+        );
+    }
+    // The last 1–3 lobes as one more group: masked loads (the other lanes read as 0 and are
+    // left out by the lane mask).
+    let n4 = n / 4 * 4;
+    let rest = n - n4;
+    if rest > 0 {
+        const MASKS: [[i64; 4]; 4] = [[0; 4], [-1, 0, 0, 0], [-1, -1, 0, 0], [-1, -1, -1, 0]];
+        // SAFETY: `MASKS[rest]` is 4 readable i64 (32 bytes); the load is unaligned.
+        let m: __m256i = unsafe { _mm256_loadu_si256(MASKS[rest].as_ptr().cast()) };
+        let tail = |x: &[f64]| -> __m256d {
+            // SAFETY: lanes `0..rest` of the mask are set, and `x[n4..]` has exactly `rest`
+            // readable f64 (`x.len() == n`, asserted above); a masked load does not read the
+            // other lanes (they are 0).
+            unsafe { _mm256_maskload_pd(x[n4..].as_ptr(), m) }
+        };
+        group(
+            [
+                tail(ax),
+                tail(ay),
+                tail(az),
+                tail(lam),
+                tail(r),
+                tail(g),
+                tail(b),
+            ],
+            _mm256_castsi256_pd(m),
+        );
     }
     let sum = |v: __m256d| {
         let mut q = [0.0; 4];
@@ -1270,7 +1332,7 @@ fn sg_rgb_sum_avx2(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
         unsafe { _mm256_storeu_pd(q.as_mut_ptr(), v) };
         (q[0] + q[1]) + (q[2] + q[3])
     };
-    DVec3::new(sum(sr), sum(sg), sum(sb)) + sg_rgb_sum_scalar(lanes, n4, w, cutoff)
+    DVec3::new(sum(sr), sum(sg), sum(sb))
 }
 
 /// [`SectionProducts::at`] for four directions in 4-lane registers, the same operations in the
@@ -1401,12 +1463,12 @@ fn exp_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
     _mm256_mul_pd(p, scale)
 }
 
-/// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): the
-/// common lanes — a table lane with `λ > 40` and `sT ≥ 6` (so `e^{−λ} − 1 = −1` and
-/// `E(sT) = 1`, no transcendental call), or a lobe clear of the horizon — are computed in 4-lane
-/// registers with the scalar route's operations in its order, up to the cell index; each table
-/// lane then sums its own cell ([`tensor_avx2`]); any other lane (NaN, λ ≤ 40, `sT < 6`, outside
-/// the table) calls `fast_impl::<true>`.
+/// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): every
+/// table lane (`10^{−3} ≤ λ < 10^8`) and every lobe clear of the horizon is computed in 4-lane
+/// registers with the scalar route's operations in its order, up to the cell index (for a table
+/// lane with λ ≤ 40, `e^{−λ} − 1` is libm's `expm1`, one scalar call per such lane, as in the
+/// scalar route; `1/E(sT)` for `sT < 6` in the registers); each table lane then sums its own
+/// cell ([`tensor_avx2`]); any other lane (NaN, outside the table) calls `fast_impl::<true>`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
@@ -1417,8 +1479,8 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
         _mm256_cvttpd_epi32, _mm256_div_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_max_pd,
         _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_or_si256,
         _mm256_set1_epi64x, _mm256_set1_pd, _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_srli_epi64,
-        _mm256_storeu_pd, _mm256_sub_pd, _mm_min_epi32, _mm_set1_epi32, _mm_storeu_si128,
-        _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ, _CMP_ORD_Q,
+        _mm256_storeu_pd, _mm256_sub_pd, _mm256_xor_pd, _mm_min_epi32, _mm_set1_epi32,
+        _mm_storeu_si128, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _CMP_LT_OQ, _CMP_ORD_Q,
     };
     let load = |x: &[f64]| -> __m256d {
         let q: &[f64; 4] = x[..4].try_into().expect("4 lanes");
@@ -1502,51 +1564,89 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
             one,
         ),
     ));
+    // tokuyoshi_scale for λ ≤ 1.
+    let st_small = _mm256_mul_pd(
+        lam,
+        _mm256_sqrt_pd(_mm256_div_pd(
+            _mm256_add_pd(_mm256_mul_pd(k(0.5), lam), k(TOK_A)),
+            _mm256_add_pd(_mm256_mul_pd(_mm256_add_pd(lam, k(TOK_B)), lam), k(TOK_C)),
+        )),
+    );
+    let st = _mm256_blendv_pd(st, st_small, _mm256_cmp_pd::<_CMP_LE_OQ>(lam, one));
     let table = _mm256_and_pd(
-        _mm256_and_pd(ordered, _mm256_cmp_pd::<_CMP_GT_OQ>(lam, k(40.0))),
+        ordered,
         _mm256_and_pd(
-            _mm256_cmp_pd::<_CMP_GE_OQ>(st, k(ERF_SATURATED)),
+            _mm256_cmp_pd::<_CMP_GE_OQ>(l, k(TABLE_L_MIN)),
             _mm256_cmp_pd::<_CMP_LT_OQ>(l, k(TABLE_L_MAX)),
         ),
     );
-    // The sigmoid with E(sT) = 1: t = ½ + ½ E(sT c), E = smooth_erf::<true>.
-    let x = _mm256_mul_pd(st, c);
+    // smooth_erf::<true> of a finite x, the same operations in the same order.
     let sign = k(-0.0);
-    let y = _mm256_andnot_pd(sign, x);
-    const A: [f64; 6] = [
-        0.070_523_078_4,
-        0.042_282_012_3,
-        0.009_270_527_2,
-        0.000_152_014_3,
-        0.000_276_567_2,
-        0.000_043_063_8,
-    ];
-    let mut h = fma(y, k(A[5]), k(A[4]));
-    for &a in A[..4].iter().rev() {
-        h = fma(y, h, k(a));
-    }
-    let q = _mm256_mul_pd(y, h);
-    let p1 = _mm256_add_pd(one, q);
-    let p2 = _mm256_mul_pd(p1, p1);
-    let p4 = _mm256_mul_pd(p2, p2);
-    let p8 = _mm256_mul_pd(p4, p4);
-    let erf_abs = _mm256_min_pd(
-        _mm256_mul_pd(
+    let smooth_erf_v = |x: __m256d| {
+        const A: [f64; 6] = [
+            0.070_523_078_4,
+            0.042_282_012_3,
+            0.009_270_527_2,
+            0.000_152_014_3,
+            0.000_276_567_2,
+            0.000_043_063_8,
+        ];
+        let y = _mm256_andnot_pd(sign, x);
+        let mut h = fma(y, k(A[5]), k(A[4]));
+        for &a in A[..4].iter().rev() {
+            h = fma(y, h, k(a));
+        }
+        let q = _mm256_mul_pd(y, h);
+        let p1 = _mm256_add_pd(one, q);
+        let p2 = _mm256_mul_pd(p1, p1);
+        let p4 = _mm256_mul_pd(p2, p2);
+        let p8 = _mm256_mul_pd(p4, p4);
+        let erf_abs = _mm256_min_pd(
             _mm256_mul_pd(
-                _mm256_mul_pd(q, _mm256_add_pd(p1, one)),
-                _mm256_add_pd(p2, one),
+                _mm256_mul_pd(
+                    _mm256_mul_pd(q, _mm256_add_pd(p1, one)),
+                    _mm256_add_pd(p2, one),
+                ),
+                _mm256_div_pd(
+                    _mm256_mul_pd(_mm256_add_pd(p4, one), _mm256_add_pd(p8, one)),
+                    _mm256_mul_pd(p8, p8),
+                ),
             ),
-            _mm256_div_pd(
-                _mm256_mul_pd(_mm256_add_pd(p4, one), _mm256_add_pd(p8, one)),
-                _mm256_mul_pd(p8, p8),
-            ),
-        ),
-        one,
+            one,
+        );
+        let erf_abs = _mm256_blendv_pd(one, erf_abs, _mm256_cmp_pd::<_CMP_LT_OQ>(p8, k(1e150)));
+        _mm256_or_pd(erf_abs, _mm256_and_pd(sign, x))
+    };
+    // FastLambda::new_with::<true>: `e^{−λ} − 1` (libm's `expm1` on the table lanes with
+    // λ ≤ 40, −1 above) and `1/E(sT)` (1 for `sT ≥ 6`).
+    let small = _mm256_movemask_pd(_mm256_and_pd(
+        table,
+        _mm256_cmp_pd::<_CMP_LE_OQ>(lam, k(40.0)),
+    ));
+    let em1 = if small == 0 {
+        k(-1.0)
+    } else {
+        let mut e = [-1.0; 4];
+        for (lane, e) in e.iter_mut().enumerate() {
+            if small >> lane & 1 == 1 {
+                *e = (-lambda[lane]).exp_m1();
+            }
+        }
+        load(&e)
+    };
+    let unsaturated = _mm256_cmp_pd::<_CMP_LT_OQ>(st, k(ERF_SATURATED));
+    let inv = if _mm256_movemask_pd(_mm256_and_pd(table, unsaturated)) == 0 {
+        one
+    } else {
+        _mm256_blendv_pd(one, _mm256_div_pd(one, smooth_erf_v(st)), unsaturated)
+    };
+    // The sigmoid t = ½ + ½ E(sT c)/E(sT).
+    let x = _mm256_mul_pd(st, c);
+    let t = _mm256_add_pd(
+        k(0.5),
+        _mm256_mul_pd(_mm256_mul_pd(k(0.5), smooth_erf_v(x)), inv),
     );
-    let erf_abs = _mm256_blendv_pd(one, erf_abs, _mm256_cmp_pd::<_CMP_LT_OQ>(p8, k(1e150)));
-    let erf = _mm256_or_pd(erf_abs, _mm256_and_pd(sign, x));
-    let t = _mm256_add_pd(k(0.5), _mm256_mul_pd(k(0.5), erf));
-    // v_of_c, the pole value and the base (e^{−λ} = 0).
+    // v_of_c, the pole value and the base.
     let z = _mm256_mul_pd(st, c);
     let v = _mm256_mul_pd(
         c,
@@ -1556,16 +1656,29 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
         )),
     );
     let v = _mm256_min_pd(_mm256_max_pd(v, k(-1.0)), one);
+    let emx = _mm256_add_pd(one, em1);
     let (pole, base) = if cosine {
-        (
-            _mm256_div_pd(
-                _mm256_mul_pd(k(TAU), _mm256_sub_pd(lam, one)),
-                _mm256_mul_pd(lam, lam),
+        // Rc(λ,−1) = e^{−λ}(1 − e^{−λ} − λ e^{−λ})/(λ − 1 + e^{−λ}).
+        let lm1 = _mm256_add_pd(lam, em1);
+        let rcm = _mm256_div_pd(
+            _mm256_mul_pd(
+                emx,
+                _mm256_sub_pd(_mm256_xor_pd(em1, sign), _mm256_mul_pd(lam, emx)),
             ),
-            _mm256_add_pd(_mm256_mul_pd(c, t), zero),
+            lm1,
+        );
+        (
+            _mm256_div_pd(_mm256_mul_pd(k(TAU), lm1), _mm256_mul_pd(lam, lam)),
+            _mm256_add_pd(
+                _mm256_mul_pd(c, t),
+                _mm256_mul_pd(rcm, _mm256_sub_pd(one, t)),
+            ),
         )
     } else {
-        (_mm256_div_pd(k(TAU), lam), t)
+        (
+            _mm256_div_pd(_mm256_mul_pd(k(TAU), _mm256_xor_pd(em1, sign)), lam),
+            _mm256_sub_pd(emx, _mm256_mul_pd(em1, t)),
+        )
     };
     // The cells and local coordinates (`Table::lookup`).
     let fl = _mm256_mul_pd(_mm256_sub_pd(l, k(TABLE_L_MIN)), k(CELLS_PER_DECADE as f64));

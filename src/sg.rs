@@ -440,6 +440,35 @@ impl MixtureLanes {
         }
     }
 
+    /// Replaces the lobes by the lobes `indices` of `source`, in that order (the allocations
+    /// stay): a shading point's lobes from a mixture's, one pass per component array.
+    ///
+    /// # Panics
+    ///
+    /// If an index is not below `source.len()`.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::sg::MixtureLanes;
+    /// use glam::DVec3;
+    /// let mut all = MixtureLanes::default();
+    /// all.push(DVec3::Z, 2.0, DVec3::ONE);
+    /// all.push(DVec3::X, 10.0, DVec3::X);
+    /// all.push(DVec3::Y, 5.0, DVec3::Y);
+    /// let mut some = MixtureLanes::default();
+    /// some.gather(&all, &[2, 0]);
+    /// let mut direct = MixtureLanes::default();
+    /// direct.push(DVec3::Y, 5.0, DVec3::Y);
+    /// direct.push(DVec3::Z, 2.0, DVec3::ONE);
+    /// assert_eq!(some, direct);
+    /// ```
+    pub fn gather(&mut self, source: &Self, indices: &[usize]) {
+        for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
+            l.clear();
+            l.extend(indices.iter().map(|&j| s[j]));
+        }
+    }
+
     /// The number of lobes.
     #[must_use]
     pub fn len(&self) -> usize {
@@ -455,12 +484,72 @@ impl MixtureLanes {
     /// The mixture's value at the unit direction `w`, leaving out the lobes whose exponent
     /// `λ_j (w·a_j − 1)` is at most `−cutoff` (each adds at most `e^{−cutoff}` of its colour;
     /// `f64::INFINITY` keeps every lobe). Where the CPU has AVX2 and FMA, four lobes at a time in
-    /// 4-lane registers (`exp` within 2 ulp of libm's, four partial sums added at the end; an
-    /// exponent below −708 counts as −708, i.e. ≤ 3e-308 of its colour), otherwise one at a time
-    /// by `f64::exp`; either way equal to the direct sum to rounding.
+    /// 4-lane registers (the last 1–3 as one more group of four; `exp` within 2 ulp of libm's,
+    /// four partial sums added at the end; an exponent below −708 counts as −708, i.e.
+    /// ≤ 3e-308 of its colour), otherwise one at a time by `f64::exp`; either way equal to the
+    /// direct sum to rounding.
     #[must_use]
     pub fn value(&self, w: DVec3, cutoff: f64) -> DVec3 {
         let [a, b, c, d, e, f, g] = &self.lanes;
         hemisphere::sg_rgb_sum([a, b, c, d, e, f, g], w, cutoff)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MixtureLanes;
+    use glam::DVec3;
+
+    /// [`MixtureLanes::value`] equals the per-lobe sum to rounding for every tail length (the
+    /// last 1–3 lobes of the 4-lane route are a masked group), on lobes picked by
+    /// [`MixtureLanes::gather`], with and without the cutoff.
+    #[test]
+    fn value_of_gathered_lobes_equals_the_direct_sum() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut unit = || {
+            DVec3::new(2.0 * next() - 1.0, 2.0 * next() - 1.0, 2.0 * next() - 1.0)
+                .normalize_or(DVec3::Z)
+        };
+        let n = 23;
+        let axes: Vec<DVec3> = (0..n).map(|_| unit()).collect();
+        let sharpness: Vec<f64> = (0..n).map(|i| [0.0, 2.0, 30.0, 300.0][i % 4]).collect();
+        let colors: Vec<DVec3> = (0..n).map(|_| unit().abs()).collect();
+        let mut all = MixtureLanes::default();
+        for j in 0..n {
+            all.push(axes[j], sharpness[j], colors[j]);
+        }
+        let mut some = MixtureLanes::default();
+        for m in 0..=9 {
+            let picked: Vec<usize> = (0..m).map(|i| (i * 7 + 3) % n).collect();
+            some.gather(&all, &picked);
+            assert_eq!(some.len(), m);
+            for _ in 0..50 {
+                let w = unit();
+                for cutoff in [f64::INFINITY, 40.0] {
+                    let v = some.value(w, cutoff);
+                    // The exponent `λ (w·a − 1)` itself carries a rounding error of ≈ λ ε (the
+                    // 4-lane dot is fused), so each term is compared to (1 + λ) ε of itself.
+                    let (mut direct, mut scale) = (DVec3::ZERO, 0.0f64);
+                    for &j in &picked {
+                        let t = sharpness[j] * (w.dot(axes[j]) - 1.0);
+                        if t > -cutoff {
+                            direct += colors[j] * t.exp();
+                            scale += colors[j].max_element() * t.exp() * (1.0 + sharpness[j]);
+                        }
+                    }
+                    let tol = 4.0 * f64::EPSILON * scale + 1e-300;
+                    assert!(
+                        (v - direct).abs().max_element() <= tol,
+                        "{m} lobes: {v} vs {direct}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -27,12 +27,14 @@ pub struct PrepareScratch {
     lobes: Vec<usize>,
 }
 
-/// A mixture's lobes in flat arrays: axis, sharpness, colour × amplitude.
+/// A mixture's lobes in flat arrays: axis, sharpness, colour × amplitude (and the same in the
+/// library's [`MixtureLanes`] form, for [`gather`](Self::gather)).
 #[derive(Clone, Debug, Default)]
 pub struct MixtureLobes {
     axis: Vec<DVec3>,
     sharpness: Vec<f64>,
     color: Vec<DVec3>,
+    lanes: MixtureLanes,
 }
 
 impl MixtureLobes {
@@ -43,6 +45,11 @@ impl MixtureLobes {
             m.axis.push(l.shape.axis());
             m.sharpness.push(l.shape.sharpness());
             m.color.push(l.color * l.shape.amplitude());
+            m.lanes.push(
+                l.shape.axis(),
+                l.shape.sharpness(),
+                l.color * l.shape.amplitude(),
+            );
         }
         m
     }
@@ -109,10 +116,7 @@ impl MixtureLobes {
 
     /// Gathers the lobes `reach` (indices) into `out`, for [`value_of`](Self::value_of).
     pub fn gather(&self, reach: &[usize], out: &mut MixtureLanes) {
-        out.clear();
-        for &j in reach {
-            out.push(self.axis[j], self.sharpness[j], self.color[j]);
-        }
+        out.gather(&self.lanes, reach);
     }
 
     /// The mixture's value at unit world direction `w` from the gathered lobes: the same terms
