@@ -554,6 +554,16 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
     }
 }
 
+/// The coefficients of [`smooth_erf`]'s polynomial (shared by its 4-lane copy).
+const SMOOTH_ERF_A: [f64; 6] = [
+    0.070_523_078_4,
+    0.042_282_012_3,
+    0.009_270_527_2,
+    0.000_152_014_3,
+    0.000_276_567_2,
+    0.000_043_063_8,
+];
+
 /// A cheap smooth stand-in for `erf` in the fast route's base sigmoid: Abramowitz & Stegun
 /// 7.1.28, `1 − (1 + a₁x + … + a₆x⁶)^{−16}` for `x ≥ 0` (odd extension), within 3e-7 of `erf`.
 /// The base only has to be smooth on each table cell (cell edges include `v = 0`) and the same
@@ -561,14 +571,7 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
 /// With `FMA`, the polynomial's Horner steps are fused.
 #[inline(always)]
 fn smooth_erf<const FMA: bool>(x: f64) -> f64 {
-    const A: [f64; 6] = [
-        0.070_523_078_4,
-        0.042_282_012_3,
-        0.009_270_527_2,
-        0.000_152_014_3,
-        0.000_276_567_2,
-        0.000_043_063_8,
-    ];
+    const A: [f64; 6] = SMOOTH_ERF_A;
     let y = x.abs();
     // q = p − 1 and 1 − p^{−16} = q (p + 1)(p² + 1)(p⁴ + 1)(p⁸ + 1)/p¹⁶: no cancellation near 0.
     let q = y * madd::<FMA>(
@@ -1583,14 +1586,7 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
     // smooth_erf::<true> of a finite x, the same operations in the same order.
     let sign = k(-0.0);
     let smooth_erf_v = |x: __m256d| {
-        const A: [f64; 6] = [
-            0.070_523_078_4,
-            0.042_282_012_3,
-            0.009_270_527_2,
-            0.000_152_014_3,
-            0.000_276_567_2,
-            0.000_043_063_8,
-        ];
+        const A: [f64; 6] = SMOOTH_ERF_A;
         let y = _mm256_andnot_pd(sign, x);
         let mut h = fma(y, k(A[5]), k(A[4]));
         for &a in A[..4].iter().rev() {
