@@ -1149,7 +1149,13 @@ fn build_plans(args: &Args, ctx: &MapContext, cfg: &Config) -> AnyResult<(Plans,
             args.oversample,
         ),
     };
-    let hemisphere_levels = criterion_levels(ctx, cfg, threshold)?;
+    // Only `--fit-levels criterion` (or `--mixture-fit-levels criterion`) reads them.
+    let hemisphere_levels =
+        if [args.fit_levels, args.mixture_fit_levels].contains(&FitLevelsArg::Criterion) {
+            criterion_levels(ctx, cfg, threshold)?
+        } else {
+            Vec::new()
+        };
     // The fits on the whole map and on the remainder are independent (the defaults' run time
     // is mostly these fits, which are single-threaded inside the crate): run them side by side.
     let fit_env = |env: &Environment| -> std::result::Result<_, String> {
