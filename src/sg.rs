@@ -27,6 +27,7 @@
 //! # }
 //! ```
 
+use crate::frame::Frame;
 use glam::DVec3;
 
 use crate::hemisphere::{self, Route};
@@ -463,9 +464,55 @@ impl MixtureLanes {
     /// assert_eq!(some, direct);
     /// ```
     pub fn gather(&mut self, source: &Self, indices: &[usize]) {
-        for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
+        let n = source.len();
+        assert!(indices.iter().all(|&j| j < n), "gather: index out of range");
+        for l in &mut self.lanes {
             l.clear();
-            l.extend(indices.iter().map(|&j| s[j]));
+            l.resize(indices.len(), 0.0);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if hemisphere::has_avx2_fma() {
+            // SAFETY: the CPU has AVX2; every index is in range (checked above).
+            #[allow(unsafe_code)]
+            unsafe {
+                self.gather_avx2(source, indices);
+            }
+            return;
+        }
+        for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
+            for (d, &j) in l.iter_mut().zip(indices) {
+                *d = s[j];
+            }
+        }
+    }
+
+    /// [`gather`](Self::gather) four lobes at a time (AVX2 gathers) into the pre-sized arrays.
+    /// Safety: every index below `source.len()`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(unsafe_code)]
+    unsafe fn gather_avx2(&mut self, source: &Self, indices: &[usize]) {
+        use std::arch::x86_64::{__m256i, _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_storeu_pd};
+        let full = indices.len() / 4 * 4;
+        for (q, chunk) in indices[..full].chunks_exact(4).enumerate() {
+            let mut idx = [0i64; 4];
+            for (d, &j) in idx.iter_mut().zip(chunk) {
+                *d = j as i64;
+            }
+            // SAFETY: `idx` holds 4 i64 (unaligned load); the indices are in range (the
+            // caller's contract); each destination has 4 f64 from `4 q` (sized by the caller).
+            unsafe {
+                let vi = _mm256_loadu_si256(idx.as_ptr().cast::<__m256i>());
+                for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
+                    let v = _mm256_i64gather_pd::<8>(s.as_ptr(), vi);
+                    _mm256_storeu_pd(l[4 * q..4 * q + 4].as_mut_ptr(), v);
+                }
+            }
+        }
+        for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
+            for (d, &j) in l[full..].iter_mut().zip(&indices[full..]) {
+                *d = s[j];
+            }
         }
     }
 
@@ -492,6 +539,366 @@ impl MixtureLanes {
     pub fn value(&self, w: DVec3, cutoff: f64) -> DVec3 {
         let [a, b, c, d, e, f, g] = &self.lanes;
         hemisphere::sg_rgb_sum([a, b, c, d, e, f, g], w, cutoff)
+    }
+}
+
+/// A shading point's lobes of a [`MixtureLanes`] that reach a product with its measure, in the
+/// point's local frame (by [`MixtureLanes::cull_to_frame`]): indices into the mixture, local
+/// axes and sharpness, in the mixture's order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameLobes {
+    /// The lobes' indices in the mixture.
+    pub indices: Vec<usize>,
+    /// Their axes in the local frame.
+    pub axes: Vec<DVec3>,
+    /// Their sharpness.
+    pub sharpness: Vec<f64>,
+}
+
+impl MixtureLanes {
+    /// The lobes that matter at a shading point with local frame `frame` (normal
+    /// `frame.normal()`), four lobes at a time where the CPU has AVX2 (the same operations in
+    /// the same order as the scalar route, so the same lobes either way):
+    ///
+    /// * into `above` (indices, in order), every lobe whose exponent can exceed `−cutoff` on
+    ///   the upper hemisphere: a lobe with `c = a·n < 0` is at most `exp(λ (√(1 − c²) − 1))`
+    ///   there and is left out when that exponent is at most `−cutoff`;
+    /// * into `out`, those of them whose SG product with at least one of the lobes `terms`
+    ///   (local unit axis, sharpness; sharpness 0 is a constant, which every lobe reaches) has
+    ///   an amplitude exponent above `−cutoff` (the stable form of
+    ///   [`SphericalGaussian::product`]: `−λ_j λ_t |a_j − b_t|² / (|λ_j a_j + λ_t b_t| + λ_j +
+    ///   λ_t)`), with their axes rotated into the local frame.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::frame::Frame;
+    /// use adaptive_bmc::sg::{FrameLobes, MixtureLanes};
+    /// use glam::DVec3;
+    /// let mut lanes = MixtureLanes::default();
+    /// lanes.push(DVec3::Z, 10.0, DVec3::ONE); // at the normal
+    /// lanes.push(-DVec3::Z, 100.0, DVec3::ONE); // far below the horizon
+    /// lanes.push(DVec3::X, 100.0, DVec3::ONE); // on the horizon, far from the term's lobe
+    /// let (mut above, mut out) = (Vec::new(), FrameLobes::default());
+    /// let frame = Frame::from_normal(DVec3::Z)?;
+    /// lanes.cull_to_frame(&frame, &[(DVec3::Z, 100.0)], 40.0, &mut above, &mut out);
+    /// assert_eq!(above, [0, 2]);
+    /// assert_eq!(out.indices, [0]);
+    /// # Ok::<(), adaptive_bmc::Error>(())
+    /// ```
+    pub fn cull_to_frame(
+        &self,
+        frame: &Frame,
+        terms: &[(DVec3, f64)],
+        cutoff: f64,
+        above: &mut Vec<usize>,
+        out: &mut FrameLobes,
+    ) {
+        let n = self.len();
+        above.clear();
+        above.resize(n, 0);
+        out.indices.clear();
+        out.indices.resize(n, 0);
+        out.axes.clear();
+        out.axes.resize(n, DVec3::ZERO);
+        out.sharpness.clear();
+        out.sharpness.resize(n, 0.0);
+        #[cfg(target_arch = "x86_64")]
+        let (na, nr) = if crate::hemisphere::has_avx2_fma() {
+            // SAFETY: the CPU has AVX2.
+            #[allow(unsafe_code)]
+            unsafe {
+                self.cull_to_frame_avx2(frame, terms, cutoff, above, out)
+            }
+        } else {
+            self.cull_to_frame_scalar(frame, terms, cutoff, above, out)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let (na, nr) = self.cull_to_frame_scalar(frame, terms, cutoff, above, out);
+        above.truncate(na);
+        out.indices.truncate(nr);
+        out.axes.truncate(nr);
+        out.sharpness.truncate(nr);
+    }
+
+    /// [`cull_to_frame`](Self::cull_to_frame) one lobe at a time, into the pre-sized outputs;
+    /// returns the counts.
+    fn cull_to_frame_scalar(
+        &self,
+        frame: &Frame,
+        terms: &[(DVec3, f64)],
+        cutoff: f64,
+        above: &mut [usize],
+        out: &mut FrameLobes,
+    ) -> (usize, usize) {
+        let [ax, ay, az, lam, ..] = &self.lanes;
+        let nrm = frame.normal();
+        let (mut na, mut nr) = (0, 0);
+        for j in 0..ax.len() {
+            let (aw, lj) = (DVec3::new(ax[j], ay[j], az[j]), lam[j]);
+            let c = aw.dot(nrm);
+            if c < 0.0 && lj * ((1.0 - c * c).max(0.0).sqrt() - 1.0) <= -cutoff {
+                continue;
+            }
+            above[na] = j;
+            na += 1;
+            let a = frame.to_local(aw);
+            let reaches = terms.iter().any(|&(b, lt)| {
+                lt == 0.0 || {
+                    let s = a * lj + b * lt;
+                    let d = a - b;
+                    -(lj * lt * d.dot(d)) / (s.length() + lj + lt) > -cutoff
+                }
+            });
+            if reaches {
+                out.indices[nr] = j;
+                out.axes[nr] = a;
+                out.sharpness[nr] = lj;
+                nr += 1;
+            }
+        }
+        (na, nr)
+    }
+
+    /// [`cull_to_frame_scalar`](Self::cull_to_frame_scalar) four lobes at a time (AVX2, no
+    /// FMA: the scalar route's products and sums).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(unsafe_code)]
+    fn cull_to_frame_avx2(
+        &self,
+        frame: &Frame,
+        terms: &[(DVec3, f64)],
+        cutoff: f64,
+        above: &mut [usize],
+        out: &mut FrameLobes,
+    ) -> (usize, usize) {
+        use std::arch::x86_64::{
+            __m256d, _mm256_add_pd, _mm256_cmp_pd, _mm256_div_pd, _mm256_loadu_pd, _mm256_max_pd,
+            _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_set1_pd, _mm256_setzero_pd,
+            _mm256_sqrt_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_xor_pd, _CMP_GT_OQ,
+            _CMP_NLE_UQ, _CMP_NLT_UQ,
+        };
+        let [ax, ay, az, lam, ..] = &self.lanes;
+        let n = ax.len();
+        let k = _mm256_set1_pd;
+        let (fx, fy, fz) = (frame.tangent(), frame.bitangent(), frame.normal());
+        let dot = |x: __m256d, y: __m256d, z: __m256d, v: DVec3| {
+            _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(x, k(v.x)), _mm256_mul_pd(y, k(v.y))),
+                _mm256_mul_pd(z, k(v.z)),
+            )
+        };
+        let (zero, one, neg_cut, sign) = (_mm256_setzero_pd(), k(1.0), k(-cutoff), k(-0.0));
+        let (mut na, mut nr) = (0, 0);
+        let mut j = 0;
+        while j < n {
+            let len = (n - j).min(4);
+            let load = |s: &[f64]| {
+                let mut b = [0.0; 4];
+                b[..len].copy_from_slice(&s[j..j + len]);
+                // SAFETY: `b` holds 4 f64; the load is unaligned.
+                unsafe { _mm256_loadu_pd(b.as_ptr()) }
+            };
+            let (x, y, z, l) = (load(ax), load(ay), load(az), load(lam));
+            let c = dot(x, y, z, fz);
+            let h = _mm256_mul_pd(
+                l,
+                _mm256_sub_pd(
+                    _mm256_sqrt_pd(_mm256_max_pd(
+                        _mm256_sub_pd(one, _mm256_mul_pd(c, c)),
+                        zero,
+                    )),
+                    one,
+                ),
+            );
+            // Kept unless c < 0 and h ≤ −cutoff.
+            let keep = _mm256_or_pd(
+                _mm256_cmp_pd::<_CMP_NLT_UQ>(c, zero),
+                _mm256_cmp_pd::<_CMP_NLE_UQ>(h, neg_cut),
+            );
+            let valid = (1i32 << len) - 1;
+            let hm = _mm256_movemask_pd(keep) & valid;
+            if hm == 0 {
+                j += 4;
+                continue;
+            }
+            let (lx, ly, lz) = (dot(x, y, z, fx), dot(x, y, z, fy), c);
+            let mut rm = 0;
+            for &(b, lt) in terms {
+                if lt == 0.0 {
+                    rm = 0xf;
+                    break;
+                }
+                let (bx, by, bz, t) = (k(b.x), k(b.y), k(b.z), k(lt));
+                let sx = _mm256_add_pd(_mm256_mul_pd(lx, l), _mm256_mul_pd(bx, t));
+                let sy = _mm256_add_pd(_mm256_mul_pd(ly, l), _mm256_mul_pd(by, t));
+                let sz = _mm256_add_pd(_mm256_mul_pd(lz, l), _mm256_mul_pd(bz, t));
+                let (dx, dy, dz) = (
+                    _mm256_sub_pd(lx, bx),
+                    _mm256_sub_pd(ly, by),
+                    _mm256_sub_pd(lz, bz),
+                );
+                let sq = |x: __m256d, y: __m256d, z: __m256d| {
+                    _mm256_add_pd(
+                        _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)),
+                        _mm256_mul_pd(z, z),
+                    )
+                };
+                let num = _mm256_xor_pd(_mm256_mul_pd(_mm256_mul_pd(l, t), sq(dx, dy, dz)), sign);
+                let den = _mm256_add_pd(_mm256_add_pd(_mm256_sqrt_pd(sq(sx, sy, sz)), l), t);
+                let e = _mm256_div_pd(num, den);
+                rm |= _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(e, neg_cut));
+                if rm & hm == hm {
+                    break;
+                }
+            }
+            rm &= hm;
+            let mut v = [[0.0; 4]; 4];
+            for (s, r) in v.iter_mut().zip([lx, ly, lz, l]) {
+                // SAFETY: `s` holds 4 f64; the store is unaligned.
+                unsafe { _mm256_storeu_pd(s.as_mut_ptr(), r) };
+            }
+            for i in 0..len {
+                above[na] = j + i;
+                na += ((hm >> i) & 1) as usize;
+                out.indices[nr] = j + i;
+                out.axes[nr] = DVec3::new(v[0][i], v[1][i], v[2][i]);
+                out.sharpness[nr] = v[3][i];
+                nr += ((rm >> i) & 1) as usize;
+            }
+            j += 4;
+        }
+        (na, nr)
+    }
+
+    /// Into `out`, the lobes of `indices` (in order) whose exponent can exceed `−cutoff`
+    /// somewhere in the cone of unit axis `m` and cosine `cos_t` (`sin_t = √(1 − cos_t²)`): a
+    /// lobe with `c = a·m < cos_t` is at most `exp(λ (cos(ψ − θ) − 1))` there (`ψ = acos c`).
+    /// Four lobes at a time where the CPU has AVX2 (the scalar route's operations, so the
+    /// same lobes either way).
+    ///
+    /// # Panics
+    ///
+    /// If an index is not below [`len`](Self::len).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::sg::MixtureLanes;
+    /// use glam::DVec3;
+    /// let mut lanes = MixtureLanes::default();
+    /// lanes.push(DVec3::Z, 100.0, DVec3::ONE); // in the cone
+    /// lanes.push(DVec3::X, 100.0, DVec3::ONE); // far from it
+    /// lanes.push(DVec3::X, 1.0, DVec3::ONE); // broad
+    /// let mut out = Vec::new();
+    /// let c: f64 = 0.9;
+    /// lanes.cull_to_cone(&[0, 1, 2], DVec3::Z, c, (1.0 - c * c).sqrt(), 40.0, &mut out);
+    /// assert_eq!(out, [0, 2]);
+    /// ```
+    pub fn cull_to_cone(
+        &self,
+        indices: &[usize],
+        m: DVec3,
+        cos_t: f64,
+        sin_t: f64,
+        cutoff: f64,
+        out: &mut Vec<usize>,
+    ) {
+        out.clear();
+        out.resize(indices.len(), 0);
+        let n = self.len();
+        assert!(
+            indices.iter().all(|&j| j < n),
+            "cull_to_cone: index out of range"
+        );
+        #[cfg(target_arch = "x86_64")]
+        let count = if crate::hemisphere::has_avx2_fma() {
+            // SAFETY: the CPU has AVX2; every index is in range (checked above).
+            #[allow(unsafe_code)]
+            unsafe {
+                self.cull_to_cone_avx2(indices, m, [cos_t, sin_t, cutoff], out)
+            }
+        } else {
+            self.cull_to_cone_scalar(indices, m, [cos_t, sin_t, cutoff], out)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let count = self.cull_to_cone_scalar(indices, m, [cos_t, sin_t, cutoff], out);
+        out.truncate(count);
+    }
+
+    /// [`cull_to_cone`](Self::cull_to_cone) one lobe at a time, into the pre-sized `out`;
+    /// returns the count.
+    fn cull_to_cone_scalar(
+        &self,
+        indices: &[usize],
+        m: DVec3,
+        [cos_t, sin_t, cutoff]: [f64; 3],
+        out: &mut [usize],
+    ) -> usize {
+        let [ax, ay, az, lam, ..] = &self.lanes;
+        let mut count = 0;
+        for &j in indices {
+            let c = DVec3::new(ax[j], ay[j], az[j]).dot(m).clamp(-1.0, 1.0);
+            let keep = c >= cos_t || {
+                let best = c * cos_t + (1.0 - c * c).max(0.0).sqrt() * sin_t;
+                lam[j] * (best - 1.0) > -cutoff
+            };
+            out[count] = j;
+            count += usize::from(keep);
+        }
+        count
+    }
+
+    /// [`cull_to_cone_scalar`](Self::cull_to_cone_scalar) four lobes at a time (AVX2
+    /// gathers, no FMA). Safety: every index below [`len`](Self::len).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(unsafe_code)]
+    unsafe fn cull_to_cone_avx2(
+        &self,
+        indices: &[usize],
+        m: DVec3,
+        [cos_t, sin_t, cutoff]: [f64; 3],
+        out: &mut [usize],
+    ) -> usize {
+        use std::arch::x86_64::{
+            _mm256_add_pd, _mm256_cmp_pd, _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_max_pd,
+            _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_set1_pd,
+            _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_sub_pd, __m256i, _CMP_GE_OQ, _CMP_GT_OQ,
+        };
+        let [ax, ay, az, lam, ..] = &self.lanes;
+        let k = _mm256_set1_pd;
+        let (mx, my, mz) = (k(m.x), k(m.y), k(m.z));
+        let (zero, one, neg_one) = (_mm256_setzero_pd(), k(1.0), k(-1.0));
+        let (ct, st, neg_cut) = (k(cos_t), k(sin_t), k(-cutoff));
+        let mut count = 0;
+        for chunk in indices.chunks(4) {
+            let mut idx = [0i64; 4];
+            for (d, &j) in idx.iter_mut().zip(chunk) {
+                *d = j as i64;
+            }
+            // SAFETY: `idx` holds 4 i64 (unaligned load); every index is below the arrays'
+            // length (the caller's contract), the padding 0 too (non-empty arrays).
+            let vi = unsafe { _mm256_loadu_si256(idx.as_ptr().cast::<__m256i>()) };
+            let g = |s: &[f64]| unsafe { _mm256_i64gather_pd::<8>(s.as_ptr(), vi) };
+            let (x, y, z, l) = (g(ax), g(ay), g(az), g(lam));
+            let dot = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(x, mx), _mm256_mul_pd(y, my)),
+                _mm256_mul_pd(z, mz),
+            );
+            let c = _mm256_max_pd(_mm256_min_pd(dot, one), neg_one);
+            let s = _mm256_sqrt_pd(_mm256_max_pd(_mm256_sub_pd(one, _mm256_mul_pd(c, c)), zero));
+            let best = _mm256_add_pd(_mm256_mul_pd(c, ct), _mm256_mul_pd(s, st));
+            let keep = _mm256_or_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(c, ct),
+                _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_mul_pd(l, _mm256_sub_pd(best, one)), neg_cut),
+            );
+            let bits = _mm256_movemask_pd(keep);
+            for (i, &j) in chunk.iter().enumerate() {
+                out[count] = j;
+                count += ((bits >> i) & 1) as usize;
+            }
+        }
+        count
     }
 }
 

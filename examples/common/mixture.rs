@@ -12,7 +12,7 @@
 //! [`SgMixture`]'s.
 
 use adaptive_bmc::prelude::*;
-use adaptive_bmc::sg::MixtureLanes;
+use adaptive_bmc::sg::{FrameLobes, MixtureLanes};
 use glam::DVec3;
 
 /// The exponent below which a lobe's contribution is dropped (`e^{−40} ≈ 4e-18` of its peak).
@@ -21,10 +21,9 @@ pub const CUTOFF: f64 = 40.0;
 /// Per-row buffers of [`MixtureLobes::prepare`].
 #[derive(Clone, Debug, Default)]
 pub struct PrepareScratch {
-    axes: Vec<DVec3>,
-    sharpness: Vec<f64>,
+    terms: Vec<(DVec3, f64)>,
+    lobes: FrameLobes,
     integrals: Vec<f64>,
-    lobes: Vec<usize>,
 }
 
 /// A mixture's lobes in flat arrays: axis, sharpness, colour × amplitude (and the same in the
@@ -73,42 +72,23 @@ impl MixtureLobes {
         active: &mut Vec<usize>,
         scratch: &mut PrepareScratch,
     ) -> DVec3 {
-        active.clear();
         let PrepareScratch {
-            axes,
-            sharpness,
-            integrals,
+            terms,
             lobes,
+            integrals,
         } = scratch;
-        axes.clear();
-        sharpness.clear();
-        lobes.clear();
-        let n = frame.normal();
-        for j in 0..self.axis.len() {
-            let (aw, lj) = (self.axis[j], self.sharpness[j]);
-            let c = aw.dot(n);
-            if c < 0.0 && lj * ((1.0 - c * c).max(0.0).sqrt() - 1.0) <= -CUTOFF {
-                continue;
-            }
-            active.push(j);
-            let a = frame.to_local(aw);
-            let reaches = measure.terms().iter().any(|t| {
-                let (b, lt) = (t.lobe.axis(), t.lobe.sharpness());
-                lt == 0.0 || {
-                    let s = a * lj + b * lt;
-                    let d = a - b;
-                    -(lj * lt * d.dot(d)) / (s.length() + lj + lt) > -CUTOFF
-                }
-            });
-            if reaches {
-                lobes.push(j);
-                axes.push(a);
-                sharpness.push(lj);
-            }
-        }
-        integrals.resize(lobes.len(), 0.0);
-        measure.sg_integrals(axes, sharpness, integrals);
+        terms.clear();
+        terms.extend(
+            measure
+                .terms()
+                .iter()
+                .map(|t| (t.lobe.axis(), t.lobe.sharpness())),
+        );
+        self.lanes.cull_to_frame(frame, terms, CUTOFF, active, lobes);
+        integrals.resize(lobes.indices.len(), 0.0);
+        measure.sg_integrals(&lobes.axes, &lobes.sharpness, integrals);
         lobes
+            .indices
             .iter()
             .zip(integrals.iter())
             .fold(DVec3::ZERO, |total, (&j, &h)| total + self.color[j] * h)
@@ -144,13 +124,8 @@ impl MixtureLobes {
             .fold(1.0f64, f64::min)
             .clamp(-1.0, 1.0);
         let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
-        out.extend(active.iter().copied().filter(|&j| {
-            let c = self.axis[j].dot(m).clamp(-1.0, 1.0);
-            c >= cos_t || {
-                let best = c * cos_t + (1.0 - c * c).max(0.0).sqrt() * sin_t;
-                self.sharpness[j] * (best - 1.0) > -CUTOFF
-            }
-        }));
+        self.lanes
+            .cull_to_cone(active, m, cos_t, sin_t, CUTOFF, out);
     }
 
     /// The mixture's value at unit world direction `w` from the `active` lobes.
