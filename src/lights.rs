@@ -464,6 +464,43 @@ impl Corners {
     }
 }
 
+/// The `cos θ` intervals of rows a lookup can touch a light texel from, for rows `rows` (with
+/// repeats, any order) of a map of `height` rows: a bilinear lookup at `θ` reads rows
+/// `⌊vH − ½⌋` and the one below (`v = θ/π`, clamped to the map), a nearest one row `⌊vH⌋`, so
+/// row `r` is read only for `θ ∈ [(r − ½)π/H, (r + 1½)π/H)`; each band is that widened by half a
+/// row on both sides (a margin far above the rounding of `θ`), as `[cos θ_hi, cos θ_lo]`, open
+/// to ±∞ at the poles, and overlapping bands merged.
+fn light_bands(height: usize, rows: impl Iterator<Item = usize>) -> Vec<(f64, f64)> {
+    let mut rows: Vec<usize> = rows.collect();
+    rows.sort_unstable();
+    rows.dedup();
+    let a = PI / height as f64;
+    let mut bands: Vec<(usize, usize)> = Vec::new(); // row ranges [r − 1, r + 2]
+    for r in rows {
+        let (lo, hi) = (r.saturating_sub(1), r + 2);
+        match bands.last_mut() {
+            Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+            _ => bands.push((lo, hi)),
+        }
+    }
+    bands
+        .into_iter()
+        .map(|(lo, hi)| {
+            let z_hi = if lo == 0 {
+                f64::INFINITY
+            } else {
+                (lo as f64 * a).cos()
+            };
+            let z_lo = if hi >= height {
+                f64::NEG_INFINITY
+            } else {
+                (hi as f64 * a).cos()
+            };
+            (z_lo, z_hi)
+        })
+        .collect()
+}
+
 #[inline]
 fn bilinear_corners(width: usize, height: usize, u: f64, v: f64) -> Corners {
     let (w, h) = (width as i64, height as i64);
@@ -836,6 +873,9 @@ pub struct LightSplit {
     texels: Vec<LightTexel>,
     /// W·H entries: index into `texels`, or `NO_SLOT`.
     slot: Vec<u32>,
+    /// Disjoint intervals `[lo, hi]` of `cos θ` (sorted) outside of which no lookup touches a
+    /// light texel ([`light_bands`]).
+    bands: Vec<(f64, f64)>,
     lights: Vec<Light>,
     light_cdf: Option<PiecewiseConstant1D>,
     nodes: Vec<LightNode>,
@@ -1019,12 +1059,14 @@ impl LightSplit {
             PiecewiseConstant1D::from_weights(lights.iter().map(|l| l.power))
                 .expect("light powers are >= 0")
         });
+        let bands = light_bands(h, texels.iter().map(|t| t.row));
         let mut split = Self {
             reconstruction: recon,
             clamp: t,
             remainder,
             texels,
             slot,
+            bands,
             lights,
             light_cdf,
             nodes: Vec::new(),
@@ -1276,9 +1318,32 @@ impl LightSplit {
     }
 
     fn light_value(&self, w: DVec3, only: Option<usize>) -> DVec3 {
-        if self.lights.is_empty() {
+        if self.lights.is_empty() || self.clear_of_lights(w) {
             return DVec3::ZERO;
         }
+        self.light_lookup(w, only)
+    }
+
+    /// Whether direction `w` (any length) is certainly outside every band of rows a lookup
+    /// there could touch a light texel in ([`light_bands`]): then [`light_lookup`]
+    /// (Self::light_lookup) combines only zero texels and is exactly zero, so this skips its
+    /// `atan2` and texel reads (most directions: the lights cover a few rows of the map).
+    #[inline]
+    fn clear_of_lights(&self, w: DVec3) -> bool {
+        let n = w.length();
+        if !(n > 0.0 && n.is_finite()) {
+            return false;
+        }
+        // cos θ = z / n, compared as z against the bands scaled by n.
+        let z = w.z;
+        !self
+            .bands
+            .iter()
+            .any(|&(lo, hi)| z >= lo * n && z <= hi * n)
+    }
+
+    /// [`light_value`](Self::light_value) by the texel lookup itself.
+    fn light_lookup(&self, w: DVec3, only: Option<usize>) -> DVec3 {
         let (u, v) = direction_to_uv(w);
         match self.reconstruction {
             Reconstruction::Nearest => {
@@ -1692,9 +1757,16 @@ impl LightClusters {
         } else {
             &self.cut
         };
+        // The two work lists, reused between calls on this thread (taken, so a nested call
+        // from `p` or `sup` would get fresh ones).
+        thread_local! {
+            static LISTS: std::cell::Cell<(Vec<usize>, Vec<usize>)> =
+                const { std::cell::Cell::new((Vec::new(), Vec::new())) };
+        }
+        let (mut stack, mut horizon) = LISTS.with(std::cell::Cell::take);
+        stack.clear();
+        horizon.clear();
         let mut acc = DVec3::ZERO;
-        let mut stack = Vec::new();
-        let mut horizon = Vec::new();
         // The cut above the horizon, as `walk`; the cut clusters the horizon crosses wait.
         for &root in start {
             stack.push(root);
@@ -1749,6 +1821,7 @@ impl LightClusters {
                 horizon.push(b);
             }
         }
+        LISTS.with(|l| l.set((stack, horizon)));
         Ok(acc)
     }
 
@@ -2110,6 +2183,64 @@ mod tests {
                 let tau = p.invert(target);
                 assert!((p.cdf(tau) - target).abs() < 1e-14 * p.mass().max(1e-300));
             }
+        }
+    }
+
+    /// [`LightSplit::clear_of_lights`] skips only directions where the texel lookup is exactly
+    /// zero: on maps with lights at the poles, mid-sphere and near the seam, both
+    /// reconstructions, the radiance with the skip equals the lookup's bit for bit at every
+    /// direction of a grid 4× finer than the texels (and at non-unit lengths).
+    #[test]
+    fn light_radiance_skip_equals_the_lookup() {
+        let lamps = [
+            DVec3::Z,
+            -DVec3::Z,
+            DVec3::new(0.9, 0.0, 0.1).normalize(),
+            DVec3::new(-0.3, 0.5, -0.6).normalize(),
+            DVec3::new(0.2, -0.01, 0.7).normalize(),
+        ];
+        let map = LatLongMap::from_fn(64, 32, 1, |w| {
+            DVec3::splat(if lamps.iter().any(|l| w.dot(*l) > 0.995) {
+                1e4
+            } else {
+                0.5
+            })
+        })
+        .expect("map");
+        for reconstruction in [Reconstruction::Bilinear, Reconstruction::Nearest] {
+            let split = LightSplit::new(
+                &map,
+                &SplitOptions {
+                    reconstruction,
+                    clamp: Clamp::Level(10.0),
+                    ..SplitOptions::default()
+                },
+            )
+            .expect("split");
+            assert!(
+                !split.lights.is_empty() && split.bands.len() >= 2,
+                "{} lights, bands {:?}",
+                split.lights.len(),
+                split.bands
+            );
+            let (mut skipped, mut nonzero) = (0, 0);
+            for i in 0..=4 * 32 {
+                for j in 0..4 * 64 {
+                    let w = uv_to_direction(j as f64 / 256.0, i as f64 / 128.0);
+                    for len in [1.0, 0.5, 3.0] {
+                        let w = w * len;
+                        let (fast, slow) = (split.light_radiance(w), split.light_lookup(w, None));
+                        assert_eq!(
+                            fast.to_array().map(f64::to_bits),
+                            slow.to_array().map(f64::to_bits),
+                            "{w}"
+                        );
+                        skipped += usize::from(split.clear_of_lights(w));
+                        nonzero += usize::from(slow != DVec3::ZERO);
+                    }
+                }
+            }
+            assert!(skipped > 0 && nonzero > 0, "{skipped} {nonzero}");
         }
     }
 }

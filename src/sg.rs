@@ -492,7 +492,9 @@ impl MixtureLanes {
     #[target_feature(enable = "avx2")]
     #[allow(unsafe_code)]
     unsafe fn gather_avx2(&mut self, source: &Self, indices: &[usize]) {
-        use std::arch::x86_64::{__m256i, _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_storeu_pd};
+        use std::arch::x86_64::{
+            __m256i, _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_storeu_pd,
+        };
         let full = indices.len() / 4 * 4;
         for (q, chunk) in indices[..full].chunks_exact(4).enumerate() {
             let mut idx = [0i64; 4];
@@ -704,10 +706,7 @@ impl MixtureLanes {
             let h = _mm256_mul_pd(
                 l,
                 _mm256_sub_pd(
-                    _mm256_sqrt_pd(_mm256_max_pd(
-                        _mm256_sub_pd(one, _mm256_mul_pd(c, c)),
-                        zero,
-                    )),
+                    _mm256_sqrt_pd(_mm256_max_pd(_mm256_sub_pd(one, _mm256_mul_pd(c, c)), zero)),
                     one,
                 ),
             );
@@ -758,12 +757,16 @@ impl MixtureLanes {
                 // SAFETY: `s` holds 4 f64; the store is unaligned.
                 unsafe { _mm256_storeu_pd(s.as_mut_ptr(), r) };
             }
-            for i in 0..len {
+            let [vx, vy, vz, vl] = v;
+            for (i, (((&x, &y), &z), &l)) in vx.iter().zip(&vy).zip(&vz).zip(&vl).enumerate() {
+                if i == len {
+                    break;
+                }
                 above[na] = j + i;
                 na += ((hm >> i) & 1) as usize;
                 out.indices[nr] = j + i;
-                out.axes[nr] = DVec3::new(v[0][i], v[1][i], v[2][i]);
-                out.sharpness[nr] = v[3][i];
+                out.axes[nr] = DVec3::new(x, y, z);
+                out.sharpness[nr] = l;
                 nr += ((rm >> i) & 1) as usize;
             }
             j += 4;
@@ -861,9 +864,10 @@ impl MixtureLanes {
         out: &mut [usize],
     ) -> usize {
         use std::arch::x86_64::{
-            _mm256_add_pd, _mm256_cmp_pd, _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_max_pd,
-            _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_set1_pd,
-            _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_sub_pd, __m256i, _CMP_GE_OQ, _CMP_GT_OQ,
+            __m256i, _mm256_add_pd, _mm256_cmp_pd, _mm256_i64gather_pd, _mm256_loadu_si256,
+            _mm256_max_pd, _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd,
+            _mm256_set1_pd, _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_sub_pd, _CMP_GE_OQ,
+            _CMP_GT_OQ,
         };
         let [ax, ay, az, lam, ..] = &self.lanes;
         let k = _mm256_set1_pd;
@@ -958,5 +962,92 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// [`MixtureLanes::cull_to_frame`], [`MixtureLanes::cull_to_cone`] and
+    /// [`MixtureLanes::gather`] (4-lane where the CPU has AVX2) equal their scalar routes
+    /// exactly: the same lobes, the same local axes bit for bit, for every tail length, normals
+    /// across the sphere, sharp and broad lobes, and constant, broad and sharp measure terms.
+    #[test]
+    fn culls_and_gather_equal_the_scalar_routes() {
+        use super::FrameLobes;
+        use crate::frame::Frame;
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut unit = move || {
+            let v = DVec3::new(2.0 * next() - 1.0, 2.0 * next() - 1.0, 2.0 * next() - 1.0);
+            let s = [0.0, 1.0, 8.0, 45.0, 300.0, 3000.0][(next() * 6.0) as usize % 6];
+            (v.normalize_or(DVec3::Z), s)
+        };
+        let (mut checked_above, mut checked_reach, mut checked_cone) = (0, 0, 0);
+        for n in 0..41 {
+            let mut lanes = MixtureLanes::default();
+            for _ in 0..n {
+                let (a, l) = unit();
+                lanes.push(a, l, DVec3::new(l, 1.0, 2.0));
+            }
+            for _ in 0..6 {
+                let (nrm, _) = unit();
+                let frame = Frame::from_normal(nrm).expect("unit normal");
+                let terms: Vec<(DVec3, f64)> = (0..1 + n % 3)
+                    .map(|k| {
+                        let (b, _) = unit();
+                        (b, [20.0, 150.0, 1000.0, 0.0][(n + k) % 4])
+                    })
+                    .collect();
+                let (mut above, mut out) = (Vec::new(), FrameLobes::default());
+                lanes.cull_to_frame(&frame, &terms, 40.0, &mut above, &mut out);
+                let (mut above_s, mut out_s) = (vec![0; n], FrameLobes::default());
+                out_s.indices.resize(n, 0);
+                out_s.axes.resize(n, DVec3::ZERO);
+                out_s.sharpness.resize(n, 0.0);
+                let (na, nr) =
+                    lanes.cull_to_frame_scalar(&frame, &terms, 40.0, &mut above_s, &mut out_s);
+                above_s.truncate(na);
+                out_s.indices.truncate(nr);
+                out_s.axes.truncate(nr);
+                out_s.sharpness.truncate(nr);
+                assert_eq!(above, above_s);
+                assert_eq!(out.indices, out_s.indices);
+                assert_eq!(out.sharpness, out_s.sharpness);
+                for (a, b) in out.axes.iter().zip(&out_s.axes) {
+                    assert_eq!(
+                        a.to_array().map(f64::to_bits),
+                        b.to_array().map(f64::to_bits)
+                    );
+                }
+                checked_above += n - na;
+                checked_reach += na - nr;
+                let (m, _) = unit();
+                let cos_t = [1.0, 0.99, 0.7, 0.0][n % 4];
+                let sin_t = (1.0f64 - cos_t * cos_t).max(0.0).sqrt();
+                let mut cone = Vec::new();
+                lanes.cull_to_cone(&above, m, cos_t, sin_t, 40.0, &mut cone);
+                let mut cone_s = vec![0; above.len()];
+                let c = lanes.cull_to_cone_scalar(&above, m, [cos_t, sin_t, 40.0], &mut cone_s);
+                cone_s.truncate(c);
+                assert_eq!(cone, cone_s);
+                checked_cone += above.len() - c;
+                let mut g = MixtureLanes::default();
+                g.gather(&lanes, &above);
+                let mut direct = MixtureLanes::default();
+                for &j in &above {
+                    let l = &lanes.lanes;
+                    direct.push(
+                        DVec3::new(l[0][j], l[1][j], l[2][j]),
+                        l[3][j],
+                        DVec3::new(l[4][j], l[5][j], l[6][j]),
+                    );
+                }
+                assert_eq!(g, direct);
+            }
+        }
+        // Every test left some lobes out somewhere.
+        assert!(checked_above > 0 && checked_reach > 0 && checked_cone > 0);
     }
 }

@@ -84,7 +84,8 @@ impl MixtureLobes {
                 .iter()
                 .map(|t| (t.lobe.axis(), t.lobe.sharpness())),
         );
-        self.lanes.cull_to_frame(frame, terms, CUTOFF, active, lobes);
+        self.lanes
+            .cull_to_frame(frame, terms, CUTOFF, active, lobes);
         integrals.resize(lobes.indices.len(), 0.0);
         measure.sg_integrals(&lobes.axes, &lobes.sharpness, integrals);
         lobes
