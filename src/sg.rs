@@ -597,24 +597,22 @@ impl MixtureLanes {
     ) {
         let n = self.len();
         above.clear();
-        above.resize(n, 0);
         out.indices.clear();
-        out.indices.resize(n, 0);
         out.axes.clear();
-        out.axes.resize(n, DVec3::ZERO);
         out.sharpness.clear();
-        out.sharpness.resize(n, 0.0);
         #[cfg(target_arch = "x86_64")]
-        let (na, nr) = if crate::hemisphere::has_avx2_fma() {
+        if crate::hemisphere::has_avx2_fma() {
             // SAFETY: the CPU has AVX2.
             #[allow(unsafe_code)]
             unsafe {
-                self.cull_to_frame_avx2(frame, terms, cutoff, above, out)
+                self.cull_to_frame_avx2(frame, terms, cutoff, above, out);
             }
-        } else {
-            self.cull_to_frame_scalar(frame, terms, cutoff, above, out)
-        };
-        #[cfg(not(target_arch = "x86_64"))]
+            return;
+        }
+        above.resize(n, 0);
+        out.indices.resize(n, 0);
+        out.axes.resize(n, DVec3::ZERO);
+        out.sharpness.resize(n, 0.0);
         let (na, nr) = self.cull_to_frame_scalar(frame, terms, cutoff, above, out);
         above.truncate(na);
         out.indices.truncate(nr);
@@ -662,18 +660,19 @@ impl MixtureLanes {
     }
 
     /// [`cull_to_frame_scalar`](Self::cull_to_frame_scalar) four lobes at a time (AVX2, no
-    /// FMA: the scalar route's products and sums).
+    /// FMA: the scalar route's products and sums), written into the (cleared) outputs' spare
+    /// capacity.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(unsafe_code)]
-    fn cull_to_frame_avx2(
+    unsafe fn cull_to_frame_avx2(
         &self,
         frame: &Frame,
         terms: &[(DVec3, f64)],
         cutoff: f64,
-        above: &mut [usize],
+        above: &mut Vec<usize>,
         out: &mut FrameLobes,
-    ) -> (usize, usize) {
+    ) {
         use std::arch::x86_64::{
             __m256d, _mm256_add_pd, _mm256_cmp_pd, _mm256_div_pd, _mm256_loadu_pd, _mm256_max_pd,
             _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_set1_pd, _mm256_setzero_pd,
@@ -682,6 +681,12 @@ impl MixtureLanes {
         };
         let [ax, ay, az, lam, ..] = &self.lanes;
         let n = ax.len();
+        above.reserve(n);
+        out.indices.reserve(n);
+        out.axes.reserve(n);
+        out.sharpness.reserve(n);
+        let (p_above, p_idx) = (above.as_mut_ptr(), out.indices.as_mut_ptr());
+        let (p_axes, p_sharp) = (out.axes.as_mut_ptr(), out.sharpness.as_mut_ptr());
         let k = _mm256_set1_pd;
         let (fx, fy, fz) = (frame.tangent(), frame.bitangent(), frame.normal());
         let dot = |x: __m256d, y: __m256d, z: __m256d, v: DVec3| {
@@ -690,16 +695,27 @@ impl MixtureLanes {
                 _mm256_mul_pd(z, k(v.z)),
             )
         };
+        let sq = |x: __m256d, y: __m256d, z: __m256d| {
+            _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)),
+                _mm256_mul_pd(z, z),
+            )
+        };
         let (zero, one, neg_cut, sign) = (_mm256_setzero_pd(), k(1.0), k(-cutoff), k(-0.0));
         let (mut na, mut nr) = (0, 0);
         let mut j = 0;
         while j < n {
             let len = (n - j).min(4);
-            let load = |s: &[f64]| {
-                let mut b = [0.0; 4];
-                b[..len].copy_from_slice(&s[j..j + len]);
-                // SAFETY: `b` holds 4 f64; the load is unaligned.
-                unsafe { _mm256_loadu_pd(b.as_ptr()) }
+            // SAFETY: a full group reads 4 f64 from `j` (< n − 3); a tail is copied into a
+            // 4-f64 buffer first. The loads are unaligned.
+            let load = |s: &[f64]| unsafe {
+                if len == 4 {
+                    _mm256_loadu_pd(s.as_ptr().add(j))
+                } else {
+                    let mut b = [0.0; 4];
+                    b[..len].copy_from_slice(&s[j..]);
+                    _mm256_loadu_pd(b.as_ptr())
+                }
             };
             let (x, y, z, l) = (load(ax), load(ay), load(az), load(lam));
             let c = dot(x, y, z, fz);
@@ -715,8 +731,7 @@ impl MixtureLanes {
                 _mm256_cmp_pd::<_CMP_NLT_UQ>(c, zero),
                 _mm256_cmp_pd::<_CMP_NLE_UQ>(h, neg_cut),
             );
-            let valid = (1i32 << len) - 1;
-            let hm = _mm256_movemask_pd(keep) & valid;
+            let hm = _mm256_movemask_pd(keep) & ((1i32 << len) - 1);
             if hm == 0 {
                 j += 4;
                 continue;
@@ -737,12 +752,6 @@ impl MixtureLanes {
                     _mm256_sub_pd(ly, by),
                     _mm256_sub_pd(lz, bz),
                 );
-                let sq = |x: __m256d, y: __m256d, z: __m256d| {
-                    _mm256_add_pd(
-                        _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)),
-                        _mm256_mul_pd(z, z),
-                    )
-                };
                 let num = _mm256_xor_pd(_mm256_mul_pd(_mm256_mul_pd(l, t), sq(dx, dy, dz)), sign);
                 let den = _mm256_add_pd(_mm256_add_pd(_mm256_sqrt_pd(sq(sx, sy, sz)), l), t);
                 let e = _mm256_div_pd(num, den);
@@ -758,20 +767,38 @@ impl MixtureLanes {
                 unsafe { _mm256_storeu_pd(s.as_mut_ptr(), r) };
             }
             let [vx, vy, vz, vl] = v;
-            for (i, (((&x, &y), &z), &l)) in vx.iter().zip(&vy).zip(&vz).zip(&vl).enumerate() {
-                if i == len {
-                    break;
+            // SAFETY: `na` and `nr` stay below `j + i + 1 ≤ n`, within the reserved capacity;
+            // each slot is written before the length covers it.
+            unsafe {
+                if hm == 0xf && rm == 0xf {
+                    for i in 0..4 {
+                        p_above.add(na + i).write(j + i);
+                        p_idx.add(nr + i).write(j + i);
+                        p_axes.add(nr + i).write(DVec3::new(vx[i], vy[i], vz[i]));
+                    }
+                    _mm256_storeu_pd(p_sharp.add(nr), l);
+                    na += 4;
+                    nr += 4;
+                } else {
+                    for i in 0..len {
+                        p_above.add(na).write(j + i);
+                        na += ((hm >> i) & 1) as usize;
+                        p_idx.add(nr).write(j + i);
+                        p_axes.add(nr).write(DVec3::new(vx[i], vy[i], vz[i]));
+                        p_sharp.add(nr).write(vl[i]);
+                        nr += ((rm >> i) & 1) as usize;
+                    }
                 }
-                above[na] = j + i;
-                na += ((hm >> i) & 1) as usize;
-                out.indices[nr] = j + i;
-                out.axes[nr] = DVec3::new(x, y, z);
-                out.sharpness[nr] = l;
-                nr += ((rm >> i) & 1) as usize;
             }
             j += 4;
         }
-        (na, nr)
+        // SAFETY: the first `na` / `nr` slots are written (above).
+        unsafe {
+            above.set_len(na);
+            out.indices.set_len(nr);
+            out.axes.set_len(nr);
+            out.sharpness.set_len(nr);
+        }
     }
 
     /// Into `out`, the lobes of `indices` (in order) whose exponent can exceed `−cutoff`
@@ -876,13 +903,18 @@ impl MixtureLanes {
         let (ct, st, neg_cut) = (k(cos_t), k(sin_t), k(-cutoff));
         let mut count = 0;
         for chunk in indices.chunks(4) {
-            let mut idx = [0i64; 4];
-            for (d, &j) in idx.iter_mut().zip(chunk) {
-                *d = j as i64;
-            }
-            // SAFETY: `idx` holds 4 i64 (unaligned load); every index is below the arrays'
-            // length (the caller's contract), the padding 0 too (non-empty arrays).
-            let vi = unsafe { _mm256_loadu_si256(idx.as_ptr().cast::<__m256i>()) };
+            // SAFETY: a full chunk is 4 `usize` = 4 i64 on x86_64, a tail is copied into a
+            // 4-i64 buffer (unaligned loads); every index is below the arrays' length (the
+            // caller's contract), the padding 0 too (non-empty arrays).
+            let vi = unsafe {
+                if chunk.len() == 4 {
+                    _mm256_loadu_si256(chunk.as_ptr().cast::<__m256i>())
+                } else {
+                    let mut idx = [0usize; 4];
+                    idx[..chunk.len()].copy_from_slice(chunk);
+                    _mm256_loadu_si256(idx.as_ptr().cast::<__m256i>())
+                }
+            };
             let g = |s: &[f64]| unsafe { _mm256_i64gather_pd::<8>(s.as_ptr(), vi) };
             let (x, y, z, l) = (g(ax), g(ay), g(az), g(lam));
             let dot = _mm256_add_pd(
@@ -897,6 +929,11 @@ impl MixtureLanes {
                 _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_mul_pd(l, _mm256_sub_pd(best, one)), neg_cut),
             );
             let bits = _mm256_movemask_pd(keep);
+            if bits == 0xf && chunk.len() == 4 {
+                out[count..count + 4].copy_from_slice(chunk);
+                count += 4;
+                continue;
+            }
             for (i, &j) in chunk.iter().enumerate() {
                 out[count] = j;
                 count += ((bits >> i) & 1) as usize;
