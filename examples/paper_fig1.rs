@@ -1336,10 +1336,34 @@ fn report_contributions(
         "{}: {} {}+{} relMSE contributions (sphere, L1|refined, dim/mid/bright terciles of the sphere's reference):",
         ctx.name, cfg.point_set, cfg.n1, cfg.n2
     );
+    let mut worst = format!(
+        "{}: {} {}+{} share of relMSE (all pixels) held by the 10 worst pixels (the worst one at x,y):",
+        ctx.name, cfg.point_set, cfg.n1, cfg.n2
+    );
     for name in ["abmc_env", "mis", "mis_split"] {
         let Some((_, img)) = images.iter().find(|(n, _)| *n == name) else {
             continue;
         };
+        let mut terms: Vec<(f64, usize)> = surf
+            .iter()
+            .map(|&k| {
+                let (r, x) = (lum(ctx.reference.pixels[k]), lum(img.pixels[k]));
+                ((x - r) * (x - r) / (r * r + eps), k)
+            })
+            .collect();
+        terms.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let total: f64 = terms.iter().map(|t| t.0).sum();
+        let top: f64 = terms.iter().take(10).map(|t| t.0).sum();
+        if let Some(&(first, k)) = terms.first().filter(|_| total > 0.0) {
+            let w = ctx.frame.width;
+            worst += &format!(
+                " {name} {:.0} % ({},{}: {:.0} %)",
+                100.0 * top / total,
+                k % w,
+                k / w,
+                100.0 * first / total
+            );
+        }
         line += &format!(" {name}");
         for (mi, m) in ctx.scene.materials.iter().enumerate() {
             let ks: Vec<usize> = surf
@@ -1378,6 +1402,7 @@ fn report_contributions(
         }
     }
     eprintln!("{line}");
+    eprintln!("{worst}");
 }
 
 impl MapContext {
