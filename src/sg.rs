@@ -948,18 +948,23 @@ mod tests {
     use super::MixtureLanes;
     use glam::DVec3;
 
+    /// Uniform numbers in [0, 1) from a xorshift64 stream (reproducible test data).
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     /// [`MixtureLanes::value`] equals the per-lobe sum to rounding for every tail length (the
     /// last 1–3 lobes of the 4-lane route are a masked group), on lobes picked by
     /// [`MixtureLanes::gather`], with and without the cutoff.
     #[test]
     fn value_of_gathered_lobes_equals_the_direct_sum() {
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(0x9e37_79b9_7f4a_7c15);
         let mut unit = || {
             DVec3::new(2.0 * next() - 1.0, 2.0 * next() - 1.0, 2.0 * next() - 1.0)
                 .normalize_or(DVec3::Z)
@@ -1009,13 +1014,7 @@ mod tests {
     fn culls_and_gather_equal_the_scalar_routes() {
         use super::FrameLobes;
         use crate::frame::Frame;
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(0x2545_f491_4f6c_dd1d);
         let mut unit = move || {
             let v = DVec3::new(2.0 * next() - 1.0, 2.0 * next() - 1.0, 2.0 * next() - 1.0);
             let s = [0.0, 1.0, 8.0, 45.0, 300.0, 3000.0][(next() * 6.0) as usize % 6];
