@@ -595,7 +595,6 @@ impl MixtureLanes {
         above: &mut Vec<usize>,
         out: &mut FrameLobes,
     ) {
-        let n = self.len();
         above.clear();
         out.indices.clear();
         out.axes.clear();
@@ -609,27 +608,24 @@ impl MixtureLanes {
             }
             return;
         }
-        above.resize(n, 0);
-        out.indices.resize(n, 0);
-        out.axes.resize(n, DVec3::ZERO);
-        out.sharpness.resize(n, 0.0);
-        let (na, nr) = self.cull_to_frame_scalar(frame, terms, cutoff, above, out);
-        above.truncate(na);
-        out.indices.truncate(nr);
-        out.axes.truncate(nr);
-        out.sharpness.truncate(nr);
+        self.cull_to_frame_scalar(frame, terms, cutoff, above, out);
     }
 
-    /// [`cull_to_frame`](Self::cull_to_frame) one lobe at a time, into the pre-sized outputs;
-    /// returns the counts.
+    /// [`cull_to_frame`](Self::cull_to_frame) one lobe at a time (the portable route), into the
+    /// outputs sized here.
     fn cull_to_frame_scalar(
         &self,
         frame: &Frame,
         terms: &[(DVec3, f64)],
         cutoff: f64,
-        above: &mut [usize],
+        above: &mut Vec<usize>,
         out: &mut FrameLobes,
-    ) -> (usize, usize) {
+    ) {
+        let n = self.len();
+        above.resize(n, 0);
+        out.indices.resize(n, 0);
+        out.axes.resize(n, DVec3::ZERO);
+        out.sharpness.resize(n, 0.0);
         let [ax, ay, az, lam, ..] = &self.lanes;
         let nrm = frame.normal();
         let (mut na, mut nr) = (0, 0);
@@ -656,7 +652,10 @@ impl MixtureLanes {
                 nr += 1;
             }
         }
-        (na, nr)
+        above.truncate(na);
+        out.indices.truncate(nr);
+        out.axes.truncate(nr);
+        out.sharpness.truncate(nr);
     }
 
     /// [`cull_to_frame_scalar`](Self::cull_to_frame_scalar) four lobes at a time (AVX2, no
@@ -1038,16 +1037,8 @@ mod tests {
                     .collect();
                 let (mut above, mut out) = (Vec::new(), FrameLobes::default());
                 lanes.cull_to_frame(&frame, &terms, 40.0, &mut above, &mut out);
-                let (mut above_s, mut out_s) = (vec![0; n], FrameLobes::default());
-                out_s.indices.resize(n, 0);
-                out_s.axes.resize(n, DVec3::ZERO);
-                out_s.sharpness.resize(n, 0.0);
-                let (na, nr) =
-                    lanes.cull_to_frame_scalar(&frame, &terms, 40.0, &mut above_s, &mut out_s);
-                above_s.truncate(na);
-                out_s.indices.truncate(nr);
-                out_s.axes.truncate(nr);
-                out_s.sharpness.truncate(nr);
+                let (mut above_s, mut out_s) = (Vec::new(), FrameLobes::default());
+                lanes.cull_to_frame_scalar(&frame, &terms, 40.0, &mut above_s, &mut out_s);
                 assert_eq!(above, above_s);
                 assert_eq!(out.indices, out_s.indices);
                 assert_eq!(out.sharpness, out_s.sharpness);
@@ -1057,8 +1048,8 @@ mod tests {
                         b.to_array().map(f64::to_bits)
                     );
                 }
-                checked_above += n - na;
-                checked_reach += na - nr;
+                checked_above += n - above_s.len();
+                checked_reach += above_s.len() - out_s.indices.len();
                 let (m, _) = unit();
                 let cos_t = [1.0, 0.99, 0.7, 0.0][n % 4];
                 let sin_t = (1.0f64 - cos_t * cos_t).max(0.0).sqrt();
