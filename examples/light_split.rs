@@ -8,7 +8,7 @@
 //! ```
 //!
 //! `--rule SHARE,CONTRAST,MIN_ENERGY` (repeatable) replaces the default rule
-//! (`ClampRule::default()`: 0.002, 8, 0.005). Columns: `map, rule, w, h, clamp,
+//! (`ClampRule::default()`: 0.01, 8, 0.005). Columns: `map, rule, w, h, clamp,
 //! clamp_over_mean, lights, texels, sphere_share, energy_share, remainder_max_over_mean,
 //! brightest_light_share` (the brightest light's share of the light part's power), then the
 //! cost of the light integral at one shading point: `nodes` (the exact rule's quadrature nodes),

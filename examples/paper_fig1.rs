@@ -25,7 +25,7 @@ use adaptive_bmc::hyper::luminance;
 use adaptive_bmc::hyper::{
     self, fibonacci_sphere, FitOptions, FittedHyper, MeanModel, TrainingSet,
 };
-use adaptive_bmc::lights::{LatLongMap, LightSplit, SplitOptions};
+use adaptive_bmc::lights::{Clamp, ClampRule, LatLongMap, LightSplit, SplitOptions};
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::refine::LevelInfo;
 use clap::Parser;
@@ -161,6 +161,10 @@ struct Args {
     /// the values as they are. No effect on a map with an empty split.
     #[arg(long, value_enum, default_value_t = ExcessArg::Qmc)]
     excess: ExcessArg,
+    /// The light split's sphere share (`lights::ClampRule::sphere_share`, at most
+    /// `lights::MAX_SPHERE_SHARE` = 0.01); default: the crate's `ClampRule::default()`.
+    #[arg(long)]
+    split_share: Option<f64>,
 }
 
 /// `--excess`.
@@ -651,7 +655,17 @@ fn fit_map_and_split(
 ) -> AnyResult<(EnvFit, SplitContext)> {
     let t = Instant::now();
     let ll = LatLongMap::new(map.width, map.height, map.texels.clone())?;
-    let split = LightSplit::new(&ll, &SplitOptions::default())?;
+    let mut rule = ClampRule::default();
+    if let Some(share) = args.split_share {
+        rule.sphere_share = share;
+    }
+    let split = LightSplit::new(
+        &ll,
+        &SplitOptions {
+            clamp: Clamp::Rule(rule),
+            ..SplitOptions::default()
+        },
+    )?;
     let remainder = EnvMap {
         name: format!("{}_remainder", map.name),
         width: map.width,

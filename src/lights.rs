@@ -55,7 +55,7 @@
 //!
 //! [`ClampRule`] chooses `t` from the map alone (no per-map tuning): `t` is the smallest level
 //! whose texels above it cover at most [`ClampRule::sphere_share`] of the sphere (solid-angle
-//! weighted; default 0.2 %, never more than [`MAX_SPHERE_SHARE`] = 1 %), raised to at least
+//! weighted; default and largest allowed [`MAX_SPHERE_SHARE`] = 1 %), raised to at least
 //! [`ClampRule::min_contrast`] times the map's mean luminance; if the light part would then hold
 //! less than [`ClampRule::min_energy_share`] of the map's luminance energy the split is empty
 //! (overcast maps). Connected groups of the texels above `t` (8-neighbourhood, wrapping in `φ`;
@@ -85,7 +85,7 @@
 //! })?;
 //! let split = LightSplit::new(&map, &SplitOptions::default())?;
 //! assert_eq!(split.lights().len(), 1);
-//! assert!(split.sphere_share() <= 0.002 && split.energy_share() > 0.9);
+//! assert!(split.sphere_share() <= 0.01 && split.energy_share() > 0.9);
 //! // L = R + S at any direction.
 //! let w = sun;
 //! let sum = split.remainder_radiance(w) + split.light_radiance(w);
@@ -655,8 +655,12 @@ fn row_pieces(height: usize, i: usize) -> [Piece; 2] {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClampRule {
     /// The largest share of the sphere (solid-angle weighted) the texels above `t` may cover, in
-    /// `(0, MAX_SPHERE_SHARE]`. Default 0.002 (0.2 %, the share an independent prototype measured
-    /// to cut every estimator's error 1.3–140× on sun and lamp maps).
+    /// `(0, MAX_SPHERE_SHARE]`. Default [`MAX_SPHERE_SHARE`] (1 %): without visibility the light
+    /// part is integrated exactly, so the largest share allowed leaves the flattest remainder
+    /// (on the six shared maps the remainder's max/mean luminance fell from 17–103 at 0.2 % to
+    /// 10–39, and `paper_fig1`'s `abmc_env` relMSE by up to 5.5×); with visibility each light
+    /// sample is a ray, and the occlusion renderer measured the cost of the larger share
+    /// (docs/occlusion.md, eleventh session).
     pub sphere_share: f64,
     /// `t ≥ min_contrast · Ȳ` with `Ȳ` the map's mean luminance, so that only sources much
     /// brighter than the map's average become lights. Default 8. Must be ≥ 1.
@@ -670,7 +674,7 @@ pub struct ClampRule {
 impl Default for ClampRule {
     fn default() -> Self {
         Self {
-            sphere_share: 0.002,
+            sphere_share: MAX_SPHERE_SHARE,
             min_contrast: 8.0,
             min_energy_share: 0.005,
         }

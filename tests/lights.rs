@@ -127,7 +127,7 @@ fn lights_are_connected_across_the_seam_and_the_pole() {
             .lights()
             .iter()
             .any(|l| l.direction.z > 0.999 && split.light_texels(0).len() > 1));
-        assert!(split.sphere_share() <= 0.002 + 1e-12);
+        assert!(split.sphere_share() <= ClampRule::default().sphere_share + 1e-12);
         assert!(split.energy_share() > 0.5 && split.energy_share() <= 1.0);
     }
 }

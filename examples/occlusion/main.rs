@@ -21,6 +21,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use adaptive_bmc::lights::ClampRule;
 use clap::Parser;
 use glam::DVec3;
 
@@ -93,6 +94,10 @@ struct Args {
     /// Seed of the fixed-direction rotations.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The light split's sphere share (`lights::ClampRule::sphere_share`, at most 0.01);
+    /// default: the crate's `ClampRule::default()`, the rule `paper_fig1` uses.
+    #[arg(long)]
+    split_share: Option<f64>,
 }
 
 /// One row of `results.csv`.
@@ -202,7 +207,11 @@ fn main() -> AnyResult<()> {
             .map_or_else(|| map_path.clone(), |s| s.to_string_lossy().into_owned());
         let t = Instant::now();
         let hash = map.content_hash();
-        let mut light = Lighting::new(&name, map)?;
+        let mut rule = ClampRule::default();
+        if let Some(share) = args.split_share {
+            rule.sphere_share = share;
+        }
+        let mut light = Lighting::with_rule(&name, map, rule)?;
         light.budget = match args.light_budget.as_str() {
             "energy" => LightBudget::Energy,
             "quarter" => LightBudget::Quarter,

@@ -4,7 +4,7 @@
 //!
 //! * `radiance(ω)` = the texel containing ω.
 //! * Split (THEORY §11.3): the crate's `lights::LightSplit` with its default `ClampRule` (the
-//!   same rule as `paper_fig1`: light texels cover ≤ 0.2 % of the sphere, clamp ≥ 8× the mean
+//!   same rule as `paper_fig1`: light texels cover ≤ 1 % of the sphere, clamp ≥ 8× the mean
 //!   luminance, no split below 0.5 % of the energy), nearest-texel reconstruction; remainder
 //!   `R = L·min(1, t/Y)`, lights `S = L − R`; NEE by the split's own sampler and pdf.
 //! * Samplers: pbrt-v4's MIS-compensated density ∝ `max(Y − Ȳ, 0)` per solid angle on the full
@@ -18,7 +18,9 @@
 //!   fitted: the fixed-direction plans use it as the control of their held-out references.
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFitOptions};
-use adaptive_bmc::lights::{LatLongMap, LightSplit, Reconstruction, SplitOptions};
+use adaptive_bmc::lights::{
+    Clamp, ClampRule, LatLongMap, LightSplit, Reconstruction, SplitOptions,
+};
 use adaptive_bmc::prior::SgMixture;
 use adaptive_bmc::visibility::{KnownRadiance, PointLight};
 use glam::DVec3;
@@ -208,8 +210,18 @@ fn compensated(w: usize, h: usize, y: &[f64], omega: &[f64]) -> TexelDistributio
 }
 
 impl Lighting {
-    /// Prepares a map: sanitises texels (NaN/inf/negative → 0, counted), splits, fits.
-    pub fn new(name: &str, mut map: EnvMap) -> Result<Lighting, adaptive_bmc::Error> {
+    /// Prepares a map: sanitises texels (NaN/inf/negative → 0, counted), splits by the crate's
+    /// default `ClampRule`, fits.
+    pub fn new(name: &str, map: EnvMap) -> Result<Lighting, adaptive_bmc::Error> {
+        Self::with_rule(name, map, ClampRule::default())
+    }
+
+    /// [`Lighting::new`] with the split's clamp rule given.
+    pub fn with_rule(
+        name: &str,
+        mut map: EnvMap,
+        rule: ClampRule,
+    ) -> Result<Lighting, adaptive_bmc::Error> {
         let (w, h) = (map.width, map.height);
         let mut bad = 0usize;
         for t in map.texels.iter_mut() {
@@ -232,6 +244,7 @@ impl Lighting {
         let split = LightSplit::new(
             &ll,
             &SplitOptions {
+                clamp: Clamp::Rule(rule),
                 reconstruction: Reconstruction::Nearest,
                 ..SplitOptions::default()
             },
