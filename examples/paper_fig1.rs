@@ -367,34 +367,6 @@ fn load_average() -> String {
         .unwrap_or_else(|_| "n/a".to_owned())
 }
 
-
-// SCRATCH (perf8, not committed): callgrind client requests around the timed rows.
-#[allow(unsafe_code)]
-fn cg_req(req: u64, a1: u64) {
-    let args: [u64; 6] = [req, a1, 0, 0, 0, 0];
-    let mut _r: u64 = 0;
-    unsafe {
-        std::arch::asm!(
-            "rol rdi, 3", "rol rdi, 13", "rol rdi, 61", "rol rdi, 51", "xchg rbx, rbx",
-            inout("rdx") _r, in("rax") args.as_ptr(), out("rdi") _,
-        );
-    }
-}
-fn cg_skip(name: &str) -> bool {
-    std::env::var("CG_SKIP").map(|v| v.split(',').any(|n| n == name)).unwrap_or(false)
-}
-fn cg_span<T>(name: &str, cfg: &Config, f: impl FnOnce() -> T) -> T {
-    let on = std::env::var("CG_SPANS").map(|v| v.split(',').any(|n| n == name)).unwrap_or(false);
-    if on { cg_req(0x4354_0004, 0); cg_req(0x4354_0001, 0); }
-    let v = f();
-    if on {
-        let tag = std::ffi::CString::new(format!("{} {}+{}", name, cfg.n1, cfg.n2)).unwrap();
-        cg_req(0x4354_0003, tag.as_ptr() as u64);
-        cg_req(0x4354_0005, 0);
-    }
-    v
-}
-
 fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series>)> {
     let ctx = load_context(args, map_name)?;
     let name = ctx.name.clone();
@@ -414,7 +386,6 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             }
         }
         for &(n1, n2) in &pairs {
-            if let Ok(only) = std::env::var("CG_CONFIGS") { if !only.split(',').any(|c| c == format!("{n1}+{n2}")) { continue; } }
             if configs
                 .iter()
                 .any(|c: &Config| c.point_set == point_set && c.n1 == n1 && c.n2 == n2)
@@ -469,7 +440,6 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         ] {
             // The lobe-adapted rows sample other directions: they take the paper rows' sample
             // allocation (as the MIS rows do), so every row has the same samples per pixel.
-            if cg_skip(method.name()) { continue; }
             let allocation = method.lobe_adapted().then_some(mask.as_slice());
             // The excess rule: the constant-mean BMC rows on the split's remainder plans.
             let excess = args.excess == ExcessArg::Qmc
@@ -502,9 +472,8 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         // estimator of the remainder at the same samples per pixel.
         let ss = ctx.split_scenario(args.seed);
         for method in [Method::AbmcEnv, Method::AbmcEnvHybrid, Method::AbmcLobe] {
-            if cg_skip(match method { Method::AbmcLobe => "abmc_split", m => m.name() }) { continue; }
             let t = Instant::now();
-            let (img, _) = cg_span(method.name(), cfg, || render_with(&ss, split_plans, method, Some(&mask)));
+            let (img, _) = render_with(&ss, split_plans, method, Some(&mask));
             let name = match method {
                 Method::AbmcLobe => "abmc_split",
                 m => m.name(),
@@ -513,7 +482,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
             images.push((name, img));
         }
         let t = Instant::now();
-        let img = cg_span("mis_split", cfg, || render_mis_pbrt(&ss, &mask, lo, hi));
+        let img = render_mis_pbrt(&ss, &mask, lo, hi);
         rows.push(row(
             &ctx,
             "mis_split",
@@ -524,14 +493,13 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
         ));
         images.push(("mis_split", img));
         for (name, draw) in mis_rows {
-            if cg_skip(name) { continue; }
             let t = Instant::now();
-            let img = cg_span(name, cfg, draw);
+            let img = draw();
             rows.push(row(&ctx, name, cfg, &img, &mask, t.elapsed().as_secs_f64()));
             images.push((name, img));
         }
 
-        if std::env::var("CG_SKIP").is_err() && cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
+        if cfg.point_set == "sobol" && cfg.n1 == args.n1 && cfg.n2 == args.n2 {
             write_images(&out, &ctx, &images, &mask)?;
             // The calibrated error bars of abmc_env (examples/common/errormap.rs).
             if args.error_map || args.error_target {
@@ -553,7 +521,7 @@ fn run_map(args: &Args, map_name: &str) -> AnyResult<(Vec<ResultRow>, Vec<Series
                 }
             }
         }
-        if std::env::var("CG_SKIP").is_err() { report_per_material(&ctx, cfg, &images, &mask); }
+        report_per_material(&ctx, cfg, &images, &mask);
         if cfg.n1 == 10 {
             for r in rows.iter().rev().take(images.len()) {
                 let key = format!("{} {}", r.method, r.point_set);
@@ -755,7 +723,6 @@ fn report_light_error(
     reference: &HdrImage,
 ) {
     use common::scene::Pixel;
-    if cg_skip("light_error") { return; }
     if lights.is_empty() {
         eprintln!("{name}: light clusters: empty split");
         return;
