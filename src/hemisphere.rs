@@ -678,8 +678,12 @@ impl FastLambda {
             st,
             st2: st * st,
             // e^{−λ} − 1 rounds to −1 for λ > 38 (e^{−38} < 2^{−54}): the same value, no call.
+            // The FMA build takes the fused polynomial (within 2 ε of libm's, shared with
+            // the 4-lane route).
             em1: if lambda > 40.0 {
                 -1.0
+            } else if FMA {
+                expm1_fused(-lambda)
             } else {
                 (-lambda).exp_m1()
             },
@@ -910,11 +914,28 @@ fn tensor_portable(cell: &Cell, xl: f64, xv: f64) -> f64 {
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
 fn tensor_avx2(cell: &Cell, xl: f64, xv: f64) -> f64 {
+    use std::arch::x86_64::_mm256_loadu_pd;
+    let (tl, tv) = chebyshev_values_fma(xl, xv);
+    // SAFETY: each chunk is 4 readable f64; the loads are unaligned.
+    let tv = [0, 4, 8].map(|i| unsafe { _mm256_loadu_pd(tv[i..i + 4].as_ptr()) });
+    tensor_rows_avx2(cell, |a| tl[a], tv)
+}
+
+/// [`tensor_avx2`]'s sums from the Chebyshev values: `tl(a) = T_a(xl)` (`a < NODES`), `tv` the
+/// `T_b(xv)` four at a time (`b = 0…3, 4…7, 8…11`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+#[allow(unsafe_code)]
+fn tensor_rows_avx2(
+    cell: &Cell,
+    tl: impl Fn(usize) -> f64,
+    tv: [std::arch::x86_64::__m256d; 3],
+) -> f64 {
     use std::arch::x86_64::{
         __m256d, _mm256_castpd256_pd128, _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd,
         _mm256_mul_pd, _mm256_set1_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd,
     };
-    let (tl, tv) = chebyshev_values_fma(xl, xv);
     // Four contiguous f64 of `x` from `i` (bounds-checked).
     let load = |x: &[f64], i: usize| -> __m256d {
         let q: &[f64; 4] = x[i..i + 4].try_into().expect("4 lanes");
@@ -923,16 +944,16 @@ fn tensor_avx2(cell: &Cell, xl: f64, xv: f64) -> f64 {
     };
     // Row 0 has T_0 = 1: u = C_0· exactly, as in the portable version.
     let (mut u0, mut u1, mut u2) = (load(cell, 0), load(cell, 4), load(cell, 8));
-    for (a, &ta) in tl.iter().enumerate().skip(1) {
-        let t = _mm256_set1_pd(ta);
+    for a in 1..NODES {
+        let t = _mm256_set1_pd(tl(a));
         u0 = _mm256_fmadd_pd(t, load(cell, a * NODES), u0);
         u1 = _mm256_fmadd_pd(t, load(cell, a * NODES + 4), u1);
         u2 = _mm256_fmadd_pd(t, load(cell, a * NODES + 8), u2);
     }
     // Lane k = Σ_j u_{4j+k} T_{4j+k}(xv), the portable version's acc[k].
-    let mut acc = _mm256_mul_pd(u0, load(&tv, 0));
-    acc = _mm256_fmadd_pd(u1, load(&tv, 4), acc);
-    acc = _mm256_fmadd_pd(u2, load(&tv, 8), acc);
+    let mut acc = _mm256_mul_pd(u0, tv[0]);
+    acc = _mm256_fmadd_pd(u1, tv[1], acc);
+    acc = _mm256_fmadd_pd(u2, tv[2], acc);
     let s = _mm_add_pd(_mm256_castpd256_pd128(acc), _mm256_extractf128_pd::<1>(acc));
     _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
 }
@@ -1203,22 +1224,26 @@ fn accumulate_sg_term_avx2(
     }
 }
 
-/// `Σ_j (r_j, g_j, b_j) · e^{t_j}`, `t_j = λ_j (w·a_j − 1)`, over the lobes `j` of the flat
-/// arrays (axis components `ax, ay, az`, sharpness `lam`, colour `r, g, b`, all of one length)
-/// whose `t_j > −cutoff`; with AVX2/FMA four lobes at a time in 4-lane registers (`exp` within
-/// 2 ulp of libm's; the last 1–3 lobes by masked loads as one more group; four partial sums
-/// added at the end), the CPU dispatch once per call.
-pub(crate) fn sg_rgb_sum(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
+/// `Σ_j (r_j, g_j, b_j) · e^{t_j}`, `t_j = λ_j (w·a_j − 1)`, at each unit direction `w` of
+/// `ws` into the same place of `out`, over the lobes `j` of the flat arrays (axis components
+/// `ax, ay, az`, sharpness `lam`, colour `r, g, b`, all of one length) whose `t_j > −cutoff`;
+/// with AVX2/FMA four lobes at a time in 4-lane registers (`exp` within 2 ulp of libm's; the
+/// last 1–3 lobes by masked loads as one more group; four partial sums added at the end), the
+/// CPU dispatch and the arrays' setup once per call for all the directions.
+pub(crate) fn sg_rgb_sums(lanes: [&[f64]; 7], ws: &[DVec3], cutoff: f64, out: &mut [DVec3]) {
+    assert_eq!(ws.len(), out.len(), "sg_rgb_sums: one output per direction");
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA.
         #[allow(unsafe_code)]
-        return unsafe { sg_rgb_sum_avx2(lanes, w, cutoff) };
+        return unsafe { sg_rgb_sums_avx2(lanes, ws, cutoff, out) };
     }
-    sg_rgb_sum_scalar(lanes, w, cutoff)
+    for (o, &w) in out.iter_mut().zip(ws) {
+        *o = sg_rgb_sum_scalar(lanes, w, cutoff);
+    }
 }
 
-/// [`sg_rgb_sum`] one lobe at a time.
+/// [`sg_rgb_sums`] at one direction, one lobe at a time.
 #[inline(always)]
 fn sg_rgb_sum_scalar(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
     let [ax, ay, az, lam, r, g, b] = lanes;
@@ -1232,11 +1257,11 @@ fn sg_rgb_sum_scalar(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
     v
 }
 
-/// [`sg_rgb_sum`] compiled for AVX2 and FMA (callable only where the CPU has them).
+/// [`sg_rgb_sums`] compiled for AVX2 and FMA (callable only where the CPU has them).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
-fn sg_rgb_sum_avx2(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
+fn sg_rgb_sums_avx2(lanes: [&[f64]; 7], ws: &[DVec3], cutoff: f64, out: &mut [DVec3]) {
     use std::arch::x86_64::{
         __m256d, __m256i, _mm256_and_pd, _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_fmadd_pd,
         _mm256_loadu_pd, _mm256_loadu_si256, _mm256_maskload_pd, _mm256_max_pd, _mm256_movemask_pd,
@@ -1247,95 +1272,97 @@ fn sg_rgb_sum_avx2(lanes: [&[f64]; 7], w: DVec3, cutoff: f64) -> DVec3 {
     let n = ax.len();
     assert!(
         lanes.iter().all(|l| l.len() == n),
-        "sg_rgb_sum: arrays of different lengths"
+        "sg_rgb_sums: arrays of different lengths"
     );
     let k = _mm256_set1_pd;
-    let (wx, wy, wz) = (k(w.x), k(w.y), k(w.z));
     let (one, low, neg_cut) = (k(1.0), k(-708.0), k(-cutoff));
-    let (mut sr, mut sg, mut sb) = (
-        _mm256_setzero_pd(),
-        _mm256_setzero_pd(),
-        _mm256_setzero_pd(),
-    );
-    // One group of four lobes (`v`: axis x, y, z, sharpness, colour r, g, b); only the lanes
-    // set in `lane_mask` count.
-    let mut group = |v: [__m256d; 7], lane_mask: __m256d| {
-        let [x, y, z, l, cr, cg, cb] = v;
-        let dot = _mm256_fmadd_pd(wz, z, _mm256_fmadd_pd(wy, y, _mm256_mul_pd(wx, x)));
-        let t = _mm256_mul_pd(l, _mm256_sub_pd(dot, one));
-        let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(t, neg_cut), lane_mask);
-        if _mm256_movemask_pd(keep) != 0 {
-            // The clamp keeps `exp_v` in range: a kept lane below −708 (cutoff > 708) adds
-            // e^{−708} ≈ 3e-308 of its colour instead of less.
-            let e = _mm256_and_pd(exp_v(_mm256_max_pd(t, low)), keep);
-            sr = _mm256_fmadd_pd(cr, e, sr);
-            sg = _mm256_fmadd_pd(cg, e, sg);
-            sb = _mm256_fmadd_pd(cb, e, sb);
-        }
-    };
-    // Full groups: the seven arrays zipped in chunks of four (no bounds check per load).
     let load = |x: &[f64]| -> __m256d {
         debug_assert_eq!(x.len(), 4);
         // SAFETY: `x` is a `chunks_exact(4)` chunk, 4 readable f64; the load is unaligned.
         unsafe { _mm256_loadu_pd(x.as_ptr()) }
     };
     let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-    for ((((((x, y), z), l), cr), cg), cb) in ax
-        .chunks_exact(4)
-        .zip(ay.chunks_exact(4))
-        .zip(az.chunks_exact(4))
-        .zip(lam.chunks_exact(4))
-        .zip(r.chunks_exact(4))
-        .zip(g.chunks_exact(4))
-        .zip(b.chunks_exact(4))
-    {
-        group(
-            [
-                load(x),
-                load(y),
-                load(z),
-                load(l),
-                load(cr),
-                load(cg),
-                load(cb),
-            ],
-            all,
-        );
-    }
     // The last 1–3 lobes as one more group: masked loads (the other lanes read as 0 and are
     // left out by the lane mask).
     let n4 = n / 4 * 4;
     let rest = n - n4;
-    if rest > 0 {
-        const MASKS: [[i64; 4]; 4] = [[0; 4], [-1, 0, 0, 0], [-1, -1, 0, 0], [-1, -1, -1, 0]];
-        // SAFETY: `MASKS[rest]` is 4 readable i64 (32 bytes); the load is unaligned.
-        let m: __m256i = unsafe { _mm256_loadu_si256(MASKS[rest].as_ptr().cast()) };
-        let tail = |x: &[f64]| -> __m256d {
-            // SAFETY: lanes `0..rest` of the mask are set, and `x[n4..]` has exactly `rest`
-            // readable f64 (`x.len() == n`, asserted above); a masked load does not read the
-            // other lanes (they are 0).
-            unsafe { _mm256_maskload_pd(x[n4..].as_ptr(), m) }
-        };
-        group(
-            [
-                tail(ax),
-                tail(ay),
-                tail(az),
-                tail(lam),
-                tail(r),
-                tail(g),
-                tail(b),
-            ],
-            _mm256_castsi256_pd(m),
-        );
-    }
+    const MASKS: [[i64; 4]; 4] = [[0; 4], [-1, 0, 0, 0], [-1, -1, 0, 0], [-1, -1, -1, 0]];
+    // SAFETY: `MASKS[rest]` is 4 readable i64 (32 bytes); the load is unaligned.
+    let m: __m256i = unsafe { _mm256_loadu_si256(MASKS[rest].as_ptr().cast()) };
+    let tail = |x: &[f64]| -> __m256d {
+        // SAFETY: lanes `0..rest` of the mask are set, and `x[n4..]` has exactly `rest`
+        // readable f64 (`x.len() == n`, asserted above); a masked load does not read the
+        // other lanes (they are 0).
+        unsafe { _mm256_maskload_pd(x[n4..].as_ptr(), m) }
+    };
     let sum = |v: __m256d| {
         let mut q = [0.0; 4];
         // SAFETY: `q` is 4 writable f64; the store is unaligned.
         unsafe { _mm256_storeu_pd(q.as_mut_ptr(), v) };
         (q[0] + q[1]) + (q[2] + q[3])
     };
-    DVec3::new(sum(sr), sum(sg), sum(sb))
+    for (o, w) in out.iter_mut().zip(ws) {
+        let (wx, wy, wz) = (k(w.x), k(w.y), k(w.z));
+        let (mut sr, mut sg, mut sb) = (
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+        );
+        // One group of four lobes (`v`: axis x, y, z, sharpness, colour r, g, b); only the
+        // lanes set in `lane_mask` count.
+        let mut group = |v: [__m256d; 7], lane_mask: __m256d| {
+            let [x, y, z, l, cr, cg, cb] = v;
+            let dot = _mm256_fmadd_pd(wz, z, _mm256_fmadd_pd(wy, y, _mm256_mul_pd(wx, x)));
+            let t = _mm256_mul_pd(l, _mm256_sub_pd(dot, one));
+            let keep = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(t, neg_cut), lane_mask);
+            if _mm256_movemask_pd(keep) != 0 {
+                // The clamp keeps `exp_v` in range: a kept lane below −708 (cutoff > 708)
+                // adds e^{−708} ≈ 3e-308 of its colour instead of less.
+                let e = _mm256_and_pd(exp_v(_mm256_max_pd(t, low)), keep);
+                sr = _mm256_fmadd_pd(cr, e, sr);
+                sg = _mm256_fmadd_pd(cg, e, sg);
+                sb = _mm256_fmadd_pd(cb, e, sb);
+            }
+        };
+        // Full groups: the seven arrays zipped in chunks of four (no bounds check per load).
+        for ((((((x, y), z), l), cr), cg), cb) in ax
+            .chunks_exact(4)
+            .zip(ay.chunks_exact(4))
+            .zip(az.chunks_exact(4))
+            .zip(lam.chunks_exact(4))
+            .zip(r.chunks_exact(4))
+            .zip(g.chunks_exact(4))
+            .zip(b.chunks_exact(4))
+        {
+            group(
+                [
+                    load(x),
+                    load(y),
+                    load(z),
+                    load(l),
+                    load(cr),
+                    load(cg),
+                    load(cb),
+                ],
+                all,
+            );
+        }
+        if rest > 0 {
+            group(
+                [
+                    tail(ax),
+                    tail(ay),
+                    tail(az),
+                    tail(lam),
+                    tail(r),
+                    tail(g),
+                    tail(b),
+                ],
+                _mm256_castsi256_pd(m),
+            );
+        }
+        *o = DVec3::new(sum(sr), sum(sg), sum(sb));
+    }
 }
 
 /// [`SectionProducts::at`] for four directions in 4-lane registers, the same operations in the
@@ -1390,6 +1417,71 @@ fn products_x4(p: &SectionProducts, x: &[DVec3]) -> ([f64; 4], [f64; 4], [f64; 4
     )
 }
 
+/// fdlibm's split of ln 2 for the exponential's argument reduction: `LN2_HI` has 32 significant
+/// bits (`n · LN2_HI` is exact for the `n` in use).
+const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+/// The rest of ln 2 after [`LN2_HI`].
+const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+
+/// `1/j!` for `j = 0…13` (the factorials are exact in f64): the exponential's Taylor series.
+const INV_FACT: [f64; 14] = {
+    let mut t = [1.0; 14];
+    let mut f = 1.0;
+    let mut j = 1;
+    while j < 14 {
+        f *= j as f64;
+        t[j] = 1.0 / f;
+        j += 1;
+    }
+    t
+};
+
+/// `e^x − 1` for `−40 ≤ x ≤ 0` with fused steps (the AVX2/FMA build of the fast route): `x =
+/// n ln 2 + r` as in [`exp_v`], `e^r − 1 = r · Σ_{j=1}^{13} r^{j−1}/j!` in fused Horner steps,
+/// then `2^n (e^r − 1) + (2^n − 1)` in one fused step (`2^n − 1` is exact). Within 2 ε
+/// relative of libm's `expm1` on that range (unit test; measured 1.70 ε); [`expm1_v`] is the same steps in 4-lane registers
+/// (the same values bit for bit).
+#[inline(always)]
+fn expm1_fused(x: f64) -> f64 {
+    let n = (x * std::f64::consts::LOG2_E).round_ties_even();
+    let r = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, x));
+    let mut p = INV_FACT[13];
+    for &cj in INV_FACT[1..13].iter().rev() {
+        p = p.mul_add(r, cj);
+    }
+    // 2^n from the bits (n ≥ −58 for x ≥ −40).
+    let scale = f64::from_bits(((n as i64 + 1023) as u64) << 52);
+    scale.mul_add(r * p, scale - 1.0)
+}
+
+/// [`expm1_fused`] for four `x` in 4-lane registers, the same steps (so the same values bit for
+/// bit); valid only for lanes with `−40 ≤ x ≤ 0`, other lanes give meaningless values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn expm1_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::{
+        _mm256_add_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd,
+        _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_slli_epi64, _mm256_sub_pd,
+        _MM_FROUND_NO_EXC, _MM_FROUND_TO_NEAREST_INT,
+    };
+    let k = _mm256_set1_pd;
+    let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
+        xv,
+        k(std::f64::consts::LOG2_E),
+    ));
+    let r = _mm256_fnmadd_pd(n, k(LN2_LO), _mm256_fnmadd_pd(n, k(LN2_HI), xv));
+    let mut p = k(INV_FACT[13]);
+    for &cj in INV_FACT[1..13].iter().rev() {
+        p = _mm256_fmadd_pd(p, r, k(cj));
+    }
+    let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_castpd_si256(_mm256_add_pd(
+        n,
+        k(4_503_599_627_370_496.0 + 1023.0),
+    ))));
+    _mm256_fmadd_pd(scale, _mm256_mul_pd(r, p), _mm256_sub_pd(scale, k(1.0)))
+}
+
 /// `e^x` for four `x`, within 2 ulp of libm's `exp` for `|x| ≤ 708` (unit test): `x = n ln 2 + r`,
 /// `|r| ≤ ½ ln 2` (Cody–Waite, two-part `ln 2`), `e^r` by its Taylor series to `r¹³` (truncation
 /// < 1e-17 relative) in fused Horner steps, times `2^n` built from the bits. Other lanes (NaN,
@@ -1433,27 +1525,12 @@ fn exp_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
         _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_slli_epi64, _MM_FROUND_NO_EXC,
         _MM_FROUND_TO_NEAREST_INT,
     };
-    // fdlibm's split of ln 2: LN2_HI has 32 significant bits (n · LN2_HI is exact).
-    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
-    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
     let k = _mm256_set1_pd;
     let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
         xv,
         k(std::f64::consts::LOG2_E),
     ));
     let r = _mm256_fnmadd_pd(n, k(LN2_LO), _mm256_fnmadd_pd(n, k(LN2_HI), xv));
-    // 1/j! for j = 0…13 (the factorials are exact in f64).
-    const INV_FACT: [f64; 14] = {
-        let mut t = [1.0; 14];
-        let mut f = 1.0;
-        let mut j = 1;
-        while j < 14 {
-            f *= j as f64;
-            t[j] = 1.0 / f;
-            j += 1;
-        }
-        t
-    };
     let mut p = k(INV_FACT[13]);
     for &cj in INV_FACT[..13].iter().rev() {
         p = _mm256_fmadd_pd(p, r, k(cj));
@@ -1469,9 +1546,10 @@ fn exp_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
 /// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): every
 /// table lane (`10^{−3} ≤ λ < 10^8`) and every lobe clear of the horizon is computed in 4-lane
 /// registers with the scalar route's operations in its order, up to the cell index (for a table
-/// lane with λ ≤ 40, `e^{−λ} − 1` is libm's `expm1`, one scalar call per such lane, as in the
-/// scalar route; `1/E(sT)` for `sT < 6` in the registers); each table lane then sums its own
-/// cell ([`tensor_avx2`]); any other lane (NaN, outside the table) calls `fast_impl::<true>`.
+/// lane with λ ≤ 40, `e^{−λ} − 1` by [`expm1_v`], the scalar route's [`expm1_fused`];
+/// `1/E(sT)` for `sT < 6`; the Chebyshev values of both cell coordinates); each table lane then
+/// sums its own cell ([`tensor_rows_avx2`]); any other lane (NaN, outside the table) calls
+/// `fast_impl::<true>`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
@@ -1479,10 +1557,11 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
     use std::arch::x86_64::{
         __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_andnot_pd, _mm256_blendv_pd,
         _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_cvtepi32_pd,
-        _mm256_cvttpd_epi32, _mm256_div_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_max_pd,
-        _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_or_si256,
-        _mm256_set1_epi64x, _mm256_set1_pd, _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_srli_epi64,
-        _mm256_storeu_pd, _mm256_sub_pd, _mm256_xor_pd, _mm_min_epi32, _mm_set1_epi32,
+        _mm256_cvttpd_epi32, _mm256_div_pd, _mm256_fmadd_pd, _mm256_fmsub_pd, _mm256_loadu_pd,
+        _mm256_max_pd, _mm256_min_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd,
+        _mm256_or_si256, _mm256_permute2f128_pd, _mm256_set1_epi64x, _mm256_set1_pd,
+        _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_srli_epi64, _mm256_storeu_pd, _mm256_sub_pd,
+        _mm256_unpackhi_pd, _mm256_unpacklo_pd, _mm256_xor_pd, _mm_min_epi32, _mm_set1_epi32,
         _mm_storeu_si128, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LE_OQ, _CMP_LT_OQ, _CMP_ORD_Q,
     };
     let load = |x: &[f64]| -> __m256d {
@@ -1613,22 +1692,13 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
         let erf_abs = _mm256_blendv_pd(one, erf_abs, _mm256_cmp_pd::<_CMP_LT_OQ>(p8, k(1e150)));
         _mm256_or_pd(erf_abs, _mm256_and_pd(sign, x))
     };
-    // FastLambda::new_with::<true>: `e^{−λ} − 1` (libm's `expm1` on the table lanes with
-    // λ ≤ 40, −1 above) and `1/E(sT)` (1 for `sT ≥ 6`).
-    let small = _mm256_movemask_pd(_mm256_and_pd(
-        table,
-        _mm256_cmp_pd::<_CMP_LE_OQ>(lam, k(40.0)),
-    ));
-    let em1 = if small == 0 {
+    // FastLambda::new_with::<true>: `e^{−λ} − 1` ([`expm1_v`] on the table lanes with λ ≤ 40,
+    // −1 above) and `1/E(sT)` (1 for `sT ≥ 6`).
+    let small = _mm256_and_pd(table, _mm256_cmp_pd::<_CMP_LE_OQ>(lam, k(40.0)));
+    let em1 = if _mm256_movemask_pd(small) == 0 {
         k(-1.0)
     } else {
-        let mut e = [-1.0; 4];
-        for (lane, e) in e.iter_mut().enumerate() {
-            if small >> lane & 1 == 1 {
-                *e = (-lambda[lane]).exp_m1();
-            }
-        }
-        load(&e)
+        _mm256_blendv_pd(k(-1.0), expm1_v(_mm256_xor_pd(lam, sign)), small)
     };
     let unsaturated = _mm256_cmp_pd::<_CMP_LT_OQ>(st, k(ERF_SATURATED));
     let inv = if _mm256_movemask_pd(_mm256_and_pd(table, unsaturated)) == 0 {
@@ -1681,14 +1751,39 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
     let fv = _mm256_mul_pd(_mm256_add_pd(v, one), k(0.5 * V_CELLS as f64));
     let il = _mm_min_epi32(_mm256_cvttpd_epi32(fl), _mm_set1_epi32(L_CELLS as i32 - 1));
     let iv = _mm_min_epi32(_mm256_cvttpd_epi32(fv), _mm_set1_epi32(V_CELLS as i32 - 1));
-    let xl = store(_mm256_sub_pd(
+    let xl = _mm256_sub_pd(
         _mm256_mul_pd(k(2.0), _mm256_sub_pd(fl, _mm256_cvtepi32_pd(il))),
         one,
-    ));
-    let xv = store(_mm256_sub_pd(
+    );
+    let xv = _mm256_sub_pd(
         _mm256_mul_pd(k(2.0), _mm256_sub_pd(fv, _mm256_cvtepi32_pd(iv))),
         one,
-    ));
+    );
+    // `chebyshev_values_fma` of the four lanes at once (the same fused steps, so the same
+    // values): `T_a(xl)` per lane from memory, `T_b(xv)` transposed into each lane's three
+    // registers.
+    let chebyshev = |x: __m256d| {
+        let mut t = [one; NODES];
+        t[1] = x;
+        let x2 = _mm256_mul_pd(k(2.0), x);
+        for j in 2..NODES {
+            t[j] = _mm256_fmsub_pd(x2, t[j - 1], t[j - 2]);
+        }
+        t
+    };
+    let tl = chebyshev(xl).map(store);
+    let tvs = chebyshev(xv);
+    let mut tv = [[zero; 3]; 4];
+    for (q, b) in tvs.chunks_exact(4).enumerate() {
+        let lo = _mm256_unpacklo_pd(b[0], b[1]);
+        let hi = _mm256_unpackhi_pd(b[0], b[1]);
+        let lo2 = _mm256_unpacklo_pd(b[2], b[3]);
+        let hi2 = _mm256_unpackhi_pd(b[2], b[3]);
+        tv[0][q] = _mm256_permute2f128_pd::<0x20>(lo, lo2);
+        tv[1][q] = _mm256_permute2f128_pd::<0x20>(hi, hi2);
+        tv[2][q] = _mm256_permute2f128_pd::<0x31>(lo, lo2);
+        tv[3][q] = _mm256_permute2f128_pd::<0x31>(hi, hi2);
+    }
     let (mut ils, mut ivs) = ([0i32; 4], [0i32; 4]);
     // SAFETY: each array is 4 writable i32 (16 bytes); the stores are unaligned.
     unsafe {
@@ -1704,7 +1799,7 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
             *r = fast_impl::<true>(lambda[lane], cs[lane], cosine);
         } else if free >> lane & 1 == 0 {
             let cell = tab.cell(ils[lane] as usize, ivs[lane] as usize);
-            *r = tensor_avx2(cell, xl[lane], xv[lane]);
+            *r = tensor_rows_avx2(cell, |a| tl[a][lane], tv[lane]);
         }
     }
     // pole · clamp(base + residual, 0, 1) on the table lanes, the closed form on the free ones.
@@ -1859,6 +1954,57 @@ mod tests {
         }
         assert!(worst <= 2.0, "{worst} ulp");
         eprintln!("exp_x4 vs libm exp: worst {worst:.2} ulp");
+    }
+
+    /// `expm1_fused` is within 2 ε relative of libm's `expm1` (measured: 1.70 ε, at
+    /// `x ≈ −ln 2 / 2`) on the fast route's range `−40 ≤ x ≤ −10^{−3}` (and on to 0), and `expm1_v`
+    /// equals it bit for bit.
+    #[test]
+    fn expm1_fused_matches_libm() {
+        use super::expm1_fused;
+        // Log-uniform in λ = −x from 1e-6 to 40, every argument-reduction interval's edges
+        // (x = (n ± ½) ln 2) and the ends.
+        let mut xs: Vec<f64> = (0..400_000)
+            .map(|i| -(10f64.powf(-6.0 + 7.602_059_991 * f64::from(i) / 400_000.0)).min(40.0))
+            .collect();
+        for n in 0..58 {
+            let edge = -(f64::from(n) + 0.5) * std::f64::consts::LN_2;
+            xs.extend([edge, edge.next_up(), edge.next_down()].map(|x| x.max(-40.0)));
+        }
+        xs.extend([-40.0, -38.0, -1e-3, -0.0, 0.0, -1e-300]);
+        while !xs.len().is_multiple_of(4) {
+            xs.push(-1.0);
+        }
+        let (mut worst, mut at): (f64, f64) = (0.0, 0.0);
+        for &x in &xs {
+            let want = x.exp_m1();
+            let got = expm1_fused(x);
+            if want == 0.0 {
+                assert_eq!(got, want, "expm1({x})");
+            } else {
+                let err = (got - want).abs() / (want.abs() * f64::EPSILON);
+                if err > worst {
+                    (worst, at) = (err, x);
+                }
+            }
+        }
+        eprintln!("expm1_fused vs libm expm1: worst {worst:.2} eps relative at x = {at}");
+        assert!(worst <= 2.0, "{worst} eps at {at}");
+        #[cfg(target_arch = "x86_64")]
+        if super::has_avx2_fma() {
+            use std::arch::x86_64::{_mm256_loadu_pd, _mm256_storeu_pd};
+            for q in xs.chunks_exact(4) {
+                let mut e = [0.0; 4];
+                #[allow(unsafe_code)]
+                // SAFETY: the CPU has AVX2 and FMA (checked above); `q` and `e` are 4 f64.
+                unsafe {
+                    _mm256_storeu_pd(e.as_mut_ptr(), super::expm1_v(_mm256_loadu_pd(q.as_ptr())));
+                }
+                for (&x, &e) in q.iter().zip(&e) {
+                    assert_eq!(e.to_bits(), expm1_fused(x).to_bits(), "expm1_v({x})");
+                }
+            }
+        }
     }
 
     /// The 4-lane fast route equals the scalar AVX2/FMA one bit for bit (NaN for NaN), on every

@@ -539,8 +539,34 @@ impl MixtureLanes {
     /// direct sum to rounding.
     #[must_use]
     pub fn value(&self, w: DVec3, cutoff: f64) -> DVec3 {
+        let mut v = [DVec3::ZERO];
+        self.values(&[w], cutoff, &mut v);
+        v[0]
+    }
+
+    /// [`value`](Self::value) at each unit direction of `ws`, into the same place of `out`
+    /// (the same values bit for bit; the CPU dispatch and the arrays' setup once for all the
+    /// directions).
+    ///
+    /// # Panics
+    ///
+    /// If `out.len() != ws.len()`.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::sg::MixtureLanes;
+    /// use glam::DVec3;
+    /// let mut lanes = MixtureLanes::default();
+    /// lanes.push(DVec3::Z, 2.0, DVec3::ONE);
+    /// lanes.push(DVec3::X, 10.0, DVec3::X);
+    /// let ws = [DVec3::Z, DVec3::new(0.6, 0.0, 0.8)];
+    /// let mut out = [DVec3::ZERO; 2];
+    /// lanes.values(&ws, 40.0, &mut out);
+    /// assert_eq!(out, [lanes.value(ws[0], 40.0), lanes.value(ws[1], 40.0)]);
+    /// ```
+    pub fn values(&self, ws: &[DVec3], cutoff: f64, out: &mut [DVec3]) {
         let [a, b, c, d, e, f, g] = &self.lanes;
-        hemisphere::sg_rgb_sum([a, b, c, d, e, f, g], w, cutoff)
+        hemisphere::sg_rgb_sums([a, b, c, d, e, f, g], ws, cutoff, out);
     }
 }
 

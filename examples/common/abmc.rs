@@ -646,12 +646,7 @@ pub fn render_with(
             let integral = lobes.prepare(&frame, &m, active, prepare);
             lobes.reaching(active, world, reach);
             lobes.gather(reach, gathered);
-            residual.extend(
-                values
-                    .iter()
-                    .zip(world.iter())
-                    .map(|(v, &wd)| *v - MixtureLobes::value_of(gathered, wd)),
-            );
+            MixtureLobes::residuals(gathered, values, world, residual);
             (integral, Some(m))
         } else {
             (DVec3::ZERO, None)

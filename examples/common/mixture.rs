@@ -95,16 +95,22 @@ impl MixtureLobes {
             .fold(DVec3::ZERO, |total, (&j, &h)| total + self.color[j] * h)
     }
 
-    /// Gathers the lobes `reach` (indices) into `out`, for [`value_of`](Self::value_of).
+    /// Gathers the lobes `reach` (indices) into `out`, for [`residuals`](Self::residuals).
     pub fn gather(&self, reach: &[usize], out: &mut MixtureLanes) {
         out.gather(&self.lanes, reach);
     }
 
-    /// The mixture's value at unit world direction `w` from the gathered lobes: the same terms
-    /// as [`value`](Self::value) of those lobes, by the library's [`MixtureLanes::value`]
-    /// (4 lobes at a time; equal to rounding).
-    pub fn value_of(g: &MixtureLanes, w: DVec3) -> DVec3 {
-        g.value(w, CUTOFF)
+    /// The residuals `values[i] − mixture(dirs[i])` at the unit world directions `dirs` from
+    /// the gathered lobes `g`, into `out` (cleared first): the same terms as
+    /// [`value`](Self::value) of those lobes, by the library's [`MixtureLanes::values`] (4 lobes
+    /// at a time, all the directions in one call; equal to rounding).
+    pub fn residuals(g: &MixtureLanes, values: &[DVec3], dirs: &[DVec3], out: &mut Vec<DVec3>) {
+        out.clear();
+        out.resize(dirs.len(), DVec3::ZERO);
+        g.values(dirs, CUTOFF, out);
+        for (o, v) in out.iter_mut().zip(values) {
+            *o = *v - *o;
+        }
     }
 
     /// The lobes of `active` that reach at least one of the unit world directions `dirs` above
