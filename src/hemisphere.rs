@@ -1182,7 +1182,11 @@ pub(crate) fn accumulate_sg_term(
 }
 
 /// [`accumulate_sg_term`] on the fast route compiled for AVX2 and FMA (callable only where the
-/// CPU has them).
+/// CPU has them): a lobe whose product amplitude underflows (`arg < `[`EXP_UNDERFLOW`], so
+/// `e^{arg}` is exactly 0 and the lobe adds exactly nothing) is left out, and the others go four
+/// at a time through [`exp_x4`] and [`fast_x4`] (each lane computed on its own, so the grouping
+/// does not change a lane's value; the last 1–3 lobes padded with the constant lobe, `λ = 0`,
+/// whose route returns at once, their results dropped).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn accumulate_sg_term_avx2(
@@ -1192,35 +1196,33 @@ fn accumulate_sg_term_avx2(
     sharpness: &[f64],
     out: &mut [f64],
 ) {
-    let n4 = out.len() / 4 * 4;
-    let (out4, rest) = out.split_at_mut(n4);
-    for ((o, a), l) in out4
-        .chunks_exact_mut(4)
-        .zip(axes.chunks_exact(4))
-        .zip(sharpness.chunks_exact(4))
-    {
-        let (mut lam, mut cs, mut arg) = ([0.0; 4], [0.0; 4], [0.0; 4]);
-        for i in 0..4 {
-            (lam[i], cs[i], arg[i]) = sg_term_product(a[i], l[i], b, lt);
+    let (mut idx, mut fill) = ([0usize; 4], 0);
+    let (mut lam, mut cs, mut arg) = ([0.0; 4], [1.0; 4], [0.0; 4]);
+    let mut flush = |idx: &[usize], lam: &[f64; 4], cs: &[f64; 4], arg: &[f64; 4]| {
+        let e = exp_x4(arg);
+        let v = fast_x4(cosine, lam, cs);
+        for ((&j, e), v) in idx.iter().zip(e).zip(v) {
+            out[j] += (mu * e) * v;
         }
-        let e = exp_x4(&arg);
-        let v = fast_x4(cosine, &lam, &cs);
-        for ((o, e), v) in o.iter_mut().zip(e).zip(v) {
-            *o += (mu * e) * v;
+    };
+    for (j, (&a, &lj)) in axes.iter().zip(sharpness).enumerate() {
+        let (l, c, g) = sg_term_product(a, lj, b, lt);
+        // (A NaN exponent is kept.)
+        if g < EXP_UNDERFLOW {
+            continue;
+        }
+        (idx[fill], lam[fill], cs[fill], arg[fill]) = (j, l, c, g);
+        fill += 1;
+        if fill == 4 {
+            flush(&idx, &lam, &cs, &arg);
+            fill = 0;
         }
     }
-    if !rest.is_empty() {
-        // The last 1–3 lobes as one more group of four, the other lanes the constant lobe
-        // (λ = 0, whose route returns at once); their results are dropped.
-        let (mut lam, mut cs, mut arg) = ([0.0; 4], [1.0; 4], [0.0; 4]);
-        for (i, (&a, &lj)) in axes[n4..].iter().zip(&sharpness[n4..]).enumerate() {
-            (lam[i], cs[i], arg[i]) = sg_term_product(a, lj, b, lt);
+    if fill > 0 {
+        for i in fill..4 {
+            (lam[i], cs[i], arg[i]) = (0.0, 1.0, 0.0);
         }
-        let e = exp_x4(&arg);
-        let v = fast_x4(cosine, &lam, &cs);
-        for ((o, e), v) in rest.iter_mut().zip(e).zip(v) {
-            *o += (mu * e) * v;
-        }
+        flush(&idx[..fill], &lam, &cs, &arg);
     }
 }
 
@@ -1485,7 +1487,8 @@ fn expm1_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
 /// `e^x` for four `x`, within 2 ulp of libm's `exp` for `|x| ≤ 708` (unit test): `x = n ln 2 + r`,
 /// `|r| ≤ ½ ln 2` (Cody–Waite, two-part `ln 2`), `e^r` by its Taylor series to `r¹³` (truncation
 /// < 1e-17 relative) in fused Horner steps, times `2^n` built from the bits. Other lanes (NaN,
-/// `|x| > 708`: overflow, subnormal results and underflow) take libm's `exp`.
+/// `|x| > 708`: overflow, subnormal results and underflow) take libm's `exp`, except that a lane
+/// below [`EXP_UNDERFLOW`] is 0 at once (libm's value).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
@@ -1507,12 +1510,16 @@ fn exp_x4(x: &[f64]) -> [f64; 4] {
     if ok != 0b1111 {
         for (lane, (e, &x)) in e.iter_mut().zip(q).enumerate() {
             if ok >> lane & 1 == 0 {
-                *e = x.exp();
+                *e = if x < EXP_UNDERFLOW { 0.0 } else { x.exp() };
             }
         }
     }
     e
 }
+
+/// An argument below which libm's `exp` returns exactly 0 (`e^{−746} < 2^{−1075}`, half the
+/// smallest subnormal).
+const EXP_UNDERFLOW: f64 = -746.0;
 
 /// The 4-lane body of [`exp_x4`] on a register, valid (within 2 ulp of libm's `exp`) only for
 /// lanes with `|x| ≤ 708`; other lanes give meaningless values.
