@@ -1519,6 +1519,7 @@ fn exp_x4(x: &[f64]) -> [f64; 4] {
 
 /// An argument below which libm's `exp` returns exactly 0 (`e^{−746} < 2^{−1075}`, half the
 /// smallest subnormal).
+#[cfg(target_arch = "x86_64")]
 const EXP_UNDERFLOW: f64 = -746.0;
 
 /// The 4-lane body of [`exp_x4`] on a register, valid (within 2 ulp of libm's `exp`) only for
@@ -2012,6 +2013,66 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The 4-lane `accumulate_sg_term` (lobes whose product amplitude underflows left out, the
+    /// others regrouped four at a time) equals, bit for bit, every lobe's term computed alone
+    /// (one lane of `exp_x4` and `fast_x4`) and added for every lobe, on sharp and broad lobes
+    /// against constant, broad and sharp terms, for every tail length.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn accumulate_sg_term_equals_lobe_by_lobe_terms() {
+        use super::{accumulate_sg_term, exp_x4, fast_x4, has_avx2_fma, sg_term_product, Route};
+        use glam::DVec3;
+        if !has_avx2_fma() {
+            return;
+        }
+        let mut next = uniform_stream(0x1234_5678_9abc_def1);
+        let mut draws = move || {
+            let v = DVec3::new(next(), next(), next()).normalize_or(DVec3::Z);
+            let s =
+                [0.0, 2e-3, 0.7, 5.0, 40.0, 300.0, 3000.0, 2e4][(next().abs() * 8.0) as usize % 8];
+            (v, s)
+        };
+        let (mut left_out, mut kept) = (0, 0);
+        for n in 0..30 {
+            let lobes: Vec<(DVec3, f64)> = (0..n).map(|_| draws()).collect();
+            let axes: Vec<DVec3> = lobes.iter().map(|l| l.0).collect();
+            let sharpness: Vec<f64> = lobes.iter().map(|l| l.1).collect();
+            for (lt, mu) in [(0.0, 0.7), (20.0, 1.3), (1000.0, -0.4), (1e4, 2.0)] {
+                let (b, _) = draws();
+                for cosine in [false, true] {
+                    let mut out = vec![0.25; n];
+                    accumulate_sg_term(
+                        cosine,
+                        Route::Fast,
+                        (b, lt, mu),
+                        &axes,
+                        &sharpness,
+                        &mut out,
+                    );
+                    for j in 0..n {
+                        let (l, c, g) = sg_term_product(axes[j], sharpness[j], b, lt);
+                        #[allow(unsafe_code)]
+                        // SAFETY: the CPU has AVX2 and FMA (checked above).
+                        let (e, v) = unsafe {
+                            (
+                                exp_x4(&[g, 0.0, 0.0, 0.0])[0],
+                                fast_x4(cosine, &[l, 0.0, 0.0, 0.0], &[c, 1.0, 1.0, 1.0])[0],
+                            )
+                        };
+                        let want = 0.25 + (mu * e) * v;
+                        assert_eq!(out[j].to_bits(), want.to_bits(), "λ {l} c {c} arg {g}");
+                        if g < super::EXP_UNDERFLOW {
+                            left_out += 1;
+                        } else {
+                            kept += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(left_out > 0 && kept > 0, "{left_out} left out, {kept} kept");
     }
 
     /// The 4-lane fast route equals the scalar AVX2/FMA one bit for bit (NaN for NaN), on every
