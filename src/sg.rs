@@ -540,7 +540,8 @@ impl MixtureLanes {
     #[must_use]
     pub fn value(&self, w: DVec3, cutoff: f64) -> DVec3 {
         let mut v = [DVec3::ZERO];
-        self.values(&[w], cutoff, &mut v);
+        let [a, b, c, d, e, f, g] = &self.lanes;
+        hemisphere::sg_rgb_sums([a, b, c, d, e, f, g], &[w], cutoff, &mut v);
         v[0]
     }
 
@@ -548,9 +549,9 @@ impl MixtureLanes {
     /// (the same values bit for bit; the CPU dispatch and the arrays' setup once for all the
     /// directions).
     ///
-    /// # Panics
+    /// # Errors
     ///
-    /// If `out.len() != ws.len()`.
+    /// [`Error::LengthMismatch`] if `out.len() != ws.len()` (nothing is written).
     ///
     /// # Example
     /// ```
@@ -561,12 +562,22 @@ impl MixtureLanes {
     /// lanes.push(DVec3::X, 10.0, DVec3::X);
     /// let ws = [DVec3::Z, DVec3::new(0.6, 0.0, 0.8)];
     /// let mut out = [DVec3::ZERO; 2];
-    /// lanes.values(&ws, 40.0, &mut out);
+    /// lanes.values(&ws, 40.0, &mut out)?;
     /// assert_eq!(out, [lanes.value(ws[0], 40.0), lanes.value(ws[1], 40.0)]);
+    /// assert!(lanes.values(&ws, 40.0, &mut out[..1]).is_err());
+    /// # Ok::<(), adaptive_bmc::Error>(())
     /// ```
-    pub fn values(&self, ws: &[DVec3], cutoff: f64, out: &mut [DVec3]) {
+    pub fn values(&self, ws: &[DVec3], cutoff: f64, out: &mut [DVec3]) -> Result<()> {
+        if out.len() != ws.len() {
+            return Err(Error::LengthMismatch {
+                what: "MixtureLanes::values outputs (one per direction)",
+                expected: ws.len(),
+                found: out.len(),
+            });
+        }
         let [a, b, c, d, e, f, g] = &self.lanes;
         hemisphere::sg_rgb_sums([a, b, c, d, e, f, g], ws, cutoff, out);
+        Ok(())
     }
 }
 

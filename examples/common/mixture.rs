@@ -107,7 +107,8 @@ impl MixtureLobes {
     pub fn residuals(g: &MixtureLanes, values: &[DVec3], dirs: &[DVec3], out: &mut Vec<DVec3>) {
         out.clear();
         out.resize(dirs.len(), DVec3::ZERO);
-        g.values(dirs, CUTOFF, out);
+        g.values(dirs, CUTOFF, out)
+            .expect("the output was sized to the directions");
         for (o, v) in out.iter_mut().zip(values) {
             *o = *v - *o;
         }
