@@ -466,3 +466,83 @@ fn one_bounce_term_matches_a_path_tracer() {
         }
     }
 }
+
+/// Where nothing is occluded, the rows with the known radiance in the measure (`mis_cv`,
+/// `bq_visibility`, `abmc_env`) return `∫ μ`: the cell sum of the whole map, split lights
+/// included, against ρ's SG form (exact for Lambert). So on an unoccluded Lambertian point under
+/// a map with a compact light they match the exact texel sum to the cells' first-order error and
+/// do not vary with the sample stream (NEE or MIS on the lights would).
+#[test]
+fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
+    use renderer::estimators::{self, Stream, VisibilitySamples};
+    let mut map = EnvMap::constant(64, 32, DVec3::splat(0.5));
+    for i in 4..7 {
+        for j in 10..13 {
+            map.texels[i * 64 + j] = [200.0, 150.0, 100.0];
+        }
+    }
+    let light = Lighting::new("patch", map.clone()).unwrap();
+    assert!(light.has_lights(), "the patch is split off as a light");
+    let scene = roofed_plane(8, 6, HALF, HEIGHT).unwrap();
+    let ig = Integrand {
+        scene: &scene,
+        light: &light,
+        config: Config::Direct,
+    };
+    // The top of the roof, with the plane's Lambertian material: the whole hemisphere is sky.
+    let sp = ShadingPoint::from_hit(
+        DVec3::new(0.1, -0.2, HEIGHT),
+        DVec3::Z,
+        DVec3::Z,
+        DVec3::new(0.3, 0.2, -1.0).normalize(),
+        0,
+    );
+    let brdf = &scene.materials[0].brdf;
+    let sub = 8;
+    let mut exact = 0.0;
+    for i in 0..map.height * sub {
+        for j in 0..map.width * sub {
+            let (u, v) = (
+                (j as f64 + 0.5) / (map.width * sub) as f64,
+                (i as f64 + 0.5) / (map.height * sub) as f64,
+            );
+            let d = common::envmap::uv_to_dir(u, v);
+            let omega = map.pixel_solid_angle(i / sub) / (sub * sub) as f64;
+            exact +=
+                luminance(light.radiance(d)) * brdf.eval_cos(sp.wo, sp.frame.to_local(d)) * omega;
+        }
+    }
+    let bq = estimators::visibility_rule();
+    for (name, row) in [("mis_cv", 0), ("bq_visibility", 1), ("abmc_env", 2)] {
+        let values: Vec<f64> = (0..8)
+            .map(|r| {
+                let mut s = Stream::sobol(0, 0x51de, r);
+                luminance(match row {
+                    0 => estimators::mis_cv(&ig, &sp, 40, &mut s).value,
+                    1 => {
+                        VisibilitySamples::full(&ig, &sp, 40, &mut s)
+                            .estimate(&ig, &sp, &bq, false)
+                            .0
+                            .value
+                    }
+                    _ => {
+                        let v = VisibilitySamples::split(&ig, &sp, 40, &mut s);
+                        assert!(!v.nee_samples.is_empty(), "abmc_env casts NEE rays");
+                        v.estimate(&ig, &sp, &bq, false).0.value
+                    }
+                })
+            })
+            .collect();
+        for v in &values {
+            // The same value whatever the stream (to rounding) ...
+            assert!((v / values[0] - 1.0).abs() < 1e-9, "{name}: {values:?}");
+        }
+        // ... and the exact integral to the cells' first-order error (one cell per texel here:
+        // the centroid rule's error on the cosine).
+        assert!(
+            (values[0] / exact - 1.0).abs() < 2e-3,
+            "{name}: {} vs exact {exact}",
+            values[0]
+        );
+    }
+}

@@ -13,10 +13,13 @@
 //! * `mis_split`: next-event estimation on the split lights (`n/4` shadow rays, texels ∝ light
 //!   luminance) + `mis` on the remainder with the remainder's compensated density.
 //! * `mis_cv`: `mis` with the unoccluded known integrand as control variate:
-//!   `Î = ∫ μ + MIS[f ρ − μ]`, `μ = (S + mixture)·ρ_SG`.
+//!   `Î = ∫ μ + MIS[f ρ − μ]`, `μ = L·ρ_SG` (`L` the map as cells, [`Lighting::known`](super::lighting::Lighting::known)).
 //! * `bq_visibility`: `Î = ∫ μ + zᵀQ⁻¹(V − 1) + MIS[f ρ − μ V]` on the same samples (the GP
 //!   models the visibility; what the known radiance misses, and the noisy indirect term, are
 //!   left to MIS, so the estimate stays consistent).
+//! * `abmc_env`: the same GP on the split sampling of `mis_split` (NEE samples of the lights and
+//!   MIS samples of the remainder, all in the GP), the residual `f ρ − μ V` estimated by each
+//!   strategy on its part of the map (NEE on `S`, MIS on `R`).
 
 use adaptive_bmc::brdf::Brdf;
 use adaptive_bmc::measure::Measure;
@@ -176,6 +179,19 @@ pub fn mis_samples(
     (out, rays)
 }
 
+/// One next-event sample of the split lights.
+#[derive(Clone, Copy, Debug)]
+pub struct NeeSample {
+    /// Local direction.
+    pub local: DVec3,
+    /// Visibility (0 or 1).
+    pub vis: f64,
+    /// `ρ = f_r cos`.
+    pub rho: f64,
+    /// `S(ω) / (n_light q(ω))`, `q` the lights' sampling pdf: `Σ g · weight` estimates `∫ g S`.
+    pub weight: DVec3,
+}
+
 /// A pixel's estimate and the rays it cost.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct PixelValue {
@@ -218,15 +234,14 @@ pub fn mis_basic(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Strea
 
 /// The split sampling of `mis_split` and `abmc_env`: next-event estimation of the light part
 /// ([`Lighting::light_rays`](super::lighting::Lighting::light_rays) shadow rays) and MIS samples of the remainder (its
-/// compensated density + BRDF). Returns the NEE estimate of `∫ S V ρ`, the NEE directions (local)
-/// with their visibility, the remainder samples and the rays cast.
-#[allow(clippy::type_complexity)]
+/// compensated density + BRDF). Returns the NEE estimate of `∫ S V ρ`, the NEE samples, the
+/// remainder samples and the rays cast.
 fn split_samples(
     ig: &Integrand,
     sp: &ShadingPoint,
     n: usize,
     stream: &mut Stream,
-) -> (DVec3, Vec<(DVec3, f64)>, Vec<MisSample>, u32) {
+) -> (DVec3, Vec<NeeSample>, Vec<MisSample>, u32) {
     let n_light = ig.light.light_rays(n);
     let brdf = ig.brdf(sp);
     let mut value = DVec3::ZERO;
@@ -245,13 +260,19 @@ fn split_samples(
             continue;
         }
         rays += 1;
+        let weight = ls.radiance / (p * n_light as f64);
         let vis = if ig.scene.accel.occluded(o, world, 0.0) {
             0.0
         } else {
-            value += ls.radiance * (rho / (p * n_light as f64));
+            value += weight * rho;
             1.0
         };
-        nee.push((local, vis));
+        nee.push(NeeSample {
+            local,
+            vis,
+            rho,
+            weight,
+        });
     }
     let (ne, nb) = split_counts(n, n_light);
     let (s, r) = mis_samples(
@@ -338,8 +359,10 @@ pub fn visibility_rule() -> VisibilityQuadrature {
 pub struct VisibilitySamples {
     /// The NEE estimate of `∫ S V ρ` (0 for `bq_visibility`).
     pub nee: DVec3,
-    /// The NEE directions (local) with their visibility.
-    pub nee_dirs: Vec<(DVec3, f64)>,
+    /// The NEE samples (none for `bq_visibility`).
+    pub nee_samples: Vec<NeeSample>,
+    /// NEE draws (including those that cast no ray).
+    pub n_light: usize,
     /// The MIS samples.
     pub mis: Vec<MisSample>,
     /// MIS draws per strategy (environment, BRDF).
@@ -358,7 +381,8 @@ impl VisibilitySamples {
         let (mis, rays) = mis_samples(ig, sp, ne, nb, env, stream);
         Self {
             nee: DVec3::ZERO,
-            nee_dirs: Vec::new(),
+            nee_samples: Vec::new(),
+            n_light: 0,
             mis,
             counts: (ne, nb),
             split: false,
@@ -368,12 +392,14 @@ impl VisibilitySamples {
 
     /// `abmc_env`'s samples: the split sampling of `mis_split` (same stream).
     pub fn split(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) -> Self {
-        let (nee, nee_dirs, mis, rays) = split_samples(ig, sp, n, stream);
+        let (nee, nee_samples, mis, rays) = split_samples(ig, sp, n, stream);
+        let n_light = ig.light.light_rays(n);
         Self {
             nee,
-            nee_dirs,
+            nee_samples,
+            n_light,
             mis,
-            counts: split_counts(n, ig.light.light_rays(n)),
+            counts: split_counts(n, n_light),
             split: true,
             rays,
         }
@@ -393,7 +419,7 @@ impl VisibilitySamples {
         self.mis
             .iter()
             .map(|s| (s.local, s.ray.vis))
-            .chain(self.nee_dirs.iter().copied())
+            .chain(self.nee_samples.iter().map(|s| (s.local, s.vis)))
             .unzip()
     }
 
@@ -404,7 +430,7 @@ impl VisibilitySamples {
             self.mis
                 .iter()
                 .map(|s| s.ray.vis)
-                .chain(self.nee_dirs.iter().map(|d| d.1))
+                .chain(self.nee_samples.iter().map(|s| s.vis))
         };
         vis().any(|v| v < 1.0) && vis().any(|v| v > 0.0)
     }
@@ -420,11 +446,12 @@ impl VisibilitySamples {
                 .sum::<DVec3>()
     }
 
-    /// The estimate `NEE + ∫ μ + zᵀQ⁻¹(V − 1) + MIS[f ρ − μ V]` with the GP rule `bq`, and with
+    /// The estimate `∫ μ + zᵀQ⁻¹(V − 1) + MIS[f ρ − μ V]` with the GP rule `bq` (`μ = L ρ_SG`;
+    /// on split samples the residual is `MIS[(R ρ − R ρ_SG) V] + NEE[(S ρ − S ρ_SG) V]`, each
+    /// strategy on the part of the map it samples, and every sample is in the GP), and with
     /// `want_std` its standard deviation (luminance): the library's calibrated BQ σ
-    /// ([`VisibilityQuadrature::integrate_with_std`]) and the MIS residual's sample variance
-    /// (per strategy, `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in
-    /// quadrature (the NEE part's variance is not included; `bq_visibility` has none).
+    /// ([`VisibilityQuadrature::integrate_with_std`]) and the residual's sample variance (per
+    /// strategy, `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature.
     pub fn estimate(
         &self,
         ig: &Integrand,
@@ -482,16 +509,23 @@ impl VisibilitySamples {
             f * s.rho - known * (m.density(s.local) * s.ray.vis)
         };
         let resid: DVec3 = self.mis.iter().map(|s| resid_f(s) * s.c).sum();
+        // The lights' residual on the NEE samples (zero where ρ's SG form is exact: Lambert).
+        let nee_resid: Vec<DVec3> = self
+            .nee_samples
+            .iter()
+            .map(|s| s.weight * (s.vis * (s.rho - m.density(s.local))))
+            .collect();
         let (indirect, indirect_std) = self.indirect(ig, sp, &m, share.as_ref());
         let sigma = if want_std {
-            let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb);
+            let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb)
+                + sample_variance(nee_resid.iter().map(|&g| luminance(g)), self.n_light);
             (luminance(bq_std).powi(2) + var + indirect_std.powi(2)).sqrt()
         } else {
             0.0
         };
         (
             PixelValue {
-                value: self.nee + mean + resid + indirect,
+                value: mean + resid + nee_resid.iter().sum::<DVec3>() + indirect,
                 rays,
             },
             sigma,
@@ -499,17 +533,15 @@ impl VisibilitySamples {
     }
 
     /// The radiance the MIS samples estimate at `s` without the bounce, `R·V` (split) or `L·V`,
-    /// and the known radiance there ([`Lighting::known_value`](super::lighting::Lighting::known_value),
-    /// the remainder `R`): one map lookup where they are the same map.
+    /// and the part of the known radiance they carry the residual of (the same map: the NEE
+    /// samples carry the lights').
     fn direct_and_known(&self, ig: &Integrand, s: &MisSample) -> (DVec3, DVec3) {
-        let known = ig.light.known_value(s.world);
-        let f = if self.split {
-            debug_assert_eq!(known, ig.light.remainder(s.world));
-            known
+        let known = if self.split {
+            ig.light.remainder(s.world)
         } else {
-            ig.light.radiance(s.world)
+            ig.light.known_value(s.world)
         };
-        (f * s.ray.vis, known)
+        (known * s.ray.vis, known)
     }
 
     /// The one-bounce term `∫ (1 − V) J ρ` (`J` the radiance reflected by the hit surface) as
@@ -574,6 +606,17 @@ impl VisibilitySamples {
     }
 }
 
+/// The variance of a sum `Σ g_i` of `n` i.i.d. draws' terms `g_i` (the `n` draws include those
+/// listed as zero by their absence: `terms` may be shorter than `n`), from their sample variance.
+fn sample_variance(terms: impl Iterator<Item = f64>, n: usize) -> f64 {
+    if n < 2 {
+        return 0.0;
+    }
+    let nf = n as f64;
+    let (sum, sum2) = terms.fold((0.0, 0.0), |a, g| (a.0 + nf * g, a.1 + (nf * g).powi(2)));
+    ((sum2 - sum * sum / nf) / (nf - 1.0)).max(0.0) / nf
+}
+
 /// The sample variance of a multi-sample MIS estimate `Σ c_i g_i` (luminance), per strategy
 /// over its `n_s` draws (zero-weight draws count as 0).
 fn mis_variance(
@@ -582,22 +625,17 @@ fn mis_variance(
     n_env: usize,
     n_bsdf: usize,
 ) -> f64 {
-    let mut var = 0.0;
-    for (strategy, ns) in [
+    [
         (mis::Strategy::Light, n_env),
         (mis::Strategy::Material, n_bsdf),
-    ] {
-        if ns < 2 {
-            continue;
-        }
-        let t: Vec<f64> = s
+    ]
+    .into_iter()
+    .map(|(strategy, ns)| {
+        let terms = s
             .iter()
             .filter(|x| x.strategy == strategy)
-            .map(|x| ns as f64 * x.c * g(x))
-            .collect();
-        let (sum, sum2): (f64, f64) = t.iter().fold((0.0, 0.0), |a, v| (a.0 + v, a.1 + v * v));
-        let nf = ns as f64;
-        var += ((sum2 - sum * sum / nf) / (nf - 1.0)).max(0.0) / nf;
-    }
-    var
+            .map(|x| x.c * g(x));
+        sample_variance(terms, ns)
+    })
+    .sum()
 }

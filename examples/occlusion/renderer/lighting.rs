@@ -10,12 +10,15 @@
 //! * Samplers: pbrt-v4's MIS-compensated density ∝ `max(Y − Ȳ, 0)` per solid angle on the full
 //!   map (`mis`) and on the remainder (`mis_split`), the light texels ∝ `Y_S` (NEE), and the
 //!   common module's uniform-floored sampler for `mis_basic`.
-//! * Known radiance of the BQ measure and of `mis_cv`'s control variate: the remainder `R` as
-//!   [`KNOWN_CELLS`] × [`KNOWN_CELLS`]/2 cells (power and centroid per cell); the split lights are
-//!   left to Monte Carlo, which samples them well. (Measured alternative: the SG mixture fitted to
-//!   the remainder, with its misfit left to MIS, was worse than plain MIS: see
-//!   `docs/occlusion.md`.) The SG mixture (`envprior::fit_sg_mixture`, 256 × 128 grid) is still
-//!   fitted: the fixed-direction plans use it as the control of their held-out references.
+//! * Known radiance of the BQ measure and of `mis_cv`'s control variate: the whole map, the
+//!   remainder `R` as [`KNOWN_CELLS`] × [`KNOWN_CELLS`]/2 cells and the split lights `S` as
+//!   [`LIGHT_CELLS`] × [`LIGHT_CELLS`]/2 cells (power and centroid per cell; THEORY §11.7's
+//!   `Σ_t k(x_i, ω_t) S_t ρ(ω_t) Ω_t` at a quarter of the texel resolution of a 1k map). (Measured
+//!   alternatives: the SG mixture fitted to the remainder, with its misfit left to MIS, was worse
+//!   than plain MIS; the lights left out of the measure, to NEE or MIS alone (before the twelfth
+//!   session), are compared in `docs/occlusion.md`.) The SG mixture
+//!   (`envprior::fit_sg_mixture`, 256 × 128 grid) is still fitted: the fixed-direction plans use
+//!   it as the control of their held-out references.
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFitOptions};
 use adaptive_bmc::lights::{
@@ -32,6 +35,12 @@ use crate::common::envsampling::EnvSampler;
 /// Columns of the cell grid (rows = half) that carries the known radiance into the BQ measure
 /// (64 × 32 gave the same relMSE within 1 % as 128 × 64 on two maps, at 2.5× less cost).
 pub const KNOWN_CELLS: usize = 64;
+
+/// Columns of the cell grid (rows = half) that carries the split lights `S` into the BQ measure:
+/// finer than [`KNOWN_CELLS`], since a cell's point at its centroid is where the lights' radiance
+/// varies most; the lights cover at most 1 % of the sphere, so at most a few hundred cells are
+/// non-empty.
+pub const LIGHT_CELLS: usize = 256;
 
 /// The map as `cw × cw/2` point lights: each cell's power `Σ L_t Ω_t` at its luminance-weighted
 /// centroid (first order in the cell size, THEORY §11.7).
@@ -185,7 +194,8 @@ pub struct Lighting {
     pub split: LightSplit,
     /// The SG mixture fitted to the remainder (world frame).
     pub mixture: SgMixture,
-    /// The remainder as [`KNOWN_CELLS`] cells (the BQ measure).
+    /// The known radiance of the BQ measure and of `mis_cv`: the remainder as [`KNOWN_CELLS`]
+    /// cells and the split lights as [`LIGHT_CELLS`] cells.
     pub known: KnownRadiance,
     /// A uniform sky of radiance 1 as [`KNOWN_CELLS`] cells (the measure `ρ` alone: the BQ of
     /// the occluded share of `∫ ρ` that carries the one-bounce term).
@@ -264,7 +274,18 @@ impl Lighting {
                 ..EnvFitOptions::default()
             },
         )?;
-        let known = KnownRadiance::new(None, map_cells(&remainder_map, KNOWN_CELLS))?;
+        let light_map = EnvMap {
+            texels: map
+                .texels
+                .iter()
+                .zip(&remainder_map.texels)
+                .map(|(l, r)| [0, 1, 2].map(|c| (l[c] - r[c]).max(0.0)))
+                .collect(),
+            ..map.clone()
+        };
+        let mut cells = map_cells(&remainder_map, KNOWN_CELLS);
+        cells.extend(map_cells(&light_map, LIGHT_CELLS));
+        let known = KnownRadiance::new(None, cells)?;
         let y_rem: Vec<f64> = remainder.iter().map(|&c| luminance(c)).collect();
         Ok(Lighting {
             budget: LightBudget::Energy,
@@ -322,9 +343,9 @@ impl Lighting {
         !self.split.is_empty()
     }
 
-    /// The known radiance of the BQ measure pointwise: the remainder `R` (the split lights are
-    /// left to Monte Carlo; [`KnownRadiance::integral`] is the cell sum of `R`).
+    /// The known radiance of the BQ measure pointwise: the map `L = R + S`
+    /// ([`KnownRadiance::integral`] is the cell sum of both parts).
     pub fn known_value(&self, dir: DVec3) -> DVec3 {
-        self.remainder(dir)
+        self.radiance(dir)
     }
 }
