@@ -467,11 +467,13 @@ fn one_bounce_term_matches_a_path_tracer() {
     }
 }
 
-/// Where nothing is occluded, the rows with the known radiance in the measure (`mis_cv`,
-/// `bq_visibility`, `abmc_env`) return `∫ μ`: the cell sum of the whole map, split lights
-/// included, against ρ's SG form (exact for Lambert). So on an unoccluded Lambertian point under
-/// a map with a compact light they match the exact texel sum to the cells' first-order error and
-/// do not vary with the sample stream (NEE or MIS on the lights would).
+/// Where nothing is occluded, the rows with the known radiance in the measure are exact or
+/// nearly so, split lights included. On an unoccluded Lambertian point (ρ's SG form is exact)
+/// under a map with a compact light, against the exact texel sum: `mis_cv` returns `∫ μ`, the
+/// cell sum of the whole map, whatever the stream (to the cells' first-order error); the BQ rows
+/// return the remainder's `∫ μ` exactly and weigh the lights' GP estimate (exact here) against
+/// Monte Carlo's by their variances, so they are consistent (the mean over streams matches) and
+/// their spread is below plain MIS's.
 #[test]
 fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
     use renderer::estimators::{self, Stream, VisibilitySamples};
@@ -513,13 +515,21 @@ fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
         }
     }
     let bq = estimators::visibility_rule();
-    for (name, row) in [("mis_cv", 0), ("bq_visibility", 1), ("abmc_env", 2)] {
-        let values: Vec<f64> = (0..8)
+    let replicates = 64;
+    let spread = |values: &[f64]| {
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        let var =
+            values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (values.len() - 1) as f64;
+        (mean, var.sqrt())
+    };
+    let run = |row: usize| -> Vec<f64> {
+        (0..replicates)
             .map(|r| {
                 let mut s = Stream::sobol(0, 0x51de, r);
                 luminance(match row {
-                    0 => estimators::mis_cv(&ig, &sp, 40, &mut s).value,
-                    1 => {
+                    0 => estimators::mis(&ig, &sp, 40, &mut s).value,
+                    1 => estimators::mis_cv(&ig, &sp, 40, &mut s).value,
+                    2 => {
                         VisibilitySamples::full(&ig, &sp, 40, &mut s)
                             .estimate(&ig, &sp, &bq, false)
                             .0
@@ -532,17 +542,29 @@ fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
                     }
                 })
             })
-            .collect();
-        for v in &values {
-            // The same value whatever the stream (to rounding) ...
-            assert!((v / values[0] - 1.0).abs() < 1e-9, "{name}: {values:?}");
-        }
-        // ... and the exact integral to the cells' first-order error (one cell per texel here:
-        // the centroid rule's error on the cosine).
+            .collect()
+    };
+    let (mis_mean, mis_sd) = spread(&run(0));
+    assert!((mis_mean / exact - 1.0).abs() < 4.0 * mis_sd / exact / (replicates as f64).sqrt());
+    let cv = run(1);
+    for v in &cv {
+        assert!((v / cv[0] - 1.0).abs() < 1e-9, "mis_cv: {cv:?}");
+    }
+    // One cell per texel here: the centroid rule's error on the cosine.
+    assert!(
+        (cv[0] / exact - 1.0).abs() < 2e-3,
+        "mis_cv: {} vs exact {exact}",
+        cv[0]
+    );
+    for (name, row) in [("bq_visibility", 2), ("abmc_env", 3)] {
+        let (mean, sd) = spread(&run(row));
+        eprintln!("{name}: mean {mean} sd {sd} (mis sd {mis_sd}), exact {exact}");
         assert!(
-            (values[0] / exact - 1.0).abs() < 2e-3,
-            "{name}: {} vs exact {exact}",
-            values[0]
+            (mean / exact - 1.0).abs() < 2e-3 + 4.0 * sd / exact / (replicates as f64).sqrt(),
+            "{name}: mean {mean} vs exact {exact} (sd {sd})"
         );
+        // Measured: 0.17× (bq_visibility) and 0.56× (abmc_env, whose lights' share rests on
+        // 10 NEE rays) of plain MIS's spread.
+        assert!(sd < 0.75 * mis_sd, "{name}: sd {sd} vs mis {mis_sd}");
     }
 }

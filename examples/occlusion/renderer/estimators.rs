@@ -446,12 +446,25 @@ impl VisibilitySamples {
                 .sum::<DVec3>()
     }
 
-    /// The estimate `∫ μ + zᵀQ⁻¹(V − 1) + MIS[f ρ − μ V]` with the GP rule `bq` (`μ = L ρ_SG`;
-    /// on split samples the residual is `MIS[(R ρ − R ρ_SG) V] + NEE[(S ρ − S ρ_SG) V]`, each
-    /// strategy on the part of the map it samples, and every sample is in the GP), and with
-    /// `want_std` its standard deviation (luminance): the library's calibrated BQ σ
-    /// ([`VisibilityQuadrature::integrate_with_std`]) and the residual's sample variance (per
-    /// strategy, `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature.
+    /// The estimate `∫ μ + zᵀQ⁻¹(V − 1) + MC[f ρ − μ V]` with the GP rule `bq`, the known
+    /// radiance `μ = (R + β S) ρ_SG` and every sample in the GP, and with `want_std` its
+    /// standard deviation (luminance).
+    ///
+    /// The split lights `S` enter the measure with a per-pixel weight `β ∈ [0, 1]`, the
+    /// coefficient that combines the two estimates of `∫ S ρ_SG V`: the GP's (its calibrated σ,
+    /// [`VisibilityQuadrature::integrate_with_std`] on the lights' cells) and Monte Carlo's on
+    /// the samples that carry the lights (NEE on split samples, MIS otherwise; its sample
+    /// variance), `β = σ²_MC / (σ²_MC + σ²_GP)`. Where the lights' samples agree (a sun wholly
+    /// visible or wholly occluded) Monte Carlo has no variance and `β = 0`: a GP whose length
+    /// scale suits the scene's shadows would smear a compact light's visibility across the edge
+    /// next to it. Where they disagree (lamps partly occluded) the GP's interpolation between
+    /// the samples wins. Either way the residual `MC[f ρ − μ V]` keeps the estimate consistent:
+    /// on split samples `MIS[R V (ρ − ρ_SG)] + NEE[S V (ρ − β ρ_SG)]`, each strategy on the part
+    /// of the map it samples.
+    ///
+    /// The σ: the GP's σ of the remainder part (with `want_std` only) and `β σ_GP` of the
+    /// lights' part, and the residual's sample variance (per strategy,
+    /// `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature.
     pub fn estimate(
         &self,
         ig: &Integrand,
@@ -474,58 +487,95 @@ impl VisibilitySamples {
         let Some(m) = sg_measure(ig, sp) else {
             return plain();
         };
+        let light = &ig.light;
         let (dirs, vis) = self.gp_samples();
+        if dirs.is_empty() {
+            // Every direction below the horizon of ρ: nothing to estimate.
+            let u = light.known.integral(&sp.frame, &m);
+            return (PixelValue { value: u, rays }, luminance(u) * 0.5);
+        }
         // One bounce: the occluded share of ∫ ρ (a uniform sky in the measure) on the same
         // factorisation ([`VisibilityQuadrature::integrate_many`]).
         let bounce = self.mis.iter().any(|s| s.ray.indirect != DVec3::ZERO);
-        let (known, uniform) = (&ig.light.known, &ig.light.uniform);
-        let est = if dirs.is_empty() {
-            let u = known.integral(&sp.frame, &m);
-            Ok((u, u * 0.5, None))
-        } else if want_std {
-            bq.integrate_with_std(&sp.frame, &m, known, &dirs, &vis)
-                .and_then(|e| {
-                    let share = if bounce {
-                        Some(bq.integrate(&sp.frame, &m, uniform, &dirs, &vis)?)
-                    } else {
-                        None
-                    };
-                    Ok((e.mean, e.std.unwrap_or(DVec3::ZERO), share))
-                })
-        } else if bounce {
-            bq.integrate_many(&sp.frame, &m, &[known, uniform], &dirs, &vis)
-                .map(|e| (e[0].mean, DVec3::ZERO, Some(e[1])))
-        } else {
-            bq.integrate(&sp.frame, &m, known, &dirs, &vis)
-                .map(|e| (e.mean, DVec3::ZERO, None))
+        let (frame, remainder, uniform) = (&sp.frame, &light.known_remainder, &light.uniform);
+        let gp = || -> adaptive_bmc::Result<_> {
+            let (rem, share) = if want_std {
+                let e = bq.integrate_with_std(frame, &m, remainder, &dirs, &vis)?;
+                let share = if bounce {
+                    Some(bq.integrate(frame, &m, uniform, &dirs, &vis)?)
+                } else {
+                    None
+                };
+                (e, share)
+            } else if bounce {
+                let e = bq.integrate_many(frame, &m, &[remainder, uniform], &dirs, &vis)?;
+                (e[0], Some(e[1]))
+            } else {
+                (bq.integrate(frame, &m, remainder, &dirs, &vis)?, None)
+            };
+            let lights = if light.has_lights() {
+                Some(bq.integrate_with_std(frame, &m, &light.known_lights, &dirs, &vis)?)
+            } else {
+                None
+            };
+            Ok((rem, share, lights))
         };
-        let Ok((mean, bq_std, share)) = est else {
+        let Ok((rem, share, lights)) = gp() else {
             return plain();
+        };
+        // The lights' weight β: Monte Carlo's variance of ∫ S ρ_SG V against the GP's.
+        let (lights_mean, lights_std) = lights.map_or((DVec3::ZERO, 0.0), |e| {
+            (e.mean, luminance(e.std.unwrap_or(DVec3::ZERO)))
+        });
+        let var_mc = if self.split {
+            sample_variance(
+                self.nee_samples
+                    .iter()
+                    .map(|s| luminance(s.weight) * s.vis * m.density(s.local)),
+                self.n_light,
+            )
+        } else {
+            mis_variance(
+                &self.mis,
+                |x| luminance(light.light(x.world)) * x.ray.vis * m.density(x.local),
+                ne,
+                nb,
+            )
+        };
+        let beta = if var_mc > 0.0 {
+            var_mc / (var_mc + lights_std * lights_std)
+        } else {
+            0.0
         };
         // The direct part's residual: what the known radiance misses where the sample is
         // unoccluded.
         let resid_f = |s: &MisSample| {
-            let (f, known) = self.direct_and_known(ig, s);
+            let (f, known) = self.direct_and_known(ig, s, beta);
             f * s.rho - known * (m.density(s.local) * s.ray.vis)
         };
         let resid: DVec3 = self.mis.iter().map(|s| resid_f(s) * s.c).sum();
-        // The lights' residual on the NEE samples (zero where ρ's SG form is exact: Lambert).
+        // The lights' residual on the NEE samples.
         let nee_resid: Vec<DVec3> = self
             .nee_samples
             .iter()
-            .map(|s| s.weight * (s.vis * (s.rho - m.density(s.local))))
+            .map(|s| s.weight * (s.vis * (s.rho - beta * m.density(s.local))))
             .collect();
         let (indirect, indirect_std) = self.indirect(ig, sp, &m, share.as_ref());
         let sigma = if want_std {
+            let rem_std = luminance(rem.std.unwrap_or(DVec3::ZERO));
             let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb)
                 + sample_variance(nee_resid.iter().map(|&g| luminance(g)), self.n_light);
-            (luminance(bq_std).powi(2) + var + indirect_std.powi(2)).sqrt()
+            (rem_std.powi(2) + (beta * lights_std).powi(2) + var + indirect_std.powi(2)).sqrt()
         } else {
             0.0
         };
         (
             PixelValue {
-                value: mean + resid + nee_resid.iter().sum::<DVec3>() + indirect,
+                value: rem.mean
+                    + lights_mean * beta
+                    + resid
+                    + nee_resid.iter().sum::<DVec3>()
+                    + indirect,
                 rays,
             },
             sigma,
@@ -533,15 +583,16 @@ impl VisibilitySamples {
     }
 
     /// The radiance the MIS samples estimate at `s` without the bounce, `R·V` (split) or `L·V`,
-    /// and the part of the known radiance they carry the residual of (the same map: the NEE
-    /// samples carry the lights').
-    fn direct_and_known(&self, ig: &Integrand, s: &MisSample) -> (DVec3, DVec3) {
-        let known = if self.split {
-            ig.light.remainder(s.world)
+    /// and the part of the known radiance `(R + β S)` whose residual they carry (split: `R`, the
+    /// NEE samples carry the lights').
+    fn direct_and_known(&self, ig: &Integrand, s: &MisSample, beta: f64) -> (DVec3, DVec3) {
+        let remainder = ig.light.remainder(s.world);
+        if self.split {
+            (remainder * s.ray.vis, remainder)
         } else {
-            ig.light.known_value(s.world)
-        };
-        (known * s.ray.vis, known)
+            let f = ig.light.radiance(s.world) * s.ray.vis;
+            (f, remainder + ig.light.light(s.world) * beta)
+        }
     }
 
     /// The one-bounce term `∫ (1 − V) J ρ` (`J` the radiance reflected by the hit surface) as

@@ -13,12 +13,13 @@
 //! * Known radiance of the BQ measure and of `mis_cv`'s control variate: the whole map, the
 //!   remainder `R` as [`KNOWN_CELLS`] × [`KNOWN_CELLS`]/2 cells and the split lights `S` as
 //!   [`LIGHT_CELLS`] × [`LIGHT_CELLS`]/2 cells (power and centroid per cell; THEORY §11.7's
-//!   `Σ_t k(x_i, ω_t) S_t ρ(ω_t) Ω_t` at a quarter of the texel resolution of a 1k map). (Measured
-//!   alternatives: the SG mixture fitted to the remainder, with its misfit left to MIS, was worse
-//!   than plain MIS; the lights left out of the measure, to NEE or MIS alone (before the twelfth
-//!   session), are compared in `docs/occlusion.md`.) The SG mixture
-//!   (`envprior::fit_sg_mixture`, 256 × 128 grid) is still fitted: the fixed-direction plans use
-//!   it as the control of their held-out references.
+//!   `Σ_t k(x_i, ω_t) S_t ρ(ω_t) Ω_t` at a quarter of a 1k map's texel resolution). The BQ rows
+//!   keep the two parts apart and weigh the lights' GP estimate against Monte Carlo per pixel
+//!   ([`estimators`](super::estimators)). (Measured alternatives, `docs/occlusion.md`: the SG
+//!   mixture fitted to the remainder, with its misfit left to MIS, was worse than plain MIS; the
+//!   lights left to Monte Carlo alone, or put into the GP's measure with full weight, lost to
+//!   this on four and five of the five maps with lights, direct, 40 samples.) The SG mixture (`envprior::fit_sg_mixture`, 256 × 128 grid) is
+//!   still fitted: the fixed-direction plans use it as the control of their held-out references.
 
 use adaptive_bmc::envprior::{fit_sg_mixture, EnvFitOptions};
 use adaptive_bmc::lights::{
@@ -194,9 +195,14 @@ pub struct Lighting {
     pub split: LightSplit,
     /// The SG mixture fitted to the remainder (world frame).
     pub mixture: SgMixture,
-    /// The known radiance of the BQ measure and of `mis_cv`: the remainder as [`KNOWN_CELLS`]
-    /// cells and the split lights as [`LIGHT_CELLS`] cells.
+    /// The known radiance of `mis_cv`'s control variate: the remainder as [`KNOWN_CELLS`] cells
+    /// and the split lights as [`LIGHT_CELLS`] cells.
     pub known: KnownRadiance,
+    /// The remainder's part of [`Lighting::known`] (the BQ measure's first part).
+    pub known_remainder: KnownRadiance,
+    /// The split lights' part of [`Lighting::known`] (empty without lights): the BQ rows weigh
+    /// its GP estimate against Monte Carlo per pixel ([`estimators`](super::estimators)).
+    pub known_lights: KnownRadiance,
     /// A uniform sky of radiance 1 as [`KNOWN_CELLS`] cells (the measure `ρ` alone: the BQ of
     /// the occluded share of `∫ ρ` that carries the one-bounce term).
     pub uniform: KnownRadiance,
@@ -283,9 +289,11 @@ impl Lighting {
                 .collect(),
             ..map.clone()
         };
-        let mut cells = map_cells(&remainder_map, KNOWN_CELLS);
-        cells.extend(map_cells(&light_map, LIGHT_CELLS));
-        let known = KnownRadiance::new(None, cells)?;
+        let remainder_cells = map_cells(&remainder_map, KNOWN_CELLS);
+        let light_cells = map_cells(&light_map, LIGHT_CELLS);
+        let known = KnownRadiance::new(None, [&remainder_cells[..], &light_cells].concat())?;
+        let known_remainder = KnownRadiance::new(None, remainder_cells)?;
+        let known_lights = KnownRadiance::new(None, light_cells)?;
         let y_rem: Vec<f64> = remainder.iter().map(|&c| luminance(c)).collect();
         Ok(Lighting {
             budget: LightBudget::Energy,
@@ -297,6 +305,8 @@ impl Lighting {
             split,
             mixture: fit.mixture,
             known,
+            known_remainder,
+            known_lights,
             uniform: KnownRadiance::new(
                 None,
                 map_cells(
