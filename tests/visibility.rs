@@ -510,3 +510,34 @@ fn cell_kernel_means_match_the_exact_point_sum() {
         "{worst_scale} {worst_total}"
     );
 }
+
+/// `integrate_many_with_std` is `integrate_with_std` / `integrate` per entry (same `(ℓ, η)` choice,
+/// one factorisation) under the per-call search, and rejects an empty list.
+#[test]
+fn integrate_many_with_std_matches_the_single_calls() {
+    let bq = VisibilityQuadrature::recommended();
+    let m = SgMeasure::diffuse(0.8).unwrap();
+    let frame = Frame::from_normal(DVec3::new(0.3, 0.1, 0.9).normalize()).unwrap();
+    let x = dirs(40);
+    let v = cap(&x);
+    let lamp = KnownRadiance::new(
+        None,
+        vec![PointLight {
+            direction: DVec3::new(0.1, 0.2, 0.97).normalize(),
+            power: DVec3::new(3.0, 2.0, 1.0),
+        }],
+    )
+    .unwrap();
+    let both = bq
+        .integrate_many_with_std(&frame, &m, &[(&sky(), false), (&lamp, true)], &x, &v)
+        .unwrap();
+    let sky_alone = bq.integrate(&frame, &m, &sky(), &x, &v).unwrap();
+    let lamp_alone = bq.integrate_with_std(&frame, &m, &lamp, &x, &v).unwrap();
+    assert_eq!(both[0], sky_alone);
+    assert_eq!(both[1], lamp_alone);
+    assert!(lamp_alone.std.unwrap().min_element() > 0.0);
+    assert!(matches!(
+        bq.integrate_many_with_std(&frame, &m, &[], &x, &v),
+        Err(adaptive_bmc::Error::Empty { .. })
+    ));
+}

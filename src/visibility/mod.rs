@@ -529,7 +529,7 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<VisibilityEstimate> {
-        self.run(frame, measure, &[known], directions, visibility, false)
+        self.run(frame, measure, &[(known, false)], directions, visibility)
             .map(|mut v| v.remove(0))
     }
 
@@ -574,7 +574,51 @@ impl VisibilityQuadrature {
                 what: "known radiances",
             });
         }
-        self.run(frame, measure, knowns, directions, visibility, false)
+        let knowns: Vec<_> = knowns.iter().map(|&k| (k, false)).collect();
+        self.run(frame, measure, &knowns, directions, visibility)
+    }
+
+    /// [`integrate_many`](Self::integrate_many) with the calibrated standard deviation of
+    /// [`integrate_with_std`](Self::integrate_with_std) for the entries whose flag is `true`
+    /// (`std` is `None` for the others): one choice of `(ℓ, η)` and one factorisation for all,
+    /// the σ's `O(P²)` pass only where asked. A renderer uses it to weigh one part of its known
+    /// radiance (compact lights) by its σ without paying for the σ of the rest.
+    ///
+    /// ```
+    /// use adaptive_bmc::prelude::*;
+    /// use adaptive_bmc::visibility::{KnownRadiance, LengthScale, PointLight, VisibilityQuadrature};
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let sky = KnownRadiance::new(Some(adaptive_bmc::envprior::constant_mixture(DVec3::ONE)?), Vec::new())?;
+    /// let lamp = KnownRadiance::new(None, vec![PointLight { direction: DVec3::new(0.6, 0.0, 0.8), power: DVec3::splat(2.0) }])?;
+    /// let bq = VisibilityQuadrature::new(LengthScale::Fixed(0.4), 1e-2)?;
+    /// let (frame, measure) = (Frame::default(), SgMeasure::diffuse(0.8)?);
+    /// let dirs = Fibonacci.generate(32)?.directions().to_vec();
+    /// let vis: Vec<f64> = dirs.iter().map(|d| if d.x > 0.3 { 0.0 } else { 1.0 }).collect();
+    /// let both = bq.integrate_many_with_std(&frame, &measure, &[(&sky, false), (&lamp, true)], &dirs, &vis)?;
+    /// let alone = bq.integrate_with_std(&frame, &measure, &lamp, &dirs, &vis)?;
+    /// assert!(both[0].std.is_none());
+    /// assert!((both[1].std.unwrap() - alone.std.unwrap()).abs().max_element() < 1e-12);
+    /// # Ok(())
+    /// # }
+    /// ```
+    ///
+    /// # Errors
+    /// As [`integrate`](Self::integrate); [`Error::Empty`] for no known radiance.
+    pub fn integrate_many_with_std(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        knowns: &[(&KnownRadiance, bool)],
+        directions: &[DVec3],
+        visibility: &[f64],
+    ) -> Result<Vec<VisibilityEstimate>> {
+        if knowns.is_empty() {
+            return Err(Error::Empty {
+                what: "known radiances",
+            });
+        }
+        self.run(frame, measure, knowns, directions, visibility)
     }
 
     /// [`integrate`](Self::integrate) with a calibrated posterior standard deviation
@@ -603,7 +647,7 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<VisibilityEstimate> {
-        self.run(frame, measure, &[known], directions, visibility, true)
+        self.run(frame, measure, &[(known, true)], directions, visibility)
             .map(|mut v| v.remove(0))
     }
 
@@ -611,10 +655,9 @@ impl VisibilityQuadrature {
         &self,
         frame: &Frame,
         measure: &SgMeasure,
-        knowns: &[&KnownRadiance],
+        knowns: &[(&KnownRadiance, bool)],
         directions: &[DVec3],
         visibility: &[f64],
-        want_std: bool,
     ) -> Result<Vec<VisibilityEstimate>> {
         check_samples(directions, visibility)?;
         let n = directions.len();
@@ -639,7 +682,7 @@ impl VisibilityQuadrature {
         if residual.iter().all(|&r| r == 0.0) {
             return Ok(knowns
                 .iter()
-                .map(|known| {
+                .map(|&(known, want_std)| {
                     let unoccluded = known.integral(frame, measure);
                     VisibilityEstimate {
                         mean: unoccluded,
@@ -704,7 +747,7 @@ impl VisibilityQuadrature {
         let mut w = residual.clone();
         factor.forward_from(&mut w, 0);
         factor.backward(&mut w);
-        let one = |known: &KnownRadiance| {
+        let one = |known: &KnownRadiance, want_std: bool| {
             let (unoccluded, cells) = known.integral_and_kernel_cells(l, frame, measure);
             let lobes = local_lobes(known, frame);
             // Σ_i w_i z_i: the mixture lobes per sample, the point lights by their cells.
@@ -732,7 +775,10 @@ impl VisibilityQuadrature {
                 std,
             }
         };
-        Ok(knowns.iter().map(|k| one(k)).collect())
+        Ok(knowns
+            .iter()
+            .map(|&(k, want_std)| one(k, want_std))
+            .collect())
     }
 }
 

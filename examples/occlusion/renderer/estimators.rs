@@ -497,32 +497,21 @@ impl VisibilitySamples {
         // One bounce: the occluded share of ∫ ρ (a uniform sky in the measure) on the same
         // factorisation ([`VisibilityQuadrature::integrate_many`]).
         let bounce = self.mis.iter().any(|s| s.ray.indirect != DVec3::ZERO);
-        let (frame, remainder, uniform) = (&sp.frame, &light.known_remainder, &light.uniform);
-        let gp = || -> adaptive_bmc::Result<_> {
-            let (rem, share) = if want_std {
-                let e = bq.integrate_with_std(frame, &m, remainder, &dirs, &vis)?;
-                let share = if bounce {
-                    Some(bq.integrate(frame, &m, uniform, &dirs, &vis)?)
-                } else {
-                    None
-                };
-                (e, share)
-            } else if bounce {
-                let e = bq.integrate_many(frame, &m, &[remainder, uniform], &dirs, &vis)?;
-                (e[0], Some(e[1]))
-            } else {
-                (bq.integrate(frame, &m, remainder, &dirs, &vis)?, None)
-            };
-            let lights = if light.has_lights() {
-                Some(bq.integrate_with_std(frame, &m, &light.known_lights, &dirs, &vis)?)
-            } else {
-                None
-            };
-            Ok((rem, share, lights))
-        };
-        let Ok((rem, share, lights)) = gp() else {
+        // One factorisation for the remainder, the lights (with their σ, for β) and, in one
+        // bounce, the uniform sky ([`VisibilityQuadrature::integrate_many_with_std`]).
+        let mut knowns = vec![(&light.known_remainder, want_std)];
+        if light.has_lights() {
+            knowns.push((&light.known_lights, true));
+        }
+        if bounce {
+            knowns.push((&light.uniform, false));
+        }
+        let Ok(mut est) = bq.integrate_many_with_std(&sp.frame, &m, &knowns, &dirs, &vis) else {
             return plain();
         };
+        let share = if bounce { est.pop() } else { None };
+        let lights = if light.has_lights() { est.pop() } else { None };
+        let rem = est[0];
         // The lights' weight β: Monte Carlo's variance of ∫ S ρ_SG V against the GP's.
         let (lights_mean, lights_std) = lights.map_or((DVec3::ZERO, 0.0), |e| {
             (e.mean, luminance(e.std.unwrap_or(DVec3::ZERO)))
