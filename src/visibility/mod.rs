@@ -941,14 +941,21 @@ fn gp_std(
         }
         v0 += *ma * row * 2.0;
     }
+    // z of all three channels from one kernel value per (sample, cell) pair.
+    let z: Vec<DVec3> = directions
+        .iter()
+        .map(|x| {
+            points.iter().fold(DVec3::ZERO, |acc, (p, m)| {
+                let kx = k(*x, *p);
+                DVec3::new(acc.x + m.x * kx, acc.y + m.y * kx, acc.z + m.z * kx)
+            })
+        })
+        .collect();
     let mut var = v0;
     for c in 0..3 {
-        let mut z: Vec<f64> = directions
-            .iter()
-            .map(|x| points.iter().map(|(p, m)| m[c] * k(*x, *p)).sum())
-            .collect();
-        factor.forward_from(&mut z, 0);
-        var[c] -= z.iter().map(|v| v * v).sum::<f64>();
+        let mut zc: Vec<f64> = z.iter().map(|v| v[c]).collect();
+        factor.forward_from(&mut zc, 0);
+        var[c] -= zc.iter().map(|v| v * v).sum::<f64>();
     }
     (var.max(DVec3::ZERO) * s2 * kernel.signal_variance()).sqrt()
 }
