@@ -13,7 +13,7 @@
 //! * `mis_split`: next-event estimation on the split lights (`n/4` shadow rays, texels ∝ light
 //!   luminance) + `mis` on the remainder with the remainder's compensated density.
 //! * `mis_cv`: `mis` with the unoccluded known integrand as control variate:
-//!   `Î = ∫ μ + MIS[f ρ − μ]`, `μ = L·ρ_SG` (`L` the map as cells, [`Lighting::known`](super::lighting::Lighting::known)).
+//!   `Î = ∫ μ + MIS[f ρ − μ]`, `μ = L·ρ_SG` (`L` the map as cells, [`Lighting::known_integral`](super::lighting::Lighting::known_integral)).
 //! * `bq_visibility`: `Î = ∫ μ + zᵀQ⁻¹(V − 1) + MIS[f ρ − μ V]` on the same samples (the GP
 //!   models the visibility; what the known radiance misses, and the noisy indirect term, are
 //!   left to MIS, so the estimate stays consistent).
@@ -334,7 +334,7 @@ pub fn mis_cv(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) 
             rays,
         };
     };
-    let known = ig.light.known.integral(&sp.frame, &m);
+    let known = ig.light.known_integral(&sp.frame, &m);
     let resid: DVec3 = s
         .iter()
         .map(|s| (full_f(ig, s) * s.rho - ig.light.known_value(s.world) * m.density(s.local)) * s.c)
@@ -491,7 +491,7 @@ impl VisibilitySamples {
         let (dirs, vis) = self.gp_samples();
         if dirs.is_empty() {
             // Every direction below the horizon of ρ: nothing to estimate.
-            let u = light.known.integral(&sp.frame, &m);
+            let u = light.known_integral(&sp.frame, &m);
             return (PixelValue { value: u, rays }, luminance(u) * 0.5);
         }
         // One bounce: the occluded share of ∫ ρ (a uniform sky in the measure) on the same

@@ -195,13 +195,11 @@ pub struct Lighting {
     pub split: LightSplit,
     /// The SG mixture fitted to the remainder (world frame).
     pub mixture: SgMixture,
-    /// The known radiance of `mis_cv`'s control variate: the remainder as [`KNOWN_CELLS`] cells
-    /// and the split lights as [`LIGHT_CELLS`] cells.
-    pub known: KnownRadiance,
-    /// The remainder's part of [`Lighting::known`] (the BQ measure's first part).
+    /// The known radiance's remainder part: `R` as [`KNOWN_CELLS`] cells.
     pub known_remainder: KnownRadiance,
-    /// The split lights' part of [`Lighting::known`] (empty without lights): the BQ rows weigh
-    /// its GP estimate against Monte Carlo per pixel ([`estimators`](super::estimators)).
+    /// The known radiance's lights part: `S` as [`LIGHT_CELLS`] cells (empty without lights).
+    /// The BQ rows weigh its GP estimate against Monte Carlo per pixel
+    /// ([`estimators`](super::estimators)).
     pub known_lights: KnownRadiance,
     /// A uniform sky of radiance 1 as [`KNOWN_CELLS`] cells (the measure `ρ` alone: the BQ of
     /// the occluded share of `∫ ρ` that carries the one-bounce term).
@@ -289,11 +287,8 @@ impl Lighting {
                 .collect(),
             ..map.clone()
         };
-        let remainder_cells = map_cells(&remainder_map, KNOWN_CELLS);
-        let light_cells = map_cells(&light_map, LIGHT_CELLS);
-        let known = KnownRadiance::new(None, [&remainder_cells[..], &light_cells].concat())?;
-        let known_remainder = KnownRadiance::new(None, remainder_cells)?;
-        let known_lights = KnownRadiance::new(None, light_cells)?;
+        let known_remainder = KnownRadiance::new(None, map_cells(&remainder_map, KNOWN_CELLS))?;
+        let known_lights = KnownRadiance::new(None, map_cells(&light_map, LIGHT_CELLS))?;
         let y_rem: Vec<f64> = remainder.iter().map(|&c| luminance(c)).collect();
         Ok(Lighting {
             budget: LightBudget::Energy,
@@ -304,7 +299,6 @@ impl Lighting {
             map,
             split,
             mixture: fit.mixture,
-            known,
             known_remainder,
             known_lights,
             uniform: KnownRadiance::new(
@@ -353,9 +347,19 @@ impl Lighting {
         !self.split.is_empty()
     }
 
-    /// The known radiance of the BQ measure pointwise: the map `L = R + S`
-    /// ([`KnownRadiance::integral`] is the cell sum of both parts).
+    /// The known radiance pointwise: the map `L = R + S` (its integral is
+    /// [`Lighting::known_integral`]).
     pub fn known_value(&self, dir: DVec3) -> DVec3 {
         self.radiance(dir)
+    }
+
+    /// `∫ L ρ` of the known radiance against a shading point's measure: the cell sums of the
+    /// remainder and of the lights ([`KnownRadiance::integral`]).
+    pub fn known_integral(
+        &self,
+        frame: &adaptive_bmc::frame::Frame,
+        measure: &adaptive_bmc::measure::SgMeasure,
+    ) -> DVec3 {
+        self.known_remainder.integral(frame, measure) + self.known_lights.integral(frame, measure)
     }
 }
