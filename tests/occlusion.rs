@@ -10,6 +10,7 @@ mod renderer;
 
 use std::f64::consts::PI;
 
+use adaptive_bmc::brdf::Brdf;
 use common::envmap::{luminance, EnvMap};
 use glam::DVec3;
 use renderer::camera::Camera;
@@ -249,6 +250,36 @@ fn a_map_with_bad_texels_renders_finite_pixels() {
     }
 }
 
+/// A grey map (0.5) with a bright 3 × 3-texel patch, which the split takes as a light.
+fn patch_map() -> EnvMap {
+    let mut map = EnvMap::constant(64, 32, DVec3::splat(0.5));
+    for i in 4..7 {
+        for j in 10..13 {
+            map.texels[i * 64 + j] = [200.0, 150.0, 100.0];
+        }
+    }
+    map
+}
+
+/// `∫ Y(L) ρ` at `sp` by the midpoint rule on `sub × sub` sub-directions per texel (exact up to
+/// the rule's error on ρ: the map is piecewise constant).
+fn texel_sum(map: &EnvMap, light: &Lighting, brdf: &Brdf, sp: &ShadingPoint, sub: usize) -> f64 {
+    let mut exact = 0.0;
+    for i in 0..map.height * sub {
+        for j in 0..map.width * sub {
+            let (u, v) = (
+                (j as f64 + 0.5) / (map.width * sub) as f64,
+                (i as f64 + 0.5) / (map.height * sub) as f64,
+            );
+            let d = common::envmap::uv_to_dir(u, v);
+            let omega = map.pixel_solid_angle(i / sub) / (sub * sub) as f64;
+            exact +=
+                luminance(light.radiance(d)) * brdf.eval_cos(sp.wo, sp.frame.to_local(d)) * omega;
+        }
+    }
+    exact
+}
+
 /// The bounce's one shadow ray (one-sample MIS over the map's compensated density and the BRDF,
 /// `Integrand::bounce_direction`) is unbiased: `E[L(ω) w(ω)] = ∫ L ρ` at an unoccluded hit
 /// point, for a Lambertian and a GGX material (courtyard materials 0 and 2) under a map with a
@@ -256,12 +287,7 @@ fn a_map_with_bad_texels_renders_finite_pixels() {
 /// map's texels (nearest-texel map: piecewise constant), 16 sub-directions per texel.
 #[test]
 fn the_bounce_estimate_is_unbiased() {
-    let mut map = EnvMap::constant(64, 32, DVec3::splat(0.5));
-    for i in 4..7 {
-        for j in 10..13 {
-            map.texels[i * 64 + j] = [200.0, 150.0, 100.0];
-        }
-    }
+    let map = patch_map();
     let light = Lighting::new("patch", map.clone()).unwrap();
     let scene = Scene::bundled("courtyard", 8, 6).unwrap();
     let ig = Integrand {
@@ -275,21 +301,7 @@ fn the_bounce_estimate_is_unbiased() {
     ] {
         let hp =
             ShadingPoint::from_hit(DVec3::ZERO, DVec3::Z, DVec3::Z, view.normalize(), material);
-        let brdf = &scene.materials[material].brdf;
-        let mut exact = 0.0;
-        let sub = 4;
-        for i in 0..map.height * sub {
-            for j in 0..map.width * sub {
-                let (u, v) = (
-                    (j as f64 + 0.5) / (map.width * sub) as f64,
-                    (i as f64 + 0.5) / (map.height * sub) as f64,
-                );
-                let d = common::envmap::uv_to_dir(u, v);
-                let omega = map.pixel_solid_angle(i / sub) / (sub * sub) as f64;
-                let rho = brdf.eval_cos(hp.wo, hp.frame.to_local(d));
-                exact += luminance(light.radiance(d)) * rho * omega;
-            }
-        }
+        let exact = texel_sum(&map, &light, &scene.materials[material].brdf, &hp, 4);
         let n = 1 << 16;
         let mut sum = 0.0;
         for k in 0..n {
@@ -477,12 +489,7 @@ fn one_bounce_term_matches_a_path_tracer() {
 #[test]
 fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
     use renderer::estimators::{self, Stream, VisibilitySamples};
-    let mut map = EnvMap::constant(64, 32, DVec3::splat(0.5));
-    for i in 4..7 {
-        for j in 10..13 {
-            map.texels[i * 64 + j] = [200.0, 150.0, 100.0];
-        }
-    }
+    let map = patch_map();
     let light = Lighting::new("patch", map.clone()).unwrap();
     assert!(light.has_lights(), "the patch is split off as a light");
     let scene = roofed_plane(8, 6, HALF, HEIGHT).unwrap();
@@ -499,21 +506,7 @@ fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
         DVec3::new(0.3, 0.2, -1.0).normalize(),
         0,
     );
-    let brdf = &scene.materials[0].brdf;
-    let sub = 8;
-    let mut exact = 0.0;
-    for i in 0..map.height * sub {
-        for j in 0..map.width * sub {
-            let (u, v) = (
-                (j as f64 + 0.5) / (map.width * sub) as f64,
-                (i as f64 + 0.5) / (map.height * sub) as f64,
-            );
-            let d = common::envmap::uv_to_dir(u, v);
-            let omega = map.pixel_solid_angle(i / sub) / (sub * sub) as f64;
-            exact +=
-                luminance(light.radiance(d)) * brdf.eval_cos(sp.wo, sp.frame.to_local(d)) * omega;
-        }
-    }
+    let exact = texel_sum(&map, &light, &scene.materials[0].brdf, &sp, 8);
     let bq = estimators::visibility_rule();
     let replicates = 64;
     let spread = |values: &[f64]| {

@@ -529,7 +529,7 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<VisibilityEstimate> {
-        self.run(frame, measure, &[(known, false)], directions, visibility)
+        self.integrate_many_with_std(frame, measure, &[(known, false)], directions, visibility)
             .map(|mut v| v.remove(0))
     }
 
@@ -569,13 +569,38 @@ impl VisibilityQuadrature {
         directions: &[DVec3],
         visibility: &[f64],
     ) -> Result<Vec<VisibilityEstimate>> {
-        if knowns.is_empty() {
-            return Err(Error::Empty {
-                what: "known radiances",
-            });
-        }
         let knowns: Vec<_> = knowns.iter().map(|&k| (k, false)).collect();
-        self.run(frame, measure, &knowns, directions, visibility)
+        self.integrate_many_with_std(frame, measure, &knowns, directions, visibility)
+    }
+
+    /// [`integrate`](Self::integrate) with a calibrated posterior standard deviation
+    /// ([`VisibilityEstimate::std`]). The unknown is bounded, `0 ≤ V ≤ 1`, and the rule uses it:
+    ///
+    /// * the GP's `σ_GP² = σ̂f² (V0 − zᵀQ⁻¹z)` (`σ̂f²` the profiled signal variance of `V − 1`,
+    ///   `V0 = Σ_p Σ_q μ_p μ_q k(ω_p, ω_q)` over the cells of the kernel means (each as a point
+    ///   at its axis; every point light for the finest `ℓ`), `z` on the same points),
+    /// * is capped at `∫μ / 2`, the largest standard deviation of any value in `[0, ∫μ]`, and
+    /// * where every sample has the same visibility (`k = 0` or `k = n` occluded; then
+    ///   `σ̂f²` says nothing, e.g. it is 0 when all are unoccluded, yet the truth may be occluded
+    ///   where no sample looked), floored at the binomial error of the occluded share,
+    ///   `∫μ √(s (1 − s) / (n + 1))` with `s = (k + ½)/(n + 1)` (Jeffreys).
+    ///
+    /// The GP part covers the point lights; a mixture's share gets the cap and floor only. Costs
+    /// `O(P²)` kernel evaluations for `P` cells above the horizon (the error-bar pass of a
+    /// renderer, not its estimate). Coverage is measured in `docs/occlusion.md`.
+    ///
+    /// # Errors
+    /// As [`integrate`](Self::integrate).
+    pub fn integrate_with_std(
+        &self,
+        frame: &Frame,
+        measure: &SgMeasure,
+        known: &KnownRadiance,
+        directions: &[DVec3],
+        visibility: &[f64],
+    ) -> Result<VisibilityEstimate> {
+        self.integrate_many_with_std(frame, measure, &[(known, true)], directions, visibility)
+            .map(|mut v| v.remove(0))
     }
 
     /// [`integrate_many`](Self::integrate_many) with the calibrated standard deviation of
@@ -618,47 +643,6 @@ impl VisibilityQuadrature {
                 what: "known radiances",
             });
         }
-        self.run(frame, measure, knowns, directions, visibility)
-    }
-
-    /// [`integrate`](Self::integrate) with a calibrated posterior standard deviation
-    /// ([`VisibilityEstimate::std`]). The unknown is bounded, `0 ≤ V ≤ 1`, and the rule uses it:
-    ///
-    /// * the GP's `σ_GP² = σ̂f² (V0 − zᵀQ⁻¹z)` (`σ̂f²` the profiled signal variance of `V − 1`,
-    ///   `V0 = Σ_p Σ_q μ_p μ_q k(ω_p, ω_q)` over the cells of the kernel means (each as a point
-    ///   at its axis; every point light for the finest `ℓ`), `z` on the same points),
-    /// * is capped at `∫μ / 2`, the largest standard deviation of any value in `[0, ∫μ]`, and
-    /// * where every sample has the same visibility (`k = 0` or `k = n` occluded; then
-    ///   `σ̂f²` says nothing, e.g. it is 0 when all are unoccluded, yet the truth may be occluded
-    ///   where no sample looked), floored at the binomial error of the occluded share,
-    ///   `∫μ √(s (1 − s) / (n + 1))` with `s = (k + ½)/(n + 1)` (Jeffreys).
-    ///
-    /// The GP part covers the point lights; a mixture's share gets the cap and floor only. Costs
-    /// `O(P²)` kernel evaluations for `P` cells above the horizon (the error-bar pass of a
-    /// renderer, not its estimate). Coverage is measured in `docs/occlusion.md`.
-    ///
-    /// # Errors
-    /// As [`integrate`](Self::integrate).
-    pub fn integrate_with_std(
-        &self,
-        frame: &Frame,
-        measure: &SgMeasure,
-        known: &KnownRadiance,
-        directions: &[DVec3],
-        visibility: &[f64],
-    ) -> Result<VisibilityEstimate> {
-        self.run(frame, measure, &[(known, true)], directions, visibility)
-            .map(|mut v| v.remove(0))
-    }
-
-    fn run(
-        &self,
-        frame: &Frame,
-        measure: &SgMeasure,
-        knowns: &[(&KnownRadiance, bool)],
-        directions: &[DVec3],
-        visibility: &[f64],
-    ) -> Result<Vec<VisibilityEstimate>> {
         check_samples(directions, visibility)?;
         let n = directions.len();
         let residual: Vec<f64> = visibility.iter().map(|v| v - 1.0).collect();
