@@ -1459,21 +1459,23 @@ impl LightSplit {
                 roots.push(build_tree(&mut nodes, &mut tree));
             }
         }
-        // The render-time cut: the highest tree nodes whose radius is within `max_radius`.
+        for t in &mut tree {
+            t.above_cut = t.has_halves() && t.radius > max_radius;
+        }
+        // The render-time cut: the highest tree nodes whose radius is within `max_radius`, in
+        // the tree's order (the lights in order, each tree second half first).
         let mut cut = Vec::new();
-        let mut stack = roots.clone();
-        while let Some(k) = stack.pop() {
-            match tree[k].children {
-                Some((a, b)) if tree[k].radius > max_radius => {
-                    stack.push(b);
-                    stack.push(a);
-                }
-                _ => cut.push(k),
+        let mut k = 0;
+        while k < tree.len() {
+            if tree[k].above_cut {
+                k += 1;
+            } else {
+                cut.push(k);
+                k = tree[k].skip;
             }
         }
-        cut.reverse();
         Ok(LightClusters {
-            nodes: cut.iter().map(|&k| tree[k].node).collect(),
+            nodes: cut.iter().map(|&k| tree[k].node()).collect(),
             cut,
             roots,
             max_radius,
@@ -1587,17 +1589,39 @@ impl LightSplit {
     }
 }
 
-/// A node of the cluster tree: the merged node of its members, their chordal radius about it,
-/// and its two halves (none for a single member).
+/// A node of the cluster tree, flat as the walks read it: the merged node of its members
+/// (direction, weight), their chordal radius about it, and its two halves. The tree is stored in
+/// the order the walks visit it (depth first, the second half first): a node's second half is
+/// the next node, its first half at `first` (0 for a single member, which has none; no half is
+/// at 0), and `skip` is the index after its subtree. `above_cut`: it has halves and its radius
+/// is above the cut's (set by [`LightSplit::clusters`]).
 #[derive(Clone, Debug, PartialEq)]
 struct TreeNode {
-    node: LightNode,
+    direction: DVec3,
     radius: f64,
-    children: Option<(usize, usize)>,
+    weight: DVec3,
+    first: usize,
+    skip: usize,
+    above_cut: bool,
+}
+
+impl TreeNode {
+    fn node(&self) -> LightNode {
+        LightNode {
+            direction: self.direction,
+            weight: self.weight,
+        }
+    }
+
+    /// Whether the walks may split it (it has halves).
+    fn has_halves(&self) -> bool {
+        self.first != 0
+    }
 }
 
 /// Builds the cluster tree of `nodes` by recursive median splits along the coordinate of largest
-/// extent; returns the root's index in `tree`.
+/// extent; returns the root's index in `tree`. The second half is built right after the node,
+/// then the first (the walks' order, [`TreeNode`]).
 fn build_tree(nodes: &mut [LightNode], tree: &mut Vec<TreeNode>) -> usize {
     let weight: DVec3 = nodes.iter().fold(DVec3::ZERO, |a, n| a + n.weight);
     let mean: DVec3 = nodes
@@ -1611,9 +1635,12 @@ fn build_tree(nodes: &mut [LightNode], tree: &mut Vec<TreeNode>) -> usize {
         .sqrt();
     let me = tree.len();
     tree.push(TreeNode {
-        node: LightNode { direction, weight },
+        direction,
         radius,
-        children: None,
+        weight,
+        first: 0,
+        skip: me + 1,
+        above_cut: false,
     });
     if nodes.len() > 1 {
         let (lo, hi) = nodes.iter().fold(
@@ -1631,9 +1658,11 @@ fn build_tree(nodes: &mut [LightNode], tree: &mut Vec<TreeNode>) -> usize {
         let mid = nodes.len() / 2;
         nodes.select_nth_unstable_by(mid, |a, b| a.direction[axis].total_cmp(&b.direction[axis]));
         let (left, right) = nodes.split_at_mut(mid);
-        let a = build_tree(left, tree);
         let b = build_tree(right, tree);
-        tree[me].children = Some((a, b));
+        debug_assert_eq!(b, me + 1);
+        let a = build_tree(left, tree);
+        tree[me].first = a;
+        tree[me].skip = tree.len();
     }
     me
 }
@@ -1756,77 +1785,104 @@ impl LightClusters {
                 reason: "must be finite and >= 0",
             });
         }
-        let start = if cone.is_some() {
-            &self.roots
-        } else {
-            &self.cut
-        };
-        // The two work lists, reused between calls on this thread (taken, so a nested call
-        // from `p` or `sup` would get fresh ones).
+        // The horizon list, reused between calls on this thread (taken, so a nested call from
+        // `p` or `sup` would get a fresh one).
         thread_local! {
-            static LISTS: std::cell::Cell<(Vec<usize>, Vec<usize>)> =
-                const { std::cell::Cell::new((Vec::new(), Vec::new())) };
+            static HORIZON: std::cell::Cell<Vec<usize>> = const { std::cell::Cell::new(Vec::new()) };
         }
-        let (mut stack, mut horizon) = LISTS.with(std::cell::Cell::take);
-        stack.clear();
+        let mut horizon = HORIZON.with(std::cell::Cell::take);
         horizon.clear();
+        let acc = match cone {
+            Some((axis, cos_cone)) => self.budgeted::<true>(
+                &self.roots,
+                normal,
+                (axis, cos_cone),
+                horizon_tolerance,
+                (&p, &sup),
+                &mut horizon,
+            ),
+            None => self.budgeted::<false>(
+                &self.cut,
+                normal,
+                (DVec3::ZERO, 0.0),
+                horizon_tolerance,
+                (&p, &sup),
+                &mut horizon,
+            ),
+        };
+        HORIZON.with(|l| l.set(horizon));
+        Ok(acc)
+    }
+
+    /// The walk of [`integrate_budgeted`](Self::integrate_budgeted) below the nodes `start`,
+    /// with the cone test (`CONE`) or without: the nodes in the order a work list would take
+    /// them (depth first, second halves first) and the same sums, without the list above the
+    /// horizon (the tree is stored in that order: a node's subtree is `k..skip`, its second
+    /// half `k + 1`).
+    #[inline(always)]
+    fn budgeted<const CONE: bool>(
+        &self,
+        start: &[usize],
+        normal: DVec3,
+        (axis, cos_cone): (DVec3, f64),
+        horizon_tolerance: f64,
+        (p, sup): (&impl Fn(DVec3) -> f64, &impl Fn(DVec3, f64) -> f64),
+        horizon: &mut Vec<usize>,
+    ) -> DVec3 {
+        let tree = &self.tree[..];
+        // Every member m has |a·m − a·c| ≤ |m − c| ≤ radius for a unit a.
+        let outside = |t: &TreeNode| CONE && t.direction.dot(axis) + t.radius < cos_cone;
         let mut acc = DVec3::ZERO;
         // The cut above the horizon, as `walk`; the cut clusters the horizon crosses wait.
         for &root in start {
-            stack.push(root);
-            while let Some(k) = stack.pop() {
-                let t = &self.tree[k];
-                if let Some((axis, cos_cone)) = cone {
-                    if t.node.direction.dot(axis) + t.radius < cos_cone {
-                        continue;
-                    }
-                }
-                match t.children {
-                    Some((a, b)) if t.radius > self.max_radius => {
-                        stack.push(a);
-                        stack.push(b);
-                    }
-                    Some(_) if t.node.direction.dot(normal).abs() <= t.radius => horizon.push(k),
-                    _ => {
-                        let v = p(t.node.direction);
+            let (mut k, end) = (root, tree[root].skip);
+            while k < end {
+                let t = &tree[k];
+                if outside(t) {
+                    k = t.skip;
+                } else if t.above_cut {
+                    k += 1;
+                } else {
+                    if t.has_halves() && t.direction.dot(normal).abs() <= t.radius {
+                        horizon.push(k);
+                    } else {
+                        let v = p(t.direction);
                         if v != 0.0 {
-                            acc += t.node.weight * v;
+                            acc += t.weight * v;
                         }
                     }
+                    k = t.skip;
                 }
             }
         }
         let mut budget = horizon_tolerance * lum(acc).abs();
         while let Some(k) = horizon.pop() {
-            let t = &self.tree[k];
-            if let Some((axis, cos_cone)) = cone {
-                if t.node.direction.dot(axis) + t.radius < cos_cone {
-                    continue;
-                }
+            let t = &tree[k];
+            if outside(t) {
+                continue;
             }
-            let keep = match t.children {
-                Some(_) if t.radius > self.max_radius => false,
-                Some(_) if t.node.direction.dot(normal).abs() <= t.radius => {
-                    let bound = lum(t.node.weight).abs() * sup(t.node.direction, t.radius);
-                    bound <= budget && {
-                        budget -= bound;
-                        true
-                    }
+            let keep = if t.above_cut {
+                false
+            } else if t.has_halves() && t.direction.dot(normal).abs() <= t.radius {
+                let bound = lum(t.weight).abs() * sup(t.direction, t.radius);
+                bound <= budget && {
+                    budget -= bound;
+                    true
                 }
-                _ => true,
+            } else {
+                true
             };
             if keep {
-                let v = p(t.node.direction);
+                let v = p(t.direction);
                 if v != 0.0 {
-                    acc += t.node.weight * v;
+                    acc += t.weight * v;
                 }
-            } else if let Some((a, b)) = t.children {
-                horizon.push(a);
-                horizon.push(b);
+            } else if t.has_halves() {
+                horizon.push(t.first);
+                horizon.push(k + 1);
             }
         }
-        LISTS.with(|l| l.set((stack, horizon)));
-        Ok(acc)
+        acc
     }
 
     /// Sums `weight · p(direction)` over the cut below each start node: a node is split while it
@@ -1847,23 +1903,17 @@ impl LightClusters {
                 let t = &self.tree[k];
                 // Every member m has |a·m − a·c| ≤ |m − c| ≤ radius for a unit a.
                 if let Some((axis, cos_cone)) = cone {
-                    if t.node.direction.dot(axis) + t.radius < cos_cone {
+                    if t.direction.dot(axis) + t.radius < cos_cone {
                         continue;
                     }
                 }
-                match t.children {
-                    Some((a, b))
-                        if t.radius > self.max_radius
-                            || t.node.direction.dot(normal).abs() <= t.radius =>
-                    {
-                        stack.push(a);
-                        stack.push(b);
-                    }
-                    _ => {
-                        let v = p(t.node.direction);
-                        if v != 0.0 {
-                            acc += t.node.weight * v;
-                        }
+                if t.above_cut || (t.has_halves() && t.direction.dot(normal).abs() <= t.radius) {
+                    stack.push(t.first);
+                    stack.push(k + 1);
+                } else {
+                    let v = p(t.direction);
+                    if v != 0.0 {
+                        acc += t.weight * v;
                     }
                 }
             }
@@ -2246,5 +2296,180 @@ mod tests {
             }
             assert!(skipped > 0 && nonzero > 0, "{skipped} {nonzero}");
         }
+    }
+
+    /// [`LightClusters::integrate_budgeted`]'s walk (the tree in visiting order, no work list
+    /// above the horizon) equals, bit for bit, the walk it replaced (a work list per phase, the
+    /// cone test after a pop, transcribed below), with and without a cone, at horizon
+    /// tolerances 0, 1e-3 and 0.3, for many normals and lobes on a map with lights at the
+    /// poles, mid-sphere and near the seam, at several cut radii.
+    #[test]
+    fn budgeted_walk_equals_the_work_list_walk() {
+        fn reference(
+            c: &LightClusters,
+            normal: DVec3,
+            cone: Option<(DVec3, f64)>,
+            tol: f64,
+            p: impl Fn(DVec3) -> f64,
+            sup: impl Fn(DVec3, f64) -> f64,
+        ) -> DVec3 {
+            let children = |t: &TreeNode, k: usize| t.has_halves().then_some((t.first, k + 1));
+            let start = if cone.is_some() { &c.roots } else { &c.cut };
+            let (mut stack, mut horizon) = (Vec::new(), Vec::new());
+            let mut acc = DVec3::ZERO;
+            for &root in start {
+                stack.push(root);
+                while let Some(k) = stack.pop() {
+                    let t = &c.tree[k];
+                    if let Some((axis, cos_cone)) = cone {
+                        if t.direction.dot(axis) + t.radius < cos_cone {
+                            continue;
+                        }
+                    }
+                    match children(t, k) {
+                        Some((a, b)) if t.radius > c.max_radius => {
+                            stack.push(a);
+                            stack.push(b);
+                        }
+                        Some(_) if t.direction.dot(normal).abs() <= t.radius => horizon.push(k),
+                        _ => {
+                            let v = p(t.direction);
+                            if v != 0.0 {
+                                acc += t.weight * v;
+                            }
+                        }
+                    }
+                }
+            }
+            let mut budget = tol * lum(acc).abs();
+            while let Some(k) = horizon.pop() {
+                let t = &c.tree[k];
+                if let Some((axis, cos_cone)) = cone {
+                    if t.direction.dot(axis) + t.radius < cos_cone {
+                        continue;
+                    }
+                }
+                let keep = match children(t, k) {
+                    Some(_) if t.radius > c.max_radius => false,
+                    Some(_) if t.direction.dot(normal).abs() <= t.radius => {
+                        let bound = lum(t.weight).abs() * sup(t.direction, t.radius);
+                        bound <= budget && {
+                            budget -= bound;
+                            true
+                        }
+                    }
+                    _ => true,
+                };
+                if keep {
+                    let v = p(t.direction);
+                    if v != 0.0 {
+                        acc += t.weight * v;
+                    }
+                } else if let Some((a, b)) = children(t, k) {
+                    horizon.push(a);
+                    horizon.push(b);
+                }
+            }
+            acc
+        }
+        let lamps = [
+            (DVec3::Z, 0.99),
+            (-DVec3::Z, 0.995),
+            (DVec3::new(0.9, 0.0, 0.1).normalize(), 0.97),
+            (DVec3::new(-0.3, 0.5, -0.6).normalize(), 0.995),
+            (DVec3::new(0.2, -0.01, 0.7).normalize(), 0.98),
+        ];
+        let map = LatLongMap::from_fn(128, 64, 1, |w| {
+            let mut c = DVec3::new(0.4, 0.5, 0.6);
+            for (k, &(l, cos)) in lamps.iter().enumerate() {
+                if w.dot(l) > cos {
+                    c += DVec3::new(1e3, 2e3 * (k as f64 + 1.0), 5e2) * (1.0 + w.x * w.x);
+                }
+            }
+            c
+        })
+        .expect("map");
+        let split = LightSplit::new(
+            &map,
+            &SplitOptions {
+                clamp: Clamp::Level(10.0),
+                ..SplitOptions::default()
+            },
+        )
+        .expect("split");
+        assert!(split.lights.len() >= 4, "{} lights", split.lights.len());
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut dir = move || {
+            let z = 2.0 * uniform() - 1.0;
+            let phi = 2.0 * PI * uniform();
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            DVec3::new(r * phi.cos(), r * phi.sin(), z)
+        };
+        let (mut calls, mut nonzero, mut kept_whole) = (0, 0, 0);
+        for max_radius in [0.0, 0.02, 0.08, 0.3, 3.0] {
+            let c = split.clusters(max_radius).expect("clusters");
+            // The cut in the order the work list gave it.
+            let mut cut = Vec::new();
+            let mut stack = c.roots.clone();
+            while let Some(k) = stack.pop() {
+                let t = &c.tree[k];
+                if t.has_halves() && t.radius > max_radius {
+                    stack.push(k + 1);
+                    stack.push(t.first);
+                } else {
+                    cut.push(k);
+                }
+            }
+            cut.reverse();
+            assert_eq!(cut, c.cut, "radius {max_radius}");
+            for _ in 0..300 {
+                let n = dir();
+                let r = dir();
+                for kappa in [0.0, 20.0, 150.0, 1000.0] {
+                    let cone = (kappa > 0.0).then(|| (r, 1.0 + (1e-9f64).ln() / kappa));
+                    let p = |w: DVec3| {
+                        let cos = n.dot(w);
+                        if cos <= 0.0 {
+                            0.0
+                        } else {
+                            (kappa * (w.dot(r) - 1.0)).exp() * cos
+                        }
+                    };
+                    let sup = |w: DVec3, rad: f64| {
+                        let cos = n.dot(w) + rad;
+                        if cos <= 0.0 {
+                            0.0
+                        } else {
+                            (kappa * ((w.dot(r) + rad).min(1.0) - 1.0)).exp() * cos.min(1.0)
+                        }
+                    };
+                    for tol in [0.0, 1e-3, 0.3] {
+                        let fast = c.integrate_budgeted(n, cone, tol, p, sup).expect("walk");
+                        let slow = reference(&c, n, cone, tol, p, sup);
+                        assert_eq!(
+                            fast.to_array().map(f64::to_bits),
+                            slow.to_array().map(f64::to_bits),
+                            "radius {max_radius} n {n} κ {kappa} tol {tol}"
+                        );
+                        calls += 1;
+                        nonzero += usize::from(fast != DVec3::ZERO);
+                        if tol > 0.0 {
+                            let full = reference(&c, n, cone, 0.0, p, sup);
+                            kept_whole += usize::from(full != slow);
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            nonzero > calls / 4 && kept_whole > 0,
+            "{calls} calls, {nonzero} nonzero, {kept_whole} with a cluster kept whole"
+        );
     }
 }
