@@ -1278,11 +1278,6 @@ fn sg_rgb_sums_avx2(lanes: [&[f64]; 7], ws: &[DVec3], cutoff: f64, out: &mut [DV
     );
     let k = _mm256_set1_pd;
     let (one, low, neg_cut) = (k(1.0), k(-708.0), k(-cutoff));
-    let load = |x: &[f64]| -> __m256d {
-        debug_assert_eq!(x.len(), 4);
-        // SAFETY: `x` is a `chunks_exact(4)` chunk, 4 readable f64; the load is unaligned.
-        unsafe { _mm256_loadu_pd(x.as_ptr()) }
-    };
     let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
     // The last 1–3 lobes as one more group: masked loads (the other lanes read as 0 and are
     // left out by the lane mask).
@@ -1326,28 +1321,24 @@ fn sg_rgb_sums_avx2(lanes: [&[f64]; 7], ws: &[DVec3], cutoff: f64, out: &mut [DV
                 sb = _mm256_fmadd_pd(cb, e, sb);
             }
         };
-        // Full groups: the seven arrays zipped in chunks of four (no bounds check per load).
-        for ((((((x, y), z), l), cr), cg), cb) in ax
-            .chunks_exact(4)
-            .zip(ay.chunks_exact(4))
-            .zip(az.chunks_exact(4))
-            .zip(lam.chunks_exact(4))
-            .zip(r.chunks_exact(4))
-            .zip(g.chunks_exact(4))
-            .zip(b.chunks_exact(4))
-        {
-            group(
+        // Full groups: one offset into the seven arrays, the seven loads spelled out.
+        let mut i = 0;
+        while i < n4 {
+            // SAFETY: `i + 4 ≤ n4 ≤ n` and every array has `n` readable f64 (asserted above);
+            // the loads are unaligned.
+            let v = unsafe {
                 [
-                    load(x),
-                    load(y),
-                    load(z),
-                    load(l),
-                    load(cr),
-                    load(cg),
-                    load(cb),
-                ],
-                all,
-            );
+                    _mm256_loadu_pd(ax.as_ptr().add(i)),
+                    _mm256_loadu_pd(ay.as_ptr().add(i)),
+                    _mm256_loadu_pd(az.as_ptr().add(i)),
+                    _mm256_loadu_pd(lam.as_ptr().add(i)),
+                    _mm256_loadu_pd(r.as_ptr().add(i)),
+                    _mm256_loadu_pd(g.as_ptr().add(i)),
+                    _mm256_loadu_pd(b.as_ptr().add(i)),
+                ]
+            };
+            group(v, all);
+            i += 4;
         }
         if rest > 0 {
             group(
@@ -1779,7 +1770,12 @@ fn fast_x4(cosine: bool, lambda: &[f64], cs: &[f64]) -> [f64; 4] {
         }
         t
     };
-    let tl = chebyshev(xl).map(store);
+    // (A loop of stores, not `array::map`: the map with this closure was not always inlined,
+    // one call per batch.)
+    let mut tl = [[0.0; 4]; NODES];
+    for (d, v) in tl.iter_mut().zip(chebyshev(xl)) {
+        *d = store(v);
+    }
     let tvs = chebyshev(xv);
     let mut tv = [[zero; 3]; 4];
     for (q, b) in tvs.chunks_exact(4).enumerate() {
