@@ -1182,11 +1182,8 @@ pub(crate) fn accumulate_sg_term(
 }
 
 /// [`accumulate_sg_term`] on the fast route compiled for AVX2 and FMA (callable only where the
-/// CPU has them): a lobe whose product amplitude underflows (`arg < `[`EXP_UNDERFLOW`], so
-/// `e^{arg}` is exactly 0 and the lobe adds exactly nothing) is left out, and the others go four
-/// at a time through [`exp_x4`] and [`fast_x4`] (each lane computed on its own, so the grouping
-/// does not change a lane's value; the last 1–3 lobes padded with the constant lobe, `λ = 0`,
-/// whose route returns at once, their results dropped).
+/// CPU has them): four lobes at a time through [`exp_x4`] and [`fast_x4`] (each lane computed
+/// on its own, so the grouping does not change a lane's value).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn accumulate_sg_term_avx2(
@@ -1196,33 +1193,35 @@ fn accumulate_sg_term_avx2(
     sharpness: &[f64],
     out: &mut [f64],
 ) {
-    let (mut idx, mut fill) = ([0usize; 4], 0);
-    let (mut lam, mut cs, mut arg) = ([0.0; 4], [1.0; 4], [0.0; 4]);
-    let mut flush = |idx: &[usize], lam: &[f64; 4], cs: &[f64; 4], arg: &[f64; 4]| {
-        let e = exp_x4(arg);
-        let v = fast_x4(cosine, lam, cs);
-        for ((&j, e), v) in idx.iter().zip(e).zip(v) {
-            out[j] += (mu * e) * v;
+    let n4 = out.len() / 4 * 4;
+    let (out4, rest) = out.split_at_mut(n4);
+    for ((o, a), l) in out4
+        .chunks_exact_mut(4)
+        .zip(axes.chunks_exact(4))
+        .zip(sharpness.chunks_exact(4))
+    {
+        let (mut lam, mut cs, mut arg) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        for i in 0..4 {
+            (lam[i], cs[i], arg[i]) = sg_term_product(a[i], l[i], b, lt);
         }
-    };
-    for (j, (&a, &lj)) in axes.iter().zip(sharpness).enumerate() {
-        let (l, c, g) = sg_term_product(a, lj, b, lt);
-        // (A NaN exponent is kept.)
-        if g < EXP_UNDERFLOW {
-            continue;
-        }
-        (idx[fill], lam[fill], cs[fill], arg[fill]) = (j, l, c, g);
-        fill += 1;
-        if fill == 4 {
-            flush(&idx, &lam, &cs, &arg);
-            fill = 0;
+        let e = exp_x4(&arg);
+        let v = fast_x4(cosine, &lam, &cs);
+        for ((o, e), v) in o.iter_mut().zip(e).zip(v) {
+            *o += (mu * e) * v;
         }
     }
-    if fill > 0 {
-        for i in fill..4 {
-            (lam[i], cs[i], arg[i]) = (0.0, 1.0, 0.0);
+    if !rest.is_empty() {
+        // The last 1–3 lobes as one more group of four, the other lanes the constant lobe
+        // (λ = 0, whose route returns at once); their results are dropped.
+        let (mut lam, mut cs, mut arg) = ([0.0; 4], [1.0; 4], [0.0; 4]);
+        for (i, (&a, &lj)) in axes[n4..].iter().zip(&sharpness[n4..]).enumerate() {
+            (lam[i], cs[i], arg[i]) = sg_term_product(a, lj, b, lt);
         }
-        flush(&idx[..fill], &lam, &cs, &arg);
+        let e = exp_x4(&arg);
+        let v = fast_x4(cosine, &lam, &cs);
+        for ((o, e), v) in rest.iter_mut().zip(e).zip(v) {
+            *o += (mu * e) * v;
+        }
     }
 }
 
@@ -1453,10 +1452,33 @@ fn expm1_fused(x: f64) -> f64 {
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 fn expm1_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_sub_pd};
+    let (r, p, scale) = exp_parts_v::<1>(xv);
+    _mm256_fmadd_pd(
+        scale,
+        _mm256_mul_pd(r, p),
+        _mm256_sub_pd(scale, _mm256_set1_pd(1.0)),
+    )
+}
+
+/// The steps [`exp_v`] and [`expm1_v`] share, four lanes at a time: the Cody–Waite reduction
+/// `x = n ln 2 + r` (two-part `ln 2`), `p = Σ_{j=FIRST}^{13} r^{j−FIRST}/j!` in fused Horner
+/// steps (`FIRST = 0`: `e^r`; `FIRST = 1`: `(e^r − 1)/r`) and `2^n` from the bits; returns
+/// `(r, p, 2^n)`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn exp_parts_v<const FIRST: usize>(
+    xv: std::arch::x86_64::__m256d,
+) -> (
+    std::arch::x86_64::__m256d,
+    std::arch::x86_64::__m256d,
+    std::arch::x86_64::__m256d,
+) {
     use std::arch::x86_64::{
         _mm256_add_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd,
-        _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_slli_epi64, _mm256_sub_pd,
-        _MM_FROUND_NO_EXC, _MM_FROUND_TO_NEAREST_INT,
+        _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_slli_epi64, _MM_FROUND_NO_EXC,
+        _MM_FROUND_TO_NEAREST_INT,
     };
     let k = _mm256_set1_pd;
     let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
@@ -1465,21 +1487,21 @@ fn expm1_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
     ));
     let r = _mm256_fnmadd_pd(n, k(LN2_LO), _mm256_fnmadd_pd(n, k(LN2_HI), xv));
     let mut p = k(INV_FACT[13]);
-    for &cj in INV_FACT[1..13].iter().rev() {
+    for &cj in INV_FACT[FIRST..13].iter().rev() {
         p = _mm256_fmadd_pd(p, r, k(cj));
     }
+    // 2^n from the bits: n + 1023 in the low mantissa bits of 2^52 + n + 1023, shifted into place.
     let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_castpd_si256(_mm256_add_pd(
         n,
         k(4_503_599_627_370_496.0 + 1023.0),
     ))));
-    _mm256_fmadd_pd(scale, _mm256_mul_pd(r, p), _mm256_sub_pd(scale, k(1.0)))
+    (r, p, scale)
 }
 
 /// `e^x` for four `x`, within 2 ulp of libm's `exp` for `|x| ≤ 708` (unit test): `x = n ln 2 + r`,
 /// `|r| ≤ ½ ln 2` (Cody–Waite, two-part `ln 2`), `e^r` by its Taylor series to `r¹³` (truncation
 /// < 1e-17 relative) in fused Horner steps, times `2^n` built from the bits. Other lanes (NaN,
-/// `|x| > 708`: overflow, subnormal results and underflow) take libm's `exp`, except that a lane
-/// below [`EXP_UNDERFLOW`] is 0 at once (libm's value).
+/// `|x| > 708`: overflow, subnormal results and underflow) take libm's `exp`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code)]
@@ -1501,17 +1523,12 @@ fn exp_x4(x: &[f64]) -> [f64; 4] {
     if ok != 0b1111 {
         for (lane, (e, &x)) in e.iter_mut().zip(q).enumerate() {
             if ok >> lane & 1 == 0 {
-                *e = if x < EXP_UNDERFLOW { 0.0 } else { x.exp() };
+                *e = x.exp();
             }
         }
     }
     e
 }
-
-/// An argument below which libm's `exp` returns exactly 0 (`e^{−746} < 2^{−1075}`, half the
-/// smallest subnormal).
-#[cfg(target_arch = "x86_64")]
-const EXP_UNDERFLOW: f64 = -746.0;
 
 /// The 4-lane body of [`exp_x4`] on a register, valid (within 2 ulp of libm's `exp`) only for
 /// lanes with `|x| ≤ 708`; other lanes give meaningless values.
@@ -1519,27 +1536,8 @@ const EXP_UNDERFLOW: f64 = -746.0;
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 fn exp_v(xv: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m256d {
-    use std::arch::x86_64::{
-        _mm256_add_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd,
-        _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_slli_epi64, _MM_FROUND_NO_EXC,
-        _MM_FROUND_TO_NEAREST_INT,
-    };
-    let k = _mm256_set1_pd;
-    let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
-        xv,
-        k(std::f64::consts::LOG2_E),
-    ));
-    let r = _mm256_fnmadd_pd(n, k(LN2_LO), _mm256_fnmadd_pd(n, k(LN2_HI), xv));
-    let mut p = k(INV_FACT[13]);
-    for &cj in INV_FACT[..13].iter().rev() {
-        p = _mm256_fmadd_pd(p, r, k(cj));
-    }
-    // 2^n from the bits: n + 1023 in the low mantissa bits of 2^52 + n + 1023, shifted into place.
-    let scale = _mm256_castsi256_pd(_mm256_slli_epi64::<52>(_mm256_castpd_si256(_mm256_add_pd(
-        n,
-        k(4_503_599_627_370_496.0 + 1023.0),
-    ))));
-    _mm256_mul_pd(p, scale)
+    let (_, p, scale) = exp_parts_v::<0>(xv);
+    std::arch::x86_64::_mm256_mul_pd(p, scale)
 }
 
 /// `fast_impl::<true>` for four `(λ, c)` at once, the same value for each (bit for bit): every
@@ -2011,10 +2009,10 @@ mod tests {
         }
     }
 
-    /// The 4-lane `accumulate_sg_term` (lobes whose product amplitude underflows left out, the
-    /// others regrouped four at a time) equals, bit for bit, every lobe's term computed alone
-    /// (one lane of `exp_x4` and `fast_x4`) and added for every lobe, on sharp and broad lobes
-    /// against constant, broad and sharp terms, for every tail length.
+    /// The 4-lane `accumulate_sg_term` (four lobes at a time, the tail padded) equals, bit for
+    /// bit, every lobe's term computed alone (one lane of `exp_x4` and `fast_x4`) and added for
+    /// every lobe, on sharp and broad lobes (some whose product amplitude underflows) against
+    /// constant, broad and sharp terms, for every tail length.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn accumulate_sg_term_equals_lobe_by_lobe_terms() {
@@ -2059,7 +2057,8 @@ mod tests {
                         };
                         let want = 0.25 + (mu * e) * v;
                         assert_eq!(out[j].to_bits(), want.to_bits(), "λ {l} c {c} arg {g}");
-                        if g < super::EXP_UNDERFLOW {
+                        // (An exponent below −746: `e^{arg}` underflows to exactly 0.)
+                        if g < -746.0 {
                             left_out += 1;
                         } else {
                             kept += 1;
