@@ -468,11 +468,14 @@ impl MixtureLanes {
         assert!(indices.iter().all(|&j| j < n), "gather: index out of range");
         for l in &mut self.lanes {
             l.clear();
-            l.resize(indices.len(), 0.0);
         }
         #[cfg(target_arch = "x86_64")]
         if hemisphere::has_avx2_fma() {
-            // SAFETY: the CPU has AVX2; every index is in range (checked above).
+            for l in &mut self.lanes {
+                l.reserve(indices.len());
+            }
+            // SAFETY: the CPU has AVX2; every index is in range (checked above); every array
+            // is empty with capacity for `indices.len()` values.
             #[allow(unsafe_code)]
             unsafe {
                 self.gather_avx2(source, indices);
@@ -480,14 +483,13 @@ impl MixtureLanes {
             return;
         }
         for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
-            for (d, &j) in l.iter_mut().zip(indices) {
-                *d = s[j];
-            }
+            l.extend(indices.iter().map(|&j| s[j]));
         }
     }
 
-    /// [`gather`](Self::gather) four lobes at a time (AVX2 gathers) into the pre-sized arrays.
-    /// Safety: every index below `source.len()`.
+    /// [`gather`](Self::gather) four lobes at a time (AVX2 gathers), written into the arrays'
+    /// reserved capacity (no zero fill first). Safety: every index below `source.len()`; every
+    /// array empty with capacity for at least `indices.len()` values.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(unsafe_code)]
@@ -495,26 +497,34 @@ impl MixtureLanes {
         use std::arch::x86_64::{
             __m256i, _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_storeu_pd,
         };
-        let full = indices.len() / 4 * 4;
+        let len = indices.len();
+        let full = len / 4 * 4;
+        let dst: [*mut f64; 7] = std::array::from_fn(|i| {
+            debug_assert!(self.lanes[i].is_empty() && self.lanes[i].capacity() >= len);
+            self.lanes[i].as_mut_ptr()
+        });
+        let src: [*const f64; 7] = std::array::from_fn(|i| source.lanes[i].as_ptr());
         for (q, chunk) in indices[..full].chunks_exact(4).enumerate() {
-            let mut idx = [0i64; 4];
-            for (d, &j) in idx.iter_mut().zip(chunk) {
-                *d = j as i64;
-            }
-            // SAFETY: `idx` holds 4 i64 (unaligned load); the indices are in range (the
-            // caller's contract); each destination has 4 f64 from `4 q` (sized by the caller).
+            // SAFETY: `chunk` is 4 readable usize = 4 i64 on x86_64 (unaligned load); the
+            // indices are in range (the caller's contract); each destination has capacity
+            // for 4 f64 from `4 q` (`4 q + 4 ≤ len`).
             unsafe {
-                let vi = _mm256_loadu_si256(idx.as_ptr().cast::<__m256i>());
-                for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
-                    let v = _mm256_i64gather_pd::<8>(s.as_ptr(), vi);
-                    _mm256_storeu_pd(l[4 * q..4 * q + 4].as_mut_ptr(), v);
+                let vi = _mm256_loadu_si256(chunk.as_ptr().cast::<__m256i>());
+                for (&d, &s) in dst.iter().zip(&src) {
+                    let v = _mm256_i64gather_pd::<8>(s, vi);
+                    _mm256_storeu_pd(d.add(4 * q), v);
                 }
             }
         }
-        for (l, s) in self.lanes.iter_mut().zip(&source.lanes) {
-            for (d, &j) in l[full..].iter_mut().zip(&indices[full..]) {
-                *d = s[j];
+        for (i, &j) in indices.iter().enumerate().skip(full) {
+            for (&d, &s) in dst.iter().zip(&src) {
+                // SAFETY: `j` is in range; `i < len` is within the capacity.
+                unsafe { d.add(i).write(*s.add(j)) };
             }
+        }
+        for l in &mut self.lanes {
+            // SAFETY: the first `len` values of every array were written above.
+            unsafe { l.set_len(len) };
         }
     }
 
