@@ -901,6 +901,165 @@ impl MixtureLanes {
         out.truncate(count);
     }
 
+    /// [`cull_to_cone`](Self::cull_to_cone) and [`gather`](Self::gather) in one pass: into
+    /// `out` (cleared first; the allocations stay), the lobes of `indices` (in order) that
+    /// `cull_to_cone` keeps, the same lobes with the same values (where the CPU has AVX2: one
+    /// set of gathers per four lobes, the kept lanes packed by a permutation and stored into
+    /// the arrays' reserved capacity).
+    ///
+    /// # Panics
+    ///
+    /// If an index is not below [`len`](Self::len).
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::sg::MixtureLanes;
+    /// use glam::DVec3;
+    /// let mut lanes = MixtureLanes::default();
+    /// lanes.push(DVec3::Z, 100.0, DVec3::ONE); // in the cone
+    /// lanes.push(DVec3::X, 100.0, DVec3::ONE); // far from it
+    /// lanes.push(DVec3::X, 1.0, DVec3::Y); // broad
+    /// let c: f64 = 0.9;
+    /// let mut out = MixtureLanes::default();
+    /// lanes.cull_to_cone_gather(&[0, 1, 2], DVec3::Z, c, (1.0 - c * c).sqrt(), 40.0, &mut out);
+    /// let mut direct = MixtureLanes::default();
+    /// direct.gather(&lanes, &[0, 2]);
+    /// assert_eq!(out, direct);
+    /// ```
+    pub fn cull_to_cone_gather(
+        &self,
+        indices: &[usize],
+        m: DVec3,
+        cos_t: f64,
+        sin_t: f64,
+        cutoff: f64,
+        out: &mut MixtureLanes,
+    ) {
+        let n = self.len();
+        assert!(
+            indices.iter().all(|&j| j < n),
+            "cull_to_cone_gather: index out of range"
+        );
+        out.clear();
+        #[cfg(target_arch = "x86_64")]
+        if crate::hemisphere::has_avx2_fma() {
+            for l in &mut out.lanes {
+                l.reserve(indices.len() + 3);
+            }
+            // SAFETY: the CPU has AVX2; every index is in range (checked above); every array
+            // of `out` is empty with capacity for `indices.len() + 3` values.
+            #[allow(unsafe_code)]
+            unsafe {
+                self.cull_to_cone_gather_avx2(indices, m, [cos_t, sin_t, cutoff], out);
+            }
+            return;
+        }
+        let mut keep = vec![0; indices.len()];
+        let count = self.cull_to_cone_scalar(indices, m, [cos_t, sin_t, cutoff], &mut keep);
+        out.gather(self, &keep[..count]);
+    }
+
+    /// [`cull_to_cone_gather`](Self::cull_to_cone_gather) four lobes at a time: the test of
+    /// [`cull_to_cone_avx2`](Self::cull_to_cone_avx2) (the same operations), the seven arrays
+    /// gathered, the kept lanes moved to the front (a 32-bit permutation per mask) and stored
+    /// four at a time at the running count (the lanes past it are overwritten by the next store
+    /// or left past the length). Safety: every index below `self.len()`; every array of `out`
+    /// empty with capacity for `indices.len() + 3` values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(unsafe_code)]
+    unsafe fn cull_to_cone_gather_avx2(
+        &self,
+        indices: &[usize],
+        m: DVec3,
+        [cos_t, sin_t, cutoff]: [f64; 3],
+        out: &mut MixtureLanes,
+    ) {
+        use std::arch::x86_64::{
+            __m256i, _mm256_add_pd, _mm256_castpd_si256, _mm256_castsi256_pd, _mm256_cmp_pd,
+            _mm256_i64gather_pd, _mm256_loadu_si256, _mm256_max_pd, _mm256_min_pd,
+            _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_permutevar8x32_epi32,
+            _mm256_set1_pd, _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_storeu_pd, _mm256_sub_pd,
+            _CMP_GE_OQ, _CMP_GT_OQ,
+        };
+        /// Per 4-bit lane mask, the 32-bit permutation that moves the set 64-bit lanes to the
+        /// front in order.
+        const PACK: [[i32; 8]; 16] = {
+            let mut t = [[0i32; 8]; 16];
+            let mut mask = 0;
+            while mask < 16 {
+                let mut at = 0;
+                let mut lane = 0;
+                while lane < 4 {
+                    if mask >> lane & 1 == 1 {
+                        t[mask][2 * at] = 2 * lane;
+                        t[mask][2 * at + 1] = 2 * lane + 1;
+                        at += 1;
+                    }
+                    lane += 1;
+                }
+                mask += 1;
+            }
+            t
+        };
+        let [ax, ay, az, lam, cr, cg, cb] = &self.lanes;
+        let dst: [*mut f64; 7] = std::array::from_fn(|i| {
+            debug_assert!(out.lanes[i].is_empty() && out.lanes[i].capacity() >= indices.len() + 3);
+            out.lanes[i].as_mut_ptr()
+        });
+        let k = _mm256_set1_pd;
+        let (mx, my, mz) = (k(m.x), k(m.y), k(m.z));
+        let (zero, one, neg_one) = (_mm256_setzero_pd(), k(1.0), k(-1.0));
+        let (ct, st, neg_cut) = (k(cos_t), k(sin_t), k(-cutoff));
+        let mut count = 0;
+        for chunk in indices.chunks(4) {
+            // SAFETY: a full chunk is 4 `usize` = 4 i64 on x86_64, a tail is copied into a
+            // 4-i64 buffer (unaligned loads); every index is below the arrays' length (the
+            // caller's contract), the padding 0 too (non-empty arrays).
+            let vi = unsafe {
+                if chunk.len() == 4 {
+                    _mm256_loadu_si256(chunk.as_ptr().cast::<__m256i>())
+                } else {
+                    let mut idx = [0usize; 4];
+                    idx[..chunk.len()].copy_from_slice(chunk);
+                    _mm256_loadu_si256(idx.as_ptr().cast::<__m256i>())
+                }
+            };
+            let g = |s: &[f64]| unsafe { _mm256_i64gather_pd::<8>(s.as_ptr(), vi) };
+            let (x, y, z, l) = (g(ax), g(ay), g(az), g(lam));
+            let dot = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(x, mx), _mm256_mul_pd(y, my)),
+                _mm256_mul_pd(z, mz),
+            );
+            let c = _mm256_max_pd(_mm256_min_pd(dot, one), neg_one);
+            let s = _mm256_sqrt_pd(_mm256_max_pd(_mm256_sub_pd(one, _mm256_mul_pd(c, c)), zero));
+            let best = _mm256_add_pd(_mm256_mul_pd(c, ct), _mm256_mul_pd(s, st));
+            let keep = _mm256_or_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(c, ct),
+                _mm256_cmp_pd::<_CMP_GT_OQ>(_mm256_mul_pd(l, _mm256_sub_pd(best, one)), neg_cut),
+            );
+            let bits = (_mm256_movemask_pd(keep) & ((1 << chunk.len()) - 1)) as usize;
+            if bits == 0 {
+                continue;
+            }
+            // SAFETY: `PACK[bits]` is 8 readable i32 (unaligned load).
+            let perm = unsafe { _mm256_loadu_si256(PACK[bits].as_ptr().cast::<__m256i>()) };
+            let pack =
+                |v| _mm256_castsi256_pd(_mm256_permutevar8x32_epi32(_mm256_castpd_si256(v), perm));
+            let v = [x, y, z, l, g(cr), g(cg), g(cb)];
+            for (&d, &v) in dst.iter().zip(&v) {
+                // SAFETY: `count` ≤ 4 × the chunks before, so `count + 4 ≤ indices.len() + 3`,
+                // within the capacity.
+                unsafe { _mm256_storeu_pd(d.add(count), pack(v)) };
+            }
+            count += bits.count_ones() as usize;
+        }
+        for l in &mut out.lanes {
+            // SAFETY: the first `count` values of every array were written above.
+            unsafe { l.set_len(count) };
+        }
+    }
+
     /// [`cull_to_cone`](Self::cull_to_cone) one lobe at a time, into the pre-sized `out`;
     /// returns the count.
     fn cull_to_cone_scalar(
@@ -1107,6 +1266,14 @@ mod tests {
                 cone_s.truncate(c);
                 assert_eq!(cone, cone_s);
                 checked_cone += above.len() - c;
+                let mut fused = MixtureLanes::default();
+                // (Twice: the second time into used arrays.)
+                for _ in 0..2 {
+                    lanes.cull_to_cone_gather(&above, m, cos_t, sin_t, 40.0, &mut fused);
+                    let mut two = MixtureLanes::default();
+                    two.gather(&lanes, &cone);
+                    assert_eq!(fused, two);
+                }
                 let mut g = MixtureLanes::default();
                 g.gather(&lanes, &above);
                 let mut direct = MixtureLanes::default();

@@ -211,11 +211,9 @@ struct Scratch {
     alpha: Vec<DVec3>,
     /// The mixture lobes that reach the pixel's hemisphere.
     active: Vec<usize>,
-    /// Those of them that reach the pixel's sample directions.
-    reach: Vec<usize>,
     /// The buffers of the prior's integral.
     prepare: PrepareScratch,
-    /// The `reach` lobes in flat arrays.
+    /// Those of them that reach the pixel's sample directions, in flat arrays.
     gathered: MixtureLanes,
 }
 
@@ -572,7 +570,6 @@ pub fn render_with(
             excess,
             alpha,
             active,
-            reach,
             prepare,
             gathered,
         } = scratch;
@@ -644,8 +641,7 @@ pub fn render_with(
                 }
             };
             let integral = lobes.prepare(&frame, &m, active, prepare);
-            lobes.reaching(active, world, reach);
-            lobes.gather(reach, gathered);
+            lobes.gather_reaching(active, world, gathered);
             MixtureLobes::residuals(gathered, values, world, residual);
             (integral, Some(m))
         } else {

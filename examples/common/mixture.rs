@@ -136,6 +136,23 @@ impl MixtureLobes {
             .cull_to_cone(active, m, cos_t, sin_t, CUTOFF, out);
     }
 
+    /// [`reaching`](Self::reaching) and [`gather`](Self::gather) in one pass (the library's
+    /// [`MixtureLanes::cull_to_cone_gather`]): the same lobes with the same values in `out`.
+    pub fn gather_reaching(&self, active: &[usize], dirs: &[DVec3], out: &mut MixtureLanes) {
+        let Some(m) = dirs.iter().copied().sum::<DVec3>().try_normalize() else {
+            out.gather(&self.lanes, active);
+            return;
+        };
+        let cos_t = dirs
+            .iter()
+            .map(|w| m.dot(*w))
+            .fold(1.0f64, f64::min)
+            .clamp(-1.0, 1.0);
+        let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+        self.lanes
+            .cull_to_cone_gather(active, m, cos_t, sin_t, CUTOFF, out);
+    }
+
     /// The mixture's value at unit world direction `w` from the `active` lobes.
     pub fn value(&self, active: &[usize], w: DVec3) -> DVec3 {
         let mut v = DVec3::ZERO;
