@@ -497,25 +497,7 @@ impl VisibilitySamples {
         // One bounce: the occluded share of ∫ ρ (a uniform sky in the measure) on the same
         // factorisation ([`VisibilityQuadrature::integrate_many`]).
         let bounce = self.mis.iter().any(|s| s.ray.indirect != DVec3::ZERO);
-        // One factorisation for the remainder, the lights (with their σ, for β) and, in one
-        // bounce, the uniform sky ([`VisibilityQuadrature::integrate_many_with_std`]).
-        let mut knowns = vec![(&light.known_remainder, want_std)];
-        if light.has_lights() {
-            knowns.push((&light.known_lights, true));
-        }
-        if bounce {
-            knowns.push((&light.uniform, false));
-        }
-        let Ok(mut est) = bq.integrate_many_with_std(&sp.frame, &m, &knowns, &dirs, &vis) else {
-            return plain();
-        };
-        let share = if bounce { est.pop() } else { None };
-        let lights = if light.has_lights() { est.pop() } else { None };
-        let rem = est[0];
-        // The lights' weight β: Monte Carlo's variance of ∫ S ρ_SG V against the GP's.
-        let (lights_mean, lights_std) = lights.map_or((DVec3::ZERO, 0.0), |e| {
-            (e.mean, luminance(e.std.unwrap_or(DVec3::ZERO)))
-        });
+        // Monte Carlo's variance of the lights' ∫ S ρ_SG V, on the samples that carry them.
         let var_mc = if self.split {
             sample_variance(
                 self.nee_samples
@@ -531,6 +513,27 @@ impl VisibilitySamples {
                 nb,
             )
         };
+        // One factorisation for the remainder, the lights (with their σ, for β; only where
+        // Monte Carlo has a variance, since β = 0 otherwise) and, in one bounce, the uniform sky
+        // ([`VisibilityQuadrature::integrate_many_with_std`]).
+        let with_lights = light.has_lights() && var_mc > 0.0;
+        let mut knowns = vec![(&light.known_remainder, want_std)];
+        if with_lights {
+            knowns.push((&light.known_lights, true));
+        }
+        if bounce {
+            knowns.push((&light.uniform, false));
+        }
+        let Ok(mut est) = bq.integrate_many_with_std(&sp.frame, &m, &knowns, &dirs, &vis) else {
+            return plain();
+        };
+        let share = if bounce { est.pop() } else { None };
+        let lights = if with_lights { est.pop() } else { None };
+        let rem = est[0];
+        // The lights' weight β: Monte Carlo's variance against the GP's.
+        let (lights_mean, lights_std) = lights.map_or((DVec3::ZERO, 0.0), |e| {
+            (e.mean, luminance(e.std.unwrap_or(DVec3::ZERO)))
+        });
         let beta = if var_mc > 0.0 {
             var_mc / (var_mc + lights_std * lights_std)
         } else {
