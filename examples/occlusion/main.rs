@@ -335,14 +335,16 @@ fn main() -> AnyResult<()> {
                     });
                 }
             }
-            // The error bars of `bq_visibility`: σ map next to the true error, coverage.
-            if methods.contains(&Method::BqVisibility) {
+            // The error bars of the BQ rows: σ map next to the true error, coverage.
+            let bq_rows = [Method::BqVisibility, Method::AbmcEnv];
+            for method in bq_rows.into_iter().filter(|m| methods.contains(m)) {
+                let mname = method.name();
                 for &n in &args.rays {
-                    let (r, sigma) = render::render_bq_std(&ig, &primary, n);
+                    let (r, sigma) = render::render_bq_std(&ig, &primary, method, n);
                     let (c1, c2) =
                         coverage(&r.image.pixels, &reference.image.pixels, &sigma, &mask);
                     eprintln!(
-                        "  {case} bq_visibility n={n}: σ coverage {:.3} within 1σ, {:.3} within 2σ (calibrated: 0.683, 0.954)",
+                        "  {case} {mname} n={n}: σ coverage {:.3} within 1σ, {:.3} within 2σ (calibrated: 0.683, 0.954)",
                         c1, c2
                     );
                     let err: Vec<f64> = r
@@ -355,7 +357,7 @@ fn main() -> AnyResult<()> {
                     let (w, h) = (primary.width, primary.height);
                     let scale = HeatScale::default();
                     write_heat_map(
-                        dir.join(format!("bq_visibility_{n}_sigma.png")),
+                        dir.join(format!("{mname}_{n}_sigma.png")),
                         w,
                         h,
                         &relative_map(&sigma, &reference.image.pixels, &mask),
@@ -363,7 +365,7 @@ fn main() -> AnyResult<()> {
                         "sigma",
                     )?;
                     write_heat_map(
-                        dir.join(format!("bq_visibility_{n}_error.png")),
+                        dir.join(format!("{mname}_{n}_error.png")),
                         w,
                         h,
                         &relative_map(&err, &reference.image.pixels, &mask),
@@ -371,7 +373,7 @@ fn main() -> AnyResult<()> {
                         "error",
                     )?;
                     coverage_rows.push(format!(
-                        "{},{},{},bq_visibility,{n},{c1:.4},{c2:.4}",
+                        "{},{},{},{mname},{n},{c1:.4},{c2:.4}",
                         scene.name,
                         name,
                         config.name()

@@ -315,14 +315,19 @@ pub fn render_fixed(ig: &Integrand, primary: &Primary, plans: &FixedPlans) -> (R
     (rq, rb)
 }
 
-/// Renders `bq_visibility` (`replicate` 0, the same samples and rule as [`render`]) with its
-/// per-pixel standard deviation of the luminance ([`VisibilitySamples::estimate`]; 0 off
-/// surfaces).
-pub fn render_bq_std(ig: &Integrand, primary: &Primary, n: usize) -> (Rendered, Vec<f64>) {
+/// Renders a BQ row (`bq_visibility` or `abmc_env`; `replicate` 0, the same samples and rule as
+/// [`render`]) with its per-pixel standard deviation of the luminance
+/// ([`VisibilitySamples::estimate`]; 0 off surfaces).
+pub fn render_bq_std(
+    ig: &Integrand,
+    primary: &Primary,
+    method: Method,
+    n: usize,
+) -> (Rendered, Vec<f64>) {
     let t = Instant::now();
     let pb = indicatif::ProgressBar::hidden();
     let (values, sigma): (Vec<PixelValue>, Vec<f64>) =
-        render_visibility(ig, primary, Method::BqVisibility, n, 0, true, &pb)
+        render_visibility(ig, primary, method, n, 0, true, &pb)
             .into_iter()
             .unzip();
     (
