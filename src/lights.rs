@@ -1835,7 +1835,8 @@ impl LightClusters {
         let mut acc = DVec3::ZERO;
         // The cut above the horizon, as `walk`; the cut clusters the horizon crosses wait.
         for &root in start {
-            let (mut k, end) = (root, tree[root].skip);
+            // `skip ≤ tree.len()` by construction; the `min` lets the index below go unchecked.
+            let (mut k, end) = (root, tree[root].skip.min(tree.len()));
             while k < end {
                 let t = &tree[k];
                 if outside(t) {
