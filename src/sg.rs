@@ -720,10 +720,11 @@ impl MixtureLanes {
         out: &mut FrameLobes,
     ) {
         use std::arch::x86_64::{
-            __m256d, _mm256_add_pd, _mm256_cmp_pd, _mm256_div_pd, _mm256_loadu_pd, _mm256_max_pd,
-            _mm256_movemask_pd, _mm256_mul_pd, _mm256_or_pd, _mm256_set1_pd, _mm256_setzero_pd,
-            _mm256_sqrt_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_xor_pd, _CMP_GT_OQ,
-            _CMP_NLE_UQ, _CMP_NLT_UQ,
+            __m256d, _mm256_add_pd, _mm256_cmp_pd, _mm256_cmpgt_epi64, _mm256_div_pd,
+            _mm256_loadu_pd, _mm256_maskload_pd, _mm256_max_pd, _mm256_movemask_pd, _mm256_mul_pd,
+            _mm256_or_pd, _mm256_set1_epi64x, _mm256_set1_pd, _mm256_setr_epi64x,
+            _mm256_setzero_pd, _mm256_sqrt_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_xor_pd,
+            _CMP_GT_OQ, _CMP_NLE_UQ, _CMP_NLT_UQ,
         };
         let [ax, ay, az, lam, ..] = &self.lanes;
         let n = ax.len();
@@ -748,19 +749,22 @@ impl MixtureLanes {
             )
         };
         let (zero, one, neg_cut, sign) = (_mm256_setzero_pd(), k(1.0), k(-cutoff), k(-0.0));
+        // The tail group's lanes `< n % 4` (sign bits set).
+        let tail_mask = _mm256_cmpgt_epi64(
+            _mm256_set1_epi64x((n % 4) as i64),
+            _mm256_setr_epi64x(0, 1, 2, 3),
+        );
         let (mut na, mut nr) = (0, 0);
         let mut j = 0;
         while j < n {
             let len = (n - j).min(4);
-            // SAFETY: a full group reads 4 f64 from `j` (< n − 3); a tail is copied into a
-            // 4-f64 buffer first. The loads are unaligned.
+            // SAFETY: a full group reads 4 f64 from `j` (< n − 3); a tail reads its `len` lanes
+            // by a masked load (the other lanes 0.0 and not accessed). The loads are unaligned.
             let load = |s: &[f64]| unsafe {
                 if len == 4 {
                     _mm256_loadu_pd(s.as_ptr().add(j))
                 } else {
-                    let mut b = [0.0; 4];
-                    b[..len].copy_from_slice(&s[j..]);
-                    _mm256_loadu_pd(b.as_ptr())
+                    _mm256_maskload_pd(s.as_ptr().add(j), tail_mask)
                 }
             };
             let (x, y, z, l) = (load(ax), load(ay), load(az), load(lam));
