@@ -115,29 +115,12 @@ impl MixtureLobes {
     }
 
     /// The lobes of `active` that reach at least one of the unit world directions `dirs` above
-    /// the cutoff, into `out`: the directions lie in the cone about their mean direction `m`
-    /// with `cos θ = min_i m·ω_i`, and a lobe with `c = a·m < cos θ` is at most
-    /// `exp(λ (cos(ψ − θ) − 1))` there (`ψ = acos c`), so one skipped here would be skipped by
+    /// the cutoff, gathered into `out` ([`gather`](Self::gather)'s arrays, in one pass: the
+    /// library's [`MixtureLanes::cull_to_cone_gather`]): the directions lie in the cone about
+    /// their mean direction `m` with `cos θ = min_i m·ω_i`, and a lobe with `c = a·m < cos θ` is
+    /// at most `exp(λ (cos(ψ − θ) − 1))` there (`ψ = acos c`), so one skipped here would be skipped by
     /// [`value`](Self::value) at every direction: the values are the same, bit for bit, at the
     /// cost of one test per lobe instead of one per lobe and direction.
-    pub fn reaching(&self, active: &[usize], dirs: &[DVec3], out: &mut Vec<usize>) {
-        out.clear();
-        let Some(m) = dirs.iter().copied().sum::<DVec3>().try_normalize() else {
-            out.extend_from_slice(active);
-            return;
-        };
-        let cos_t = dirs
-            .iter()
-            .map(|w| m.dot(*w))
-            .fold(1.0f64, f64::min)
-            .clamp(-1.0, 1.0);
-        let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
-        self.lanes
-            .cull_to_cone(active, m, cos_t, sin_t, CUTOFF, out);
-    }
-
-    /// [`reaching`](Self::reaching) and [`gather`](Self::gather) in one pass (the library's
-    /// [`MixtureLanes::cull_to_cone_gather`]): the same lobes with the same values in `out`.
     pub fn gather_reaching(&self, active: &[usize], dirs: &[DVec3], out: &mut MixtureLanes) {
         let Some(m) = dirs.iter().copied().sum::<DVec3>().try_normalize() else {
             out.gather(&self.lanes, active);

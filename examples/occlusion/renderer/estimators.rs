@@ -192,6 +192,14 @@ pub struct NeeSample {
     pub weight: DVec3,
 }
 
+/// The NEE estimate of `∫ S V ρ` from a pixel's NEE samples.
+fn nee_value(nee: &[NeeSample]) -> DVec3 {
+    nee.iter()
+        .filter(|s| s.vis > 0.0)
+        .map(|s| s.weight * s.rho)
+        .sum()
+}
+
 /// A pixel's estimate and the rays it cost.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct PixelValue {
@@ -234,17 +242,16 @@ pub fn mis_basic(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Strea
 
 /// The split sampling of `mis_split` and `abmc_env`: next-event estimation of the light part
 /// ([`Lighting::light_rays`](super::lighting::Lighting::light_rays) shadow rays) and MIS samples of the remainder (its
-/// compensated density + BRDF). Returns the NEE estimate of `∫ S V ρ`, the NEE samples, the
-/// remainder samples and the rays cast.
+/// compensated density + BRDF). Returns the NEE samples, the remainder samples and the rays
+/// cast.
 fn split_samples(
     ig: &Integrand,
     sp: &ShadingPoint,
     n: usize,
     stream: &mut Stream,
-) -> (DVec3, Vec<NeeSample>, Vec<MisSample>, u32) {
+) -> (Vec<NeeSample>, Vec<MisSample>, u32) {
     let n_light = ig.light.light_rays(n);
     let brdf = ig.brdf(sp);
-    let mut value = DVec3::ZERO;
     let mut rays = 0;
     let mut nee = Vec::with_capacity(n_light);
     let o = ig.origin(sp);
@@ -260,18 +267,16 @@ fn split_samples(
             continue;
         }
         rays += 1;
-        let weight = ls.radiance / (p * n_light as f64);
         let vis = if ig.scene.accel.occluded(o, world, 0.0) {
             0.0
         } else {
-            value += weight * rho;
             1.0
         };
         nee.push(NeeSample {
             local,
             vis,
             rho,
-            weight,
+            weight: ls.radiance / (p * n_light as f64),
         });
     }
     let (ne, nb) = split_counts(n, n_light);
@@ -283,7 +288,7 @@ fn split_samples(
         EnvStrategy::Texel(&ig.light.mis_remainder),
         stream,
     );
-    (value, nee, s, rays + r)
+    (nee, s, rays + r)
 }
 
 fn remainder_f(ig: &Integrand, s: &MisSample) -> DVec3 {
@@ -303,8 +308,8 @@ pub fn split_counts(n: usize, n_light: usize) -> (usize, usize) {
 
 /// `mis_split` with `n` samples (`n/4` on the lights when the split found any).
 pub fn mis_split(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) -> PixelValue {
-    let (nee, _, s, rays) = split_samples(ig, sp, n, stream);
-    let value = nee
+    let (nee, s, rays) = split_samples(ig, sp, n, stream);
+    let value = nee_value(&nee)
         + s.iter()
             .map(|s| remainder_f(ig, s) * (s.c * s.rho))
             .sum::<DVec3>();
@@ -357,8 +362,6 @@ pub fn visibility_rule() -> VisibilityQuadrature {
 /// `bq_visibility` (the MIS samples of the full map) or `abmc_env` (the split sampling: NEE on
 /// the lights + MIS samples of the remainder).
 pub struct VisibilitySamples {
-    /// The NEE estimate of `∫ S V ρ` (0 for `bq_visibility`).
-    pub nee: DVec3,
     /// The NEE samples (none for `bq_visibility`).
     pub nee_samples: Vec<NeeSample>,
     /// NEE draws (including those that cast no ray).
@@ -380,7 +383,6 @@ impl VisibilitySamples {
         let env = EnvStrategy::Texel(&ig.light.mis_env);
         let (mis, rays) = mis_samples(ig, sp, ne, nb, env, stream);
         Self {
-            nee: DVec3::ZERO,
             nee_samples: Vec::new(),
             n_light: 0,
             mis,
@@ -392,10 +394,9 @@ impl VisibilitySamples {
 
     /// `abmc_env`'s samples: the split sampling of `mis_split` (same stream).
     pub fn split(ig: &Integrand, sp: &ShadingPoint, n: usize, stream: &mut Stream) -> Self {
-        let (nee, nee_samples, mis, rays) = split_samples(ig, sp, n, stream);
+        let (nee_samples, mis, rays) = split_samples(ig, sp, n, stream);
         let n_light = ig.light.light_rays(n);
         Self {
-            nee,
             nee_samples,
             n_light,
             mis,
@@ -438,7 +439,7 @@ impl VisibilitySamples {
     /// Plain MIS (plus NEE) on these samples: the fallback where the crate rejects the BRDF's
     /// SG form or the GP fails.
     fn plain(&self, ig: &Integrand) -> DVec3 {
-        self.nee
+        nee_value(&self.nee_samples)
             + self
                 .mis
                 .iter()
