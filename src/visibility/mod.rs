@@ -905,6 +905,13 @@ fn unit_gram_impl(kernel: &SeKernel, directions: &[DVec3]) -> Vec<f64> {
 }
 
 /// `σ_GP` per channel: `√(s2 (V0 − zᵀQ⁻¹z))` over the cells (clamped at 0).
+///
+/// The cells enter as points at their axes (the error bar's double sum, first order in the cell
+/// size). The kernel values of each cell against the samples, and of each cell against the cells
+/// after it, are one branch-free loop each ([`exp_masked`], the kernel matrix's exponential),
+/// summed per channel afterwards; compiled twice, for the baseline target and for AVX2,
+/// dispatched on the CPU (detected once; the same operations in the same order, so both give the
+/// same bits).
 fn gp_std(
     kernel: &SeKernel,
     factor: &LowerFactor,
@@ -912,34 +919,88 @@ fn gp_std(
     cells: &[Cell],
     s2: f64,
 ) -> DVec3 {
-    // The cells as points at their axes (the error bar's double sum, first order in the cell
-    // size).
-    let points: Vec<(DVec3, DVec3)> = cells.iter().map(|c| (c.axis, c.weight)).collect();
+    #[cfg(target_arch = "x86_64")]
+    if crate::hemisphere::has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA.
+        #[allow(unsafe_code)]
+        return unsafe { gp_std_avx2(kernel, factor, directions, cells, s2) };
+    }
+    gp_std_impl(kernel, factor, directions, cells, s2)
+}
+
+/// [`gp_std_impl`] compiled for AVX2 (callable only where the CPU has it).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gp_std_avx2(
+    kernel: &SeKernel,
+    factor: &LowerFactor,
+    directions: &[DVec3],
+    cells: &[Cell],
+    s2: f64,
+) -> DVec3 {
+    gp_std_impl(kernel, factor, directions, cells, s2)
+}
+
+/// The body of [`gp_std`].
+#[inline(always)]
+fn gp_std_impl(
+    kernel: &SeKernel,
+    factor: &LowerFactor,
+    directions: &[DVec3],
+    cells: &[Cell],
+    s2: f64,
+) -> DVec3 {
     let lam = kernel.sharpness();
-    let k = |a: DVec3, b: DVec3| exp_small(lam * (a.dot(b) - 1.0));
-    let mut v0 = DVec3::ZERO;
-    for (i, (a, ma)) in points.iter().enumerate() {
-        let mut row = *ma * 0.5;
-        for (b, mb) in &points[i + 1..] {
-            row += *mb * k(*a, *b);
+    let (cx, cy, cz): (Vec<f64>, Vec<f64>, Vec<f64>) = (
+        cells.iter().map(|c| c.axis.x).collect(),
+        cells.iter().map(|c| c.axis.y).collect(),
+        cells.iter().map(|c| c.axis.z).collect(),
+    );
+    let mass = |c: usize| -> [f64; 3] { cells[c].weight.to_array() };
+    // V0 = Σ_a Σ_b μ_a μ_b k(a, b): the diagonal, then twice each pair b > a.
+    let mut kv = vec![0.0; cells.len()];
+    let mut v0 = [0.0f64; 3];
+    for a in 0..cells.len() {
+        let (x, y, z) = (cx[a], cy[a], cz[a]);
+        let tail = a + 1..cells.len();
+        for (((k, bx), by), bz) in kv[tail.clone()]
+            .iter_mut()
+            .zip(&cx[tail.clone()])
+            .zip(&cy[tail.clone()])
+            .zip(&cz[tail.clone()])
+        {
+            *k = exp_masked(lam * (x * bx + y * by + z * bz - 1.0));
         }
-        v0 += *ma * row * 2.0;
+        let ma = mass(a);
+        for ch in 0..3 {
+            let row: f64 = kv[tail.clone()]
+                .iter()
+                .zip(&cells[tail.clone()])
+                .map(|(k, c)| k * c.weight[ch])
+                .sum();
+            v0[ch] += ma[ch] * (ma[ch] + 2.0 * row);
+        }
     }
     // z of all three channels from one kernel value per (sample, cell) pair.
-    let z: Vec<DVec3> = directions
-        .iter()
-        .map(|x| {
-            points.iter().fold(DVec3::ZERO, |acc, (p, m)| {
-                let kx = k(*x, *p);
-                DVec3::new(acc.x + m.x * kx, acc.y + m.y * kx, acc.z + m.z * kx)
-            })
-        })
-        .collect();
-    let mut var = v0;
-    for c in 0..3 {
-        let mut zc: Vec<f64> = z.iter().map(|v| v[c]).collect();
-        factor.forward_from(&mut zc, 0);
-        var[c] -= zc.iter().map(|v| v * v).sum::<f64>();
+    let n = directions.len();
+    let mut z = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+    let mut kx = vec![0.0; n];
+    for c in 0..cells.len() {
+        let (x, y, zc) = (cx[c], cy[c], cz[c]);
+        for (k, d) in kx.iter_mut().zip(directions) {
+            *k = exp_masked(lam * (d.x * x + d.y * y + d.z * zc - 1.0));
+        }
+        let m = mass(c);
+        for ch in 0..3 {
+            for (zi, k) in z[ch].iter_mut().zip(&kx) {
+                *zi += m[ch] * k;
+            }
+        }
+    }
+    let mut var = DVec3::from_array(v0);
+    for (ch, zc) in z.iter_mut().enumerate() {
+        factor.forward_from(zc, 0);
+        var[ch] -= zc.iter().map(|v| v * v).sum::<f64>();
     }
     (var.max(DVec3::ZERO) * s2 * kernel.signal_variance()).sqrt()
 }
