@@ -556,8 +556,13 @@ impl VisibilitySamples {
         let (indirect, indirect_std) = self.indirect(ig, sp, &m, share.as_ref());
         let sigma = if want_std {
             let rem_std = luminance(rem.std.unwrap_or(DVec3::ZERO));
+            let unoccluded: f64 = self
+                .nee_samples
+                .iter()
+                .map(|s| luminance(s.weight) * (s.rho - beta * m.density(s.local)))
+                .sum();
             let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb)
-                + sample_variance(nee_resid.iter().map(|&g| luminance(g)), self.n_light);
+                + nee_variance(&self.nee_samples, &nee_resid, unoccluded, self.n_light);
             (rem_std.powi(2) + (beta * lights_std).powi(2) + var + indirect_std.powi(2)).sqrt()
         } else {
             0.0
@@ -659,6 +664,24 @@ fn sample_variance(terms: impl Iterator<Item = f64>, n: usize) -> f64 {
     let nf = n as f64;
     let (sum, sum2) = terms.fold((0.0, 0.0), |a, g| (a.0 + nf * g, a.1 + (nf * g).powi(2)));
     ((sum2 - sum * sum / nf) / (nf - 1.0)).max(0.0) / nf
+}
+
+/// The variance of the NEE residual `Σ g_s` (`g_s = nee_resid`, over `n` draws): its sample
+/// variance, floored where every traced sample agrees (all visible or all occluded) by the
+/// variance of a visible share the samples cannot resolve, `U² p(1 − p)/(m + 1)`, `p = (k + ½)/
+/// (m + 1)` for `k` occluded of `m` traced samples and `U` the residual's unoccluded value
+/// (`unoccluded`) — the same rule as the GP's floor where its samples show no contrast
+/// ([`VisibilityQuadrature::integrate_many_with_std`]). Without it a sun wholly visible to the
+/// NEE rays of a penumbra pixel had a σ of 0.
+fn nee_variance(nee: &[NeeSample], resid: &[DVec3], unoccluded: f64, n: usize) -> f64 {
+    let var = sample_variance(resid.iter().map(|&g| luminance(g)), n);
+    let m = nee.len();
+    let occluded = nee.iter().filter(|s| s.vis == 0.0).count();
+    if m == 0 || (occluded != 0 && occluded != m) {
+        return var;
+    }
+    let p = (occluded as f64 + 0.5) / (m as f64 + 1.0);
+    var.max(unoccluded * unoccluded * p * (1.0 - p) / (m as f64 + 1.0))
 }
 
 /// The sample variance of a multi-sample MIS estimate `Σ c_i g_i` (luminance), per strategy
