@@ -224,17 +224,22 @@ fn cones(points: &Points, offsets: &[usize]) -> Vec<(DVec3, f64, f64)> {
         .collect()
 }
 
-/// A lower bound of `u·ω` over a cone: `cos(min(π, ∠(u, c) + α))`.
-fn min_cos(u: DVec3, cone: &(DVec3, f64, f64)) -> f64 {
+/// Whether some direction of a cone (centre `c`, half-angle `α`) lies strictly above the plane
+/// of normal `u`: `max_cos(u, cone) > 0`, i.e. `∠(u, c) < π/2 + α`, without the square root
+/// (`cos ∠(u, c) > cos(π/2 + α) = −sin α`; always for `α > π/2`).
+#[inline(always)]
+fn reaches_above(u: DVec3, cone: &(DVec3, f64, f64)) -> bool {
     let (c, cos_a, sin_a) = *cone;
-    let cos_t = u.dot(c).clamp(-1.0, 1.0);
-    let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
-    // cos(θ + α) while θ + α ≤ π (cos θ ≥ −cos α), else −1.
-    if cos_t >= -cos_a {
-        cos_t * cos_a - sin_t * sin_a
-    } else {
-        -1.0
-    }
+    cos_a < 0.0 || u.dot(c) > -sin_a
+}
+
+/// Whether the whole cone lies strictly above the plane of normal `u`: the largest angle to `u`,
+/// `∠(u, c) + α`, is below `π/2`, i.e. `∠(u, c) + α < π/2` (`cos ∠(u, c) > sin α`, never for `α ≥ π/2`), without the square
+/// root.
+#[inline(always)]
+fn wholly_above(u: DVec3, cone: &(DVec3, f64, f64)) -> bool {
+    let (c, cos_a, sin_a) = *cone;
+    cos_a > 0.0 && u.dot(c) > sin_a
 }
 
 /// An upper bound of `u·ω` over a cone (centre `c`, half-angle `α`): `cos(max(0, ∠(u, c) − α))`.
@@ -355,15 +360,15 @@ impl Grid {
             .collect();
         let p = &self.points;
         let mut total = DVec3::ZERO;
-        let mut cells = Vec::new();
+        let mut cells = Vec::with_capacity(self.cones.len());
         let mut active: Vec<(DVec3, f64, f64, bool)> = Vec::with_capacity(terms.len());
         let (mut cos, mut rho): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
         for ((w, cone), mom) in self.offsets.windows(2).zip(&self.cones).zip(&self.moments) {
-            if w[0] == w[1] || max_cos(n, cone) <= 0.0 {
+            if w[0] == w[1] || !reaches_above(n, cone) {
                 continue;
             }
             // Whole cell above the horizon: the constant terms from the moments.
-            let above = min_cos(n, cone) > 0.0;
+            let above = wholly_above(n, cone);
             active.clear();
             active.extend(terms.iter().filter(|t| {
                 if t.1 == 0.0 {
@@ -844,6 +849,54 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A lower bound of `u·ω` over a cone: `cos(min(π, ∠(u, c) + α))` (the horizon test
+    /// [`wholly_above`] replaced).
+    fn min_cos(u: DVec3, cone: &(DVec3, f64, f64)) -> f64 {
+        let (c, cos_a, sin_a) = *cone;
+        let cos_t = u.dot(c).clamp(-1.0, 1.0);
+        let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+        if cos_t >= -cos_a {
+            cos_t * cos_a - sin_t * sin_a
+        } else {
+            -1.0
+        }
+    }
+
+    #[test]
+    fn the_horizon_tests_match_the_cone_bounds() {
+        // reaches_above ⟺ max_cos > 0 and wholly_above ⟺ min_cos > 0, away from ties, over
+        // cones of every half-angle against normals all around them.
+        let mut checked = 0;
+        for i in 0..400 {
+            let t = i as f64 * 0.618_033_988_749_895;
+            let c = DVec3::new(
+                (3.1 * t).cos() * t.sin(),
+                (3.1 * t).sin() * t.sin(),
+                t.cos(),
+            )
+            .normalize();
+            let alpha = (i % 40) as f64 / 39.0 * std::f64::consts::PI;
+            let cone = (c, alpha.cos(), alpha.sin());
+            for j in 0..50 {
+                let s = j as f64 * 2.399_963_229_728_653 + 0.3;
+                let z = 1.0 - 2.0 * (j as f64 + 0.5) / 50.0;
+                let r = (1.0 - z * z).sqrt();
+                let u = DVec3::new(r * s.cos(), r * s.sin(), z);
+                let (hi, lo) = (max_cos(u, &cone), min_cos(u, &cone));
+                if hi.abs() > 1e-9 {
+                    assert_eq!(reaches_above(u, &cone), hi > 0.0, "{u:?} {cone:?}");
+                    checked += 1;
+                }
+                if lo.abs() > 1e-9 {
+                    assert_eq!(wholly_above(u, &cone), lo > 0.0, "{u:?} {cone:?}");
+                    checked += 1;
+                }
+            }
+        }
+        // Ties (a bound within 1e-9 of 0) are the only cases skipped.
+        assert!(checked > 39_000, "{checked}");
     }
 
     #[test]
