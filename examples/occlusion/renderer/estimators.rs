@@ -465,7 +465,9 @@ impl VisibilitySamples {
     ///
     /// The σ: the GP's σ of the remainder part (with `want_std` only) and `β σ_GP` of the
     /// lights' part, and the residual's sample variance (per strategy,
-    /// `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature.
+    /// `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature; the
+    /// lights' part of the residual's variance is floored where the samples that carry the
+    /// lights all agree ([`agreement_floor`]).
     pub fn estimate(
         &self,
         ig: &Integrand,
@@ -556,13 +558,34 @@ impl VisibilitySamples {
         let (indirect, indirect_std) = self.indirect(ig, sp, &m, share.as_ref());
         let sigma = if want_std {
             let rem_std = luminance(rem.std.unwrap_or(DVec3::ZERO));
-            let unoccluded: f64 = self
-                .nee_samples
-                .iter()
-                .map(|s| luminance(s.weight) * (s.rho - beta * m.density(s.local)))
-                .sum();
-            let var = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb)
-                + nee_variance(&self.nee_samples, &nee_resid, unoccluded, self.n_light);
+            // The lights' part, floored where the samples that carry them all agree.
+            let floor = if self.split {
+                let u = self
+                    .nee_samples
+                    .iter()
+                    .map(|s| luminance(s.weight) * (s.rho - beta * m.density(s.local)))
+                    .sum();
+                agreement_floor(self.nee_samples.iter().map(|s| s.vis), u)
+            } else {
+                let on_lights = || {
+                    self.mis
+                        .iter()
+                        .map(|s| (s, luminance(light.light(s.world))))
+                        .filter(|(_, l)| *l > 0.0)
+                };
+                let u = on_lights()
+                    .map(|(s, l)| s.c * l * (s.rho - beta * m.density(s.local)))
+                    .sum();
+                agreement_floor(on_lights().map(|(s, _)| s.ray.vis), u)
+            };
+            let var_mis = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb);
+            let var = if self.split {
+                let var_nee =
+                    sample_variance(nee_resid.iter().map(|&g| luminance(g)), self.n_light);
+                var_mis + var_nee.max(floor)
+            } else {
+                var_mis.max(floor)
+            };
             (rem_std.powi(2) + (beta * lights_std).powi(2) + var + indirect_std.powi(2)).sqrt()
         } else {
             0.0
@@ -666,22 +689,26 @@ fn sample_variance(terms: impl Iterator<Item = f64>, n: usize) -> f64 {
     ((sum2 - sum * sum / nf) / (nf - 1.0)).max(0.0) / nf
 }
 
-/// The variance of the NEE residual `Σ g_s` (`g_s = nee_resid`, over `n` draws): its sample
-/// variance, floored where every traced sample agrees (all visible or all occluded) by the
-/// variance of a visible share the samples cannot resolve, `U² p(1 − p)/(m + 1)`, `p = (k + ½)/
-/// (m + 1)` for `k` occluded of `m` traced samples and `U` the residual's unoccluded value
-/// (`unoccluded`) — the same rule as the GP's floor where its samples show no contrast
-/// ([`VisibilityQuadrature::integrate_many_with_std`]). Without it a sun wholly visible to the
+/// The variance of a visible share that binary samples cannot resolve where they all agree
+/// (all visible or all occluded; a sample variance is then 0 or nearly so): `U² p(1 − p)/(m + 1)`
+/// with `p = (k + ½)/(m + 1)` for `k` occluded of `m` samples and `U` the estimate's unoccluded
+/// value (`unoccluded`); 0 where the samples disagree or there are none. The rule of the GP's own
+/// floor where its samples show no contrast
+/// ([`VisibilityQuadrature::integrate_many_with_std`]): without it a sun wholly visible to the
 /// NEE rays of a penumbra pixel had a σ of 0.
-fn nee_variance(nee: &[NeeSample], resid: &[DVec3], unoccluded: f64, n: usize) -> f64 {
-    let var = sample_variance(resid.iter().map(|&g| luminance(g)), n);
-    let m = nee.len();
-    let occluded = nee.iter().filter(|s| s.vis == 0.0).count();
+fn agreement_floor(vis: impl Iterator<Item = f64>, unoccluded: f64) -> f64 {
+    let (mut m, mut occluded) = (0usize, 0usize);
+    for v in vis {
+        m += 1;
+        if v == 0.0 {
+            occluded += 1;
+        }
+    }
     if m == 0 || (occluded != 0 && occluded != m) {
-        return var;
+        return 0.0;
     }
     let p = (occluded as f64 + 0.5) / (m as f64 + 1.0);
-    var.max(unoccluded * unoccluded * p * (1.0 - p) / (m as f64 + 1.0))
+    unoccluded * unoccluded * p * (1.0 - p) / (m as f64 + 1.0)
 }
 
 /// The sample variance of a multi-sample MIS estimate `Σ c_i g_i` (luminance), per strategy
