@@ -561,3 +561,27 @@ fn unoccluded_points_are_exact_with_the_lights_in_the_measure() {
         assert!(sd < 0.75 * mis_sd, "{name}: sd {sd} vs mis {mis_sd}");
     }
 }
+
+#[test]
+fn student_t_sigma_widens_few_sample_variances_only() {
+    use adaptive_bmc::calibration::{normal_cdf, student_t_quantile};
+    use renderer::estimators::student_t_sigma;
+    let p = normal_cdf(1.0);
+    // A model's floor (ν = ∞) is a normal: σ itself.
+    assert!((student_t_sigma(&[(4.0, f64::INFINITY)]) - 2.0).abs() < 1e-12);
+    // One part from 3 degrees of freedom: σ · t₃⁻¹(0.8413) (≈ 1.20 σ).
+    let t3 = student_t_quantile(p, 3.0);
+    assert!(t3 > 1.15 && t3 < 1.25, "{t3}");
+    assert!((student_t_sigma(&[(4.0, 3.0)]) - 2.0 * t3).abs() < 1e-12);
+    // Two equal parts of 3 each: Welch–Satterthwaite gives ν = 6.
+    let s = student_t_sigma(&[(1.0, 3.0), (1.0, 3.0)]);
+    assert!((s - 2f64.sqrt() * student_t_quantile(p, 6.0)).abs() < 1e-12);
+    // Between integers (ν = 1.5² / (1/9) = 20.25): between the two neighbours' quantiles.
+    let s = student_t_sigma(&[(1.0, 9.0), (0.5, f64::INFINITY)]) / 1.5f64.sqrt();
+    let (lo, hi) = (student_t_quantile(p, 21.0), student_t_quantile(p, 20.0));
+    assert!(s > lo && s < hi, "{s}");
+    // Nothing: 0; parts below one degree of freedom count as one.
+    assert_eq!(student_t_sigma(&[]), 0.0);
+    let one = student_t_quantile(p, 1.0);
+    assert!((student_t_sigma(&[(1.0, 0.0)]) - one).abs() < 1e-12);
+}

@@ -578,15 +578,27 @@ impl VisibilitySamples {
                     .sum();
                 agreement_floor(on_lights().map(|(s, _)| s.ray.vis), u)
             };
-            let var_mis = mis_variance(&self.mis, |x| luminance(resid_f(x)), ne, nb);
-            let var = if self.split {
+            // Each part's variance with its degrees of freedom (∞ for a model's floor), summed
+            // and widened to a Student-t's 68.3 % half-width ([`student_t_sigma`]).
+            let n_gp = dirs.len() as f64;
+            let mut parts = vec![(rem_std.powi(2), n_gp), ((beta * lights_std).powi(2), n_gp)];
+            let mis_parts = mis_variance_parts(&self.mis, |x| luminance(resid_f(x)), ne, nb);
+            let var_mis: f64 = mis_parts.iter().map(|p| p.0).sum();
+            parts.extend(mis_parts.iter().map(|&(v, ns)| (v, ns as f64 - 1.0)));
+            if self.split {
                 let var_nee =
                     sample_variance(nee_resid.iter().map(|&g| luminance(g)), self.n_light);
-                var_mis + var_nee.max(floor)
-            } else {
-                var_mis.max(floor)
-            };
-            (rem_std.powi(2) + (beta * lights_std).powi(2) + var + indirect_std.powi(2)).sqrt()
+                parts.push(if floor > var_nee {
+                    (floor, f64::INFINITY)
+                } else {
+                    (var_nee, self.n_light as f64 - 1.0)
+                });
+            } else if floor > var_mis {
+                parts.push((floor - var_mis, f64::INFINITY));
+            }
+            let occluded = self.mis.iter().filter(|s| s.ray.vis < 1.0).count();
+            parts.push((indirect_std.powi(2), occluded as f64 - 1.0));
+            student_t_sigma(&parts)
         } else {
             0.0
         };
@@ -719,17 +731,74 @@ fn mis_variance(
     n_env: usize,
     n_bsdf: usize,
 ) -> f64 {
+    mis_variance_parts(s, g, n_env, n_bsdf)
+        .iter()
+        .map(|p| p.0)
+        .sum()
+}
+
+/// [`mis_variance`] per strategy (environment, BRDF): each part's variance and its draws.
+fn mis_variance_parts(
+    s: &[MisSample],
+    g: impl Fn(&MisSample) -> f64,
+    n_env: usize,
+    n_bsdf: usize,
+) -> [(f64, usize); 2] {
     [
         (mis::Strategy::Light, n_env),
         (mis::Strategy::Material, n_bsdf),
     ]
-    .into_iter()
     .map(|(strategy, ns)| {
         let terms = s
             .iter()
             .filter(|x| x.strategy == strategy)
             .map(|x| x.c * g(x));
-        sample_variance(terms, ns)
+        (sample_variance(terms, ns), ns)
     })
-    .sum()
+}
+
+/// The 68.3 % half-width of a sum of independent parts `(variance, degrees of freedom)`: the
+/// sum's standard deviation times the Student-t quantile `t_ν⁻¹(0.8413)` at the
+/// Welch–Satterthwaite `ν = (Σ v)² / Σ v²/ν_k` (THEORY §11.5: a variance estimated from `ν`
+/// degrees of freedom gives a Student-t pivot). Parts with `ν = ∞` (a model's floor) add no
+/// uncertainty about the variance; parts with `ν < 1` count as `ν = 1`. Quantiles are tabulated
+/// at integer `ν ≤ 1000` on first use and interpolated in `1/ν`.
+pub fn student_t_sigma(parts: &[(f64, f64)]) -> f64 {
+    let total: f64 = parts.iter().map(|p| p.0).sum();
+    if total <= 0.0 {
+        return 0.0;
+    }
+    let denominator: f64 = parts
+        .iter()
+        .filter(|p| p.1.is_finite() && p.0 > 0.0)
+        .map(|&(v, nu)| v * v / nu.max(1.0))
+        .sum();
+    if denominator <= 0.0 {
+        return total.sqrt();
+    }
+    total.sqrt() * t_half_width(total * total / denominator)
+}
+
+/// `t_ν⁻¹(0.8413)`, the Student-t's 68.3 % half-width in units of its scale (1 for a normal).
+fn t_half_width(nu: f64) -> f64 {
+    const MAX: usize = 1000;
+    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let p = adaptive_bmc::calibration::normal_cdf(1.0);
+    let table = TABLE.get_or_init(|| {
+        (0..=MAX)
+            .map(|k| adaptive_bmc::calibration::student_t_quantile(p, k.max(1) as f64))
+            .collect()
+    });
+    let nu = nu.max(1.0);
+    if nu >= MAX as f64 {
+        return 1.0 + (table[MAX] - 1.0) * MAX as f64 / nu;
+    }
+    let (k, f) = (nu.floor() as usize, nu.fract());
+    if f == 0.0 {
+        return table[k];
+    }
+    // Linear in 1/ν between the two integers.
+    let (a, b) = (1.0 / k as f64, 1.0 / (k + 1) as f64);
+    let w = (a - 1.0 / nu) / (a - b);
+    table[k] + w * (table[k + 1] - table[k])
 }
