@@ -465,8 +465,9 @@ impl VisibilitySamples {
     ///
     /// The σ: the GP's σ of the remainder part (with `want_std` only) and `β σ_GP` of the
     /// lights' part, and the residual's sample variance (per strategy,
-    /// `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature; the
-    /// lights' part of the residual's variance is floored where the samples that carry the
+    /// `Var[Σ c g] ≈ Σ_s s²(n_s c g)/n_s` over its `n_s` draws), added in quadrature and
+    /// widened to the Student-t half-width of their degrees of freedom ([`student_t_sigma`]);
+    /// the lights' part of the residual's variance is floored where the samples that carry the
     /// lights all agree ([`agreement_floor`]).
     pub fn estimate(
         &self,
