@@ -1521,13 +1521,24 @@ fn exp_x4(x: &[f64]) -> [f64; 4] {
         _mm256_set1_pd(708.0),
     ));
     if ok != 0b1111 {
-        for (lane, (e, &x)) in e.iter_mut().zip(q).enumerate() {
-            if ok >> lane & 1 == 0 {
-                *e = x.exp();
-            }
-        }
+        exp_lanes_libm(&mut e, q, ok);
     }
     e
+}
+
+/// libm's `exp` of the lanes of `x` whose bit in `ok` is clear, into `e` ([`exp_x4`]'s other
+/// lanes). Kept out of line: inlined, the compiler computed libm's `exp` of three lanes ahead of
+/// the lane test in every group of [`accumulate_sg_term_avx2`] (`exp` is a pure intrinsic, so it
+/// may be evaluated speculatively), one call per lane that the vector body already covers.
+#[cfg(target_arch = "x86_64")]
+#[cold]
+#[inline(never)]
+fn exp_lanes_libm(e: &mut [f64; 4], x: &[f64; 4], ok: i32) {
+    for (lane, (e, &x)) in e.iter_mut().zip(x).enumerate() {
+        if ok >> lane & 1 == 0 {
+            *e = x.exp();
+        }
+    }
 }
 
 /// The 4-lane body of [`exp_x4`] on a register, valid (within 2 ulp of libm's `exp`) only for
