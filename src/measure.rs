@@ -93,7 +93,8 @@ pub struct MeasureTerm {
 #[derive(Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SgMeasure {
-    terms: Vec<MeasureTerm>,
+    #[cfg_attr(feature = "serde", serde(with = "terms_serde"))]
+    terms: Terms,
     route: Route,
 }
 
@@ -112,14 +113,94 @@ impl Clone for SgMeasure {
     }
 }
 
+/// The terms of an [`SgMeasure`]: one term inline (the BRDF measures built per shading point,
+/// without a heap allocation), or any number in a `Vec`. Compared and serialised as the slice
+/// of terms, so the two forms of the same terms are equal.
+#[derive(Debug)]
+enum Terms {
+    One(MeasureTerm),
+    Many(Vec<MeasureTerm>),
+}
+
+impl Terms {
+    fn as_slice(&self) -> &[MeasureTerm] {
+        match self {
+            Terms::One(t) => std::slice::from_ref(t),
+            Terms::Many(v) => v,
+        }
+    }
+}
+
+impl From<Vec<MeasureTerm>> for Terms {
+    fn from(v: Vec<MeasureTerm>) -> Self {
+        match v[..] {
+            [t] => Terms::One(t),
+            _ => Terms::Many(v),
+        }
+    }
+}
+
+impl std::ops::Deref for Terms {
+    type Target = [MeasureTerm];
+    fn deref(&self) -> &[MeasureTerm] {
+        self.as_slice()
+    }
+}
+
+impl<'a> IntoIterator for &'a Terms {
+    type Item = &'a MeasureTerm;
+    type IntoIter = std::slice::Iter<'a, MeasureTerm>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.as_slice().iter()
+    }
+}
+
+impl PartialEq for Terms {
+    fn eq(&self, other: &Self) -> bool {
+        self.as_slice() == other.as_slice()
+    }
+}
+
+impl Clone for Terms {
+    fn clone(&self) -> Self {
+        match self {
+            Terms::One(t) => Terms::One(*t),
+            Terms::Many(v) => Terms::Many(v.clone()),
+        }
+    }
+
+    /// Reuses a `Vec`'s allocation when both are `Many`.
+    fn clone_from(&mut self, source: &Self) {
+        match (&mut *self, source) {
+            (Terms::Many(a), Terms::Many(b)) => a.clone_from(b),
+            _ => *self = source.clone(),
+        }
+    }
+}
+
+/// Serialises [`Terms`] as the sequence of terms (the format of a `Vec<MeasureTerm>`).
+#[cfg(feature = "serde")]
+mod terms_serde {
+    use super::{MeasureTerm, Terms};
+
+    pub fn serialize<S: serde::Serializer>(t: &Terms, s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(t.as_slice(), s)
+    }
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Terms, D::Error> {
+        let v: Vec<MeasureTerm> = serde::Deserialize::deserialize(d)?;
+        Ok(Terms::from(v))
+    }
+}
+
 impl SgMeasure {
     /// The uniform measure `p = 1` on the hemisphere (mass `2π`).
     #[must_use]
     pub fn uniform() -> Self {
-        Self::from_terms_unchecked(vec![MeasureTerm {
+        Self::from_term(MeasureTerm {
             lobe: SphericalGaussian::from_normalized(DVec3::Z, 0.0, 1.0),
             cosine: false,
-        }])
+        })
     }
 
     /// The Lambertian measure `p = ρ (n·ω)/π` (mass `ρ`).
@@ -134,17 +215,17 @@ impl SgMeasure {
                 reason: "must be finite and >= 0",
             });
         }
-        Ok(Self::from_terms_unchecked(vec![MeasureTerm {
+        Ok(Self::from_term(MeasureTerm {
             lobe: SphericalGaussian::from_normalized(DVec3::Z, 0.0, albedo / std::f64::consts::PI),
             cosine: true,
-        }]))
+        }))
     }
 
     /// A glossy lobe times the clamped cosine, `p = G(ω) max(0, n·ω)` (the exact cosine is kept,
     /// THEORY §1.7 option (c)).
     #[must_use]
     pub fn glossy(lobe: SphericalGaussian) -> Self {
-        Self::from_terms_unchecked(vec![MeasureTerm { lobe, cosine: true }])
+        Self::from_term(MeasureTerm { lobe, cosine: true })
     }
 
     /// A glossy lobe times the clamped cosine normalised to unit mass, `∫_H p = 1`:
@@ -195,14 +276,14 @@ impl SgMeasure {
                 reason: "the measure's mass on the hemisphere is 0 or not finite, it cannot be normalised",
             });
         }
-        let terms = self
-            .terms
-            .iter()
-            .map(|t| MeasureTerm {
-                lobe: t.lobe.with_amplitude(t.lobe.amplitude() / mass),
-                cosine: t.cosine,
-            })
-            .collect();
+        let scaled = |t: &MeasureTerm| MeasureTerm {
+            lobe: t.lobe.with_amplitude(t.lobe.amplitude() / mass),
+            cosine: t.cosine,
+        };
+        let terms = match &self.terms {
+            Terms::One(t) => Terms::One(scaled(t)),
+            Terms::Many(v) => Terms::Many(v.iter().map(scaled).collect()),
+        };
         Ok(Self {
             terms,
             route: self.route,
@@ -212,10 +293,10 @@ impl SgMeasure {
     /// A bare SG lobe on the hemisphere, without the cosine, `p = G(ω)`.
     #[must_use]
     pub fn lobe(lobe: SphericalGaussian) -> Self {
-        Self::from_terms_unchecked(vec![MeasureTerm {
+        Self::from_term(MeasureTerm {
             lobe,
             cosine: false,
-        }])
+        })
     }
 
     /// A measure from explicit terms.
@@ -244,7 +325,15 @@ impl SgMeasure {
 
     fn from_terms_unchecked(terms: Vec<MeasureTerm>) -> Self {
         Self {
-            terms,
+            terms: Terms::from(terms),
+            route: Route::Exact,
+        }
+    }
+
+    /// A one-term measure (inline, no allocation).
+    fn from_term(term: MeasureTerm) -> Self {
+        Self {
+            terms: Terms::One(term),
             route: Route::Exact,
         }
     }
@@ -252,10 +341,10 @@ impl SgMeasure {
     /// The sum of two measures (e.g. a diffuse plus a glossy layer).
     #[must_use]
     pub fn plus(&self, other: &SgMeasure) -> SgMeasure {
-        let mut terms = self.terms.clone();
+        let mut terms = self.terms.to_vec();
         terms.extend_from_slice(&other.terms);
         SgMeasure {
-            terms,
+            terms: Terms::from(terms),
             route: self.route,
         }
     }
@@ -277,7 +366,7 @@ impl SgMeasure {
     /// The terms of the sum.
     #[must_use]
     pub fn terms(&self) -> &[MeasureTerm] {
-        &self.terms
+        self.terms.as_slice()
     }
 
     /// Whether the measure is rotationally symmetric about the normal (every lobe is constant or
@@ -598,5 +687,129 @@ impl SeKernel {
             half_pi,
             &theta_breaks,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{KernelEmbedding, Measure, MeasureTerm, SgMeasure, Terms};
+    use crate::hemisphere::Route;
+    use crate::kernel::SeKernel;
+    use crate::sg::SphericalGaussian;
+    use glam::DVec3;
+
+    /// A one-term measure built inline (`Terms::One`) and the same term in a `Vec`
+    /// (`Terms::Many`, as the measure was stored before) give the same values bit for bit, and
+    /// compare, clone and hash alike.
+    #[test]
+    fn inline_term_equals_the_vec_form() {
+        let lobes = [
+            SphericalGaussian::new(DVec3::new(0.6, 0.0, 0.8), 50.0, 2.0).unwrap(),
+            SphericalGaussian::new(DVec3::new(-0.2, 0.3, 0.5).normalize(), 3.0, 0.7).unwrap(),
+            SphericalGaussian::from_normalized(DVec3::Z, 0.0, 0.8 / std::f64::consts::PI),
+        ];
+        let k = SeKernel::new(0.4, 1.0).unwrap();
+        let xs = [
+            DVec3::Z,
+            DVec3::X,
+            DVec3::new(0.3, -0.4, 0.5).normalize(),
+            DVec3::new(-0.9, 0.1, 0.05).normalize(),
+        ];
+        let axes = [
+            DVec3::Z,
+            DVec3::new(0.0, 0.6, 0.8),
+            DVec3::X,
+            -DVec3::Z,
+            DVec3::Y,
+        ];
+        let sharpness = [0.0, 30.0, 300.0, 5.0, 1.0];
+        for lobe in lobes {
+            for cosine in [false, true] {
+                let term = MeasureTerm { lobe, cosine };
+                for route in [Route::Exact, Route::Fast] {
+                    let inline = SgMeasure::from_term(term).with_route(route);
+                    let vec = SgMeasure {
+                        terms: Terms::Many(vec![term]),
+                        route,
+                    };
+                    assert!(matches!(inline.terms, Terms::One(_)));
+                    assert_eq!(inline, vec);
+                    assert_eq!(inline.terms(), vec.terms());
+                    assert_eq!(
+                        crate::quadrature::measure_key(&inline),
+                        crate::quadrature::measure_key(&vec)
+                    );
+                    assert_eq!(inline.mass().to_bits(), vec.mass().to_bits());
+                    for &x in &xs {
+                        assert_eq!(inline.density(x).to_bits(), vec.density(x).to_bits());
+                        assert_eq!(
+                            k.kernel_mean(&inline, x).to_bits(),
+                            k.kernel_mean(&vec, x).to_bits()
+                        );
+                    }
+                    let (mut a, mut b) = (Vec::new(), Vec::new());
+                    k.kernel_means(&inline, &xs, &mut a);
+                    k.kernel_means(&vec, &xs, &mut b);
+                    assert_eq!(a, b);
+                    let (mut a, mut b) = ([0.0; 5], [0.0; 5]);
+                    inline.sg_integrals(&axes, &sharpness, &mut a);
+                    vec.sg_integrals(&axes, &sharpness, &mut b);
+                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+                    if lobe.amplitude() > 0.0 {
+                        assert_eq!(inline.normalized().unwrap(), vec.normalized().unwrap());
+                    }
+                    assert_eq!(inline.plus(&inline), vec.plus(&vec));
+                    // Clones, and `clone_from` between the two forms either way.
+                    assert_eq!(inline.clone(), vec.clone());
+                    let mut c = vec.clone();
+                    c.clone_from(&inline);
+                    assert_eq!(c, inline);
+                    let mut c = inline.clone();
+                    c.clone_from(&vec);
+                    assert_eq!(c, vec);
+                }
+            }
+        }
+        // A one-term `Vec` given to `from_terms` is stored inline; more terms stay a `Vec`.
+        let t = MeasureTerm {
+            lobe: lobes[0],
+            cosine: true,
+        };
+        assert!(matches!(
+            SgMeasure::from_terms(vec![t]).unwrap().terms,
+            Terms::One(_)
+        ));
+        let two = SgMeasure::from_terms(vec![t, t]).unwrap();
+        assert!(matches!(two.terms, Terms::Many(_)));
+        assert_eq!(two.terms().len(), 2);
+        let mut c = two.clone();
+        c.clone_from(&two);
+        assert_eq!(c, two);
+    }
+
+    /// Both forms serialise as the sequence of terms (the format of the `Vec` field before),
+    /// and read back equal.
+    #[cfg(feature = "serde")]
+    #[test]
+    fn inline_term_serialises_as_a_sequence() {
+        let term = MeasureTerm {
+            lobe: SphericalGaussian::new(DVec3::new(0.6, 0.0, 0.8), 50.0, 2.0).unwrap(),
+            cosine: true,
+        };
+        let inline = SgMeasure::from_term(term);
+        let vec = SgMeasure {
+            terms: Terms::Many(vec![term]),
+            route: Route::Exact,
+        };
+        let a = serde_json::to_string(&inline).unwrap();
+        assert_eq!(a, serde_json::to_string(&vec).unwrap());
+        let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+        assert_eq!(v["terms"].as_array().map(Vec::len), Some(1));
+        let back: SgMeasure = serde_json::from_str(&a).unwrap();
+        assert_eq!(back, inline);
+        assert!(matches!(back.terms, Terms::One(_)));
+        let two = inline.plus(&inline);
+        let back: SgMeasure = serde_json::from_str(&serde_json::to_string(&two).unwrap()).unwrap();
+        assert_eq!(back, two);
     }
 }
