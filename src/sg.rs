@@ -754,6 +754,30 @@ impl MixtureLanes {
             _mm256_set1_epi64x((n % 4) as i64),
             _mm256_setr_epi64x(0, 1, 2, 3),
         );
+        // A constant term (sharpness 0) is reached by every lobe; the other terms' broadcasts
+        // and the products `b·t` (the same products as in the loop, so the same sums) once per
+        // call for up to `PRE` terms, in registers or on the stack instead of per group.
+        let any_constant = terms.iter().any(|&(_, lt)| lt == 0.0);
+        const PRE: usize = 4;
+        let mut pre = [[zero; 7]; PRE];
+        let pre_n = if any_constant || terms.len() > PRE {
+            0
+        } else {
+            terms.len()
+        };
+        for (p, &(b, lt)) in pre.iter_mut().zip(&terms[..pre_n]) {
+            let (bx, by, bz, t) = (k(b.x), k(b.y), k(b.z), k(lt));
+            *p = [
+                bx,
+                by,
+                bz,
+                t,
+                _mm256_mul_pd(bx, t),
+                _mm256_mul_pd(by, t),
+                _mm256_mul_pd(bz, t),
+            ];
+        }
+        let pre = &pre[..pre_n];
         let (mut na, mut nr) = (0, 0);
         let mut j = 0;
         while j < n {
@@ -787,16 +811,11 @@ impl MixtureLanes {
                 continue;
             }
             let (lx, ly, lz) = (dot(x, y, z, fx), dot(x, y, z, fy), c);
-            let mut rm = 0;
-            for &(b, lt) in terms {
-                if lt == 0.0 {
-                    rm = 0xf;
-                    break;
-                }
-                let (bx, by, bz, t) = (k(b.x), k(b.y), k(b.z), k(lt));
-                let sx = _mm256_add_pd(_mm256_mul_pd(lx, l), _mm256_mul_pd(bx, t));
-                let sy = _mm256_add_pd(_mm256_mul_pd(ly, l), _mm256_mul_pd(by, t));
-                let sz = _mm256_add_pd(_mm256_mul_pd(lz, l), _mm256_mul_pd(bz, t));
+            // The exponent of the product with one term is above `−cutoff` (lanes as bits).
+            let reach = |[bx, by, bz, t, bxt, byt, bzt]: [__m256d; 7]| {
+                let sx = _mm256_add_pd(_mm256_mul_pd(lx, l), bxt);
+                let sy = _mm256_add_pd(_mm256_mul_pd(ly, l), byt);
+                let sz = _mm256_add_pd(_mm256_mul_pd(lz, l), bzt);
                 let (dx, dy, dz) = (
                     _mm256_sub_pd(lx, bx),
                     _mm256_sub_pd(ly, by),
@@ -805,9 +824,30 @@ impl MixtureLanes {
                 let num = _mm256_xor_pd(_mm256_mul_pd(_mm256_mul_pd(l, t), sq(dx, dy, dz)), sign);
                 let den = _mm256_add_pd(_mm256_add_pd(_mm256_sqrt_pd(sq(sx, sy, sz)), l), t);
                 let e = _mm256_div_pd(num, den);
-                rm |= _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(e, neg_cut));
-                if rm & hm == hm {
-                    break;
+                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(e, neg_cut))
+            };
+            let mut rm = 0;
+            if any_constant {
+                rm = 0xf;
+            } else if pre_n == terms.len() {
+                for &p in pre {
+                    rm |= reach(p);
+                    if rm & hm == hm {
+                        break;
+                    }
+                }
+            } else {
+                for &(b, lt) in terms {
+                    let (bx, by, bz, t) = (k(b.x), k(b.y), k(b.z), k(lt));
+                    let bt = (
+                        _mm256_mul_pd(bx, t),
+                        _mm256_mul_pd(by, t),
+                        _mm256_mul_pd(bz, t),
+                    );
+                    rm |= reach([bx, by, bz, t, bt.0, bt.1, bt.2]);
+                    if rm & hm == hm {
+                        break;
+                    }
                 }
             }
             rm &= hm;
@@ -1239,10 +1279,18 @@ mod tests {
             for _ in 0..6 {
                 let (nrm, _) = unit();
                 let frame = Frame::from_normal(nrm).expect("unit normal");
-                let terms: Vec<(DVec3, f64)> = (0..1 + n % 3)
+                // 1–3 terms (a constant among them for some n), or 5–6 non-constant terms
+                // (more than `cull_to_frame_avx2` prepares up front).
+                let count = if n % 5 == 4 { 5 + n % 2 } else { 1 + n % 3 };
+                let terms: Vec<(DVec3, f64)> = (0..count)
                     .map(|k| {
                         let (b, _) = unit();
-                        (b, [20.0, 150.0, 1000.0, 0.0][(n + k) % 4])
+                        let s = if count > 4 {
+                            [20.0, 150.0, 1000.0, 3.0][(n + k) % 4]
+                        } else {
+                            [20.0, 150.0, 1000.0, 0.0][(n + k) % 4]
+                        };
+                        (b, s)
                     })
                     .collect();
                 let (mut above, mut out) = (Vec::new(), FrameLobes::default());
