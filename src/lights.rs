@@ -1338,17 +1338,29 @@ impl LightSplit {
         if !(n > 0.0 && n.is_finite()) {
             return false;
         }
-        // cos θ = z / n, compared as z against the bands scaled by n.
+        // cos θ = z / n, compared as z against the bands scaled by n. The bands are disjoint
+        // and in decreasing order ([`light_bands`]: each band's top is below the previous
+        // one's bottom), and rounding `· n` keeps that order, so once `z` is above a band's top
+        // it is above every later band: the same answer as testing them all.
         let z = w.z;
-        !self
-            .bands
-            .iter()
-            .any(|&(lo, hi)| z >= lo * n && z <= hi * n)
+        for &(lo, hi) in &self.bands {
+            if z > hi * n {
+                return true;
+            }
+            if z >= lo * n {
+                return false;
+            }
+        }
+        true
     }
 
     /// [`light_value`](Self::light_value) by the texel lookup itself.
     fn light_lookup(&self, w: DVec3, only: Option<usize>) -> DVec3 {
-        let (u, v) = direction_to_uv(w);
+        self.light_lookup_uv(direction_to_uv(w), only)
+    }
+
+    /// [`light_lookup`](Self::light_lookup) at the texture coordinates of the direction.
+    fn light_lookup_uv(&self, (u, v): (f64, f64), only: Option<usize>) -> DVec3 {
         match self.reconstruction {
             Reconstruction::Nearest => {
                 let (i, j) = texel_of_uv(self.width(), self.height(), u, v);
@@ -1363,6 +1375,37 @@ impl LightSplit {
     #[must_use]
     pub fn light_radiance(&self, w: DVec3) -> DVec3 {
         self.light_value(w, None)
+    }
+
+    /// [`light_radiance`](Self::light_radiance) for a caller that has the direction's texture
+    /// coordinates already (e.g. from a lookup in the remainder at the same direction): `uv`
+    /// must be [`direction_to_uv`]`(w)`, and the value is then the same bit for bit, without
+    /// computing them again.
+    ///
+    /// # Example
+    /// ```
+    /// use adaptive_bmc::lights::{direction_to_uv, LatLongMap, LightSplit, SplitOptions};
+    /// use glam::DVec3;
+    /// # fn main() -> adaptive_bmc::Result<()> {
+    /// let sun = DVec3::new(0.3, 0.2, 0.9).normalize();
+    /// let map = LatLongMap::from_fn(128, 64, 1, |w| {
+    ///     DVec3::splat(if w.dot(sun) > 0.999 { 1e4 } else { 0.5 })
+    /// })?;
+    /// let split = LightSplit::new(&map, &SplitOptions::default())?;
+    /// for w in [sun, DVec3::new(0.3, 0.21, 0.9).normalize(), DVec3::X, -DVec3::Z] {
+    ///     let s = split.light_radiance_uv(w, direction_to_uv(w));
+    ///     assert_eq!(s, split.light_radiance(w));
+    /// }
+    /// assert!(split.light_radiance_uv(sun, direction_to_uv(sun)).x > 0.0);
+    /// # Ok(())
+    /// # }
+    /// ```
+    #[must_use]
+    pub fn light_radiance_uv(&self, w: DVec3, uv: (f64, f64)) -> DVec3 {
+        if self.lights.is_empty() || self.clear_of_lights(w) {
+            return DVec3::ZERO;
+        }
+        self.light_lookup_uv(uv, None)
     }
 
     /// The remainder `R(ω)` (world direction).
@@ -2290,6 +2333,19 @@ mod tests {
                             slow.to_array().map(f64::to_bits),
                             "{w}"
                         );
+                        let given = split.light_radiance_uv(w, direction_to_uv(w));
+                        assert_eq!(
+                            given.to_array().map(f64::to_bits),
+                            slow.to_array().map(f64::to_bits),
+                            "{w}"
+                        );
+                        // The early exit over the ordered bands is the test of every band.
+                        let (n, z) = (w.length(), w.z);
+                        let every = !split
+                            .bands
+                            .iter()
+                            .any(|&(lo, hi)| z >= lo * n && z <= hi * n);
+                        assert_eq!(split.clear_of_lights(w), every, "{w}");
                         skipped += usize::from(split.clear_of_lights(w));
                         nonzero += usize::from(slow != DVec3::ZERO);
                     }
