@@ -8,6 +8,7 @@
 use std::sync::Arc;
 
 use adaptive_bmc::hyper;
+use adaptive_bmc::lights::direction_to_uv;
 use adaptive_bmc::prelude::*;
 use adaptive_bmc::quadrature::KeyHasher;
 use adaptive_bmc::refine::LevelInfo;
@@ -66,9 +67,21 @@ pub struct Scenario<'a> {
 
 impl Scenario<'_> {
     /// The environment radiance seen by a camera ray (remainder + lights for a split).
+    #[inline(always)]
     pub fn background(&self, dir: DVec3) -> DVec3 {
-        let l = self.lights.map_or(DVec3::ZERO, |s| s.radiance(dir));
-        self.map.lookup(dir) + l
+        match self.lights {
+            Some(s) => self.split_background(s, dir),
+            None => self.map.lookup(dir) + DVec3::ZERO,
+        }
+    }
+
+    /// [`background`](Self::background) of a split: the remainder and the lights at the same
+    /// texture coordinates, computed once (the library's `direction_to_uv` is the map's
+    /// `dir_to_uv`, operation for operation, so the same values).
+    fn split_background(&self, lights: &SceneLights, dir: DVec3) -> DVec3 {
+        let uv = direction_to_uv(dir);
+        let l = lights.radiance_uv(dir, uv);
+        self.map.lookup_uv(uv.0, uv.1) + l
     }
 }
 

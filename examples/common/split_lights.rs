@@ -104,6 +104,11 @@ impl SceneLights {
         self.split.light_radiance(dir)
     }
 
+    /// [`radiance`](Self::radiance) given `uv = direction_to_uv(dir)` (the same value).
+    pub fn radiance_uv(&self, dir: DVec3, uv: (f64, f64)) -> DVec3 {
+        self.split.light_radiance_uv(dir, uv)
+    }
+
     /// `∫ S p` of the lights against the material at `s`, by the material's cluster cut (the
     /// render-time rule), glossy lobes only inside their cone.
     pub fn integral(&self, scene: &Scene, s: &Shading) -> DVec3 {
