@@ -1340,14 +1340,15 @@ impl LightSplit {
         }
         // cos θ = z / n, compared as z against the bands scaled by n. The bands are disjoint
         // and in decreasing order ([`light_bands`]: each band's top is below the previous
-        // one's bottom), and rounding `· n` keeps that order, so once `z` is above a band's top
-        // it is above every later band: the same answer as testing them all.
+        // one's bottom), and rounding `· n` keeps that order, so taken from the lowest up, once
+        // `z` is below a band's bottom it is below every band left: the same answer as testing
+        // them all (one comparison for a direction below every band, the common case).
         let z = w.z;
-        for &(lo, hi) in &self.bands {
-            if z > hi * n {
+        for &(lo, hi) in self.bands.iter().rev() {
+            if z < lo * n {
                 return true;
             }
-            if z >= lo * n {
+            if z <= hi * n {
                 return false;
             }
         }
