@@ -763,13 +763,8 @@ pub fn render_with(
         };
         (est.expect("finite samples") + light_integral(sc, s), refine)
     });
-    let mut img = HdrImage::new(w, h);
-    let mut mask = vec![false; w * h];
-    for (k, (c, r)) in out.into_iter().enumerate() {
-        img.pixels[k] = c;
-        mask[k] = r;
-    }
-    (img, mask)
+    let (pixels, mask): (Vec<DVec3>, Vec<bool>) = out.into_iter().unzip();
+    (HdrImage::from_pixels(w, h, pixels), mask)
 }
 
 /// Seed offset of `abmc_env_hybrid`'s MIS streams (independent of the `mis` row's streams).
