@@ -759,7 +759,8 @@ impl MixtureLanes {
         // call for up to `PRE` terms, in registers or on the stack instead of per group.
         let any_constant = terms.iter().any(|&(_, lt)| lt == 0.0);
         const PRE: usize = 4;
-        let mut pre = [[zero; 7]; PRE];
+        // (Uninitialised, not zeroed: a zeroed array cost one `memset` call per call.)
+        let mut pre = [std::mem::MaybeUninit::<[__m256d; 7]>::uninit(); PRE];
         let pre_n = if any_constant || terms.len() > PRE {
             0
         } else {
@@ -767,7 +768,7 @@ impl MixtureLanes {
         };
         for (p, &(b, lt)) in pre.iter_mut().zip(&terms[..pre_n]) {
             let (bx, by, bz, t) = (k(b.x), k(b.y), k(b.z), k(lt));
-            *p = [
+            p.write([
                 bx,
                 by,
                 bz,
@@ -775,9 +776,12 @@ impl MixtureLanes {
                 _mm256_mul_pd(bx, t),
                 _mm256_mul_pd(by, t),
                 _mm256_mul_pd(bz, t),
-            ];
+            ]);
         }
-        let pre = &pre[..pre_n];
+        // SAFETY: the first `pre_n ≤ PRE` elements were written just above; `MaybeUninit<T>`
+        // has the layout of `T`.
+        let pre: &[[__m256d; 7]] =
+            unsafe { std::slice::from_raw_parts(pre.as_ptr().cast(), pre_n) };
         let (mut na, mut nr) = (0, 0);
         let mut j = 0;
         while j < n {
